@@ -1,0 +1,44 @@
+"""The `gap` command line: one subcommand per job, each defined next to the code it runs."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from gap.errors import GapError
+
+# subcommand -> module exposing `configure_parser(parser)` and `run(args) -> int`.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "collect": ("gap.data.collect_cli", "collect random-policy episodes into a dataset"),
+    "show": ("gap.viz.tasks_figure", "write a picture of Tasks 1-4 (start, goal, random frames)"),
+    "theorem": ("gap.experiments.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
+    "train": ("gap.training.train_cli", "train a latent dynamics model (GAP or a baseline)"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gap", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        command_parser = sub.add_parser(name, help=help_text, description=help_text)
+        module.configure_parser(command_parser)
+        command_parser.set_defaults(run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args) or 0)
+    except GapError as error:
+        print(f"gap {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"gap {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

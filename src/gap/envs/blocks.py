@@ -1,0 +1,68 @@
+"""The block-pushing scene: three blocks on a table, Tasks 1 and 2 and the data reset."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gap.envs.sawyer_env import SETTLE_STEPS, SawyerGoalEnv
+from gap.envs.scene import BLOCK_CENTRE, BLOCK_SLIDE_RANGE
+
+# Task layouts as block offsets from BLOCK_CENTRE (rows: pink, green, blue), SPEC §4.
+TASK1_LAYOUT = np.array([[-0.15, 0.0], [0.0, 0.0], [0.15, 0.0]])
+TASK2_LAYOUT = np.array([[0.0, 0.0], [0.2, -0.2], [0.0, 0.15]])
+TASK2_TARGETS = np.array([0, 2])
+TASK2_MOVES = np.array([[0.15, 0.0], [0.0, 0.15]])
+PUSH_DISTANCE = 0.15
+SUCCESS_THRESHOLD = {None: 0.1, 1: 0.08, 2: 0.1}  # Task 1: the appendix's 0.08
+
+
+class BlocksEnv(SawyerGoalEnv):
+    """Push blocks to the positions shown in a goal image.
+
+    ``task=None``: random layout (offsets U[-.2, .2]^2, settled 100 steps), a random target
+    block and a goal offset U[-.3, .3]^2, as for data collection. ``task=1``: blocks in a row,
+    push one random block +0.15 in y; success within 0.08. ``task=2``: push pink +0.15 in x
+    and blue +0.15 in y; success when both are within 0.1.
+
+    The hand (mocap) moves by action/10 per step inside x in [-.2, .2], y in [.4, .8]; its z
+    range [.05, .10] puts the fingertips between the tabletop and 5 cm above it (the
+    Meta-World hand sits about 5 cm above its fingertips). It starts at (0, .42, .05), in
+    front of the blocks, so that no layout starts inside the hand.
+    """
+
+    scene = "blocks"
+    action_scale = 1.0 / 10.0
+    hand_low = np.array([-0.2, 0.4, 0.05])
+    hand_high = np.array([0.2, 0.8, 0.10])
+    hand_start = np.array([0.0, 0.42, 0.05])
+    tasks = (None, 1, 2)
+
+    def _reset_layout(self) -> None:
+        rng = self.np_random
+        centre = np.asarray(BLOCK_CENTRE)
+        if self.task is None:
+            self.set_block_pos(centre + rng.uniform(-0.2, 0.2, size=(3, 2)))
+            self._settle(SETTLE_STEPS)
+            targets = np.array([rng.integers(3)])
+            goals = centre + rng.uniform(-BLOCK_SLIDE_RANGE, BLOCK_SLIDE_RANGE, size=(1, 2))
+        elif self.task == 1:
+            self.set_block_pos(centre + TASK1_LAYOUT)
+            targets = np.array([rng.integers(3)])
+            goals = centre + TASK1_LAYOUT[targets] + np.array([0.0, PUSH_DISTANCE])
+        else:
+            self.set_block_pos(centre + TASK2_LAYOUT)
+            targets = TASK2_TARGETS.copy()
+            goals = centre + TASK2_LAYOUT[targets] + TASK2_MOVES
+        self._goal = {"target_blocks": targets, "goal_pos": goals}
+
+    def _pose_goal(self) -> None:
+        blocks = self.block_pos
+        blocks[self._goal["target_blocks"]] = self._goal["goal_pos"]
+        self.set_block_pos(blocks)
+
+    def _distances(self) -> dict[str, float]:
+        gaps = self.block_pos[self._goal["target_blocks"]] - self._goal["goal_pos"]
+        return {"block_distance": float(np.linalg.norm(gaps, axis=1).max())}
+
+    def _success(self, distances: dict[str, float]) -> bool:
+        return distances["block_distance"] < SUCCESS_THRESHOLD[self.task]

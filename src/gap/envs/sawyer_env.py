@@ -1,0 +1,204 @@
+"""The shared Sawyer goal-image environment: mocap control, rendering, sim-state snapshots.
+
+Observations follow the goal-env convention of Gymnasium-Robotics: a dict with
+``observation`` (the current 64x64x3 uint8 image), ``desired_goal`` (the goal image) and
+``achieved_goal`` (the current image again). Subclasses define the scene's layouts, goals
+and success rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from gap.envs.rendering import FrameRenderer
+from gap.envs.scene import BLOCK_CENTRE, IMAGE_SIZE, Scene, build_model
+
+FRAME_SKIP = 5
+SETTLE_STEPS = 100
+_HAND_QUAT = np.array([1.0, 0.0, 1.0, 0.0])  # gripper pointing down (Meta-World's)
+_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # physics, controls, mocap and warm start
+
+
+@dataclass
+class SimState:
+    """A full snapshot: MuJoCo's integration state plus the episode's goal."""
+
+    physics: np.ndarray
+    goal: dict[str, np.ndarray]
+    goal_image: np.ndarray
+    steps: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class SawyerGoalEnv(gym.Env):
+    """Base class of the block and door scenes; see the subclasses for tasks."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 16}
+    scene: Scene
+    action_scale: float
+    hand_low: np.ndarray
+    hand_high: np.ndarray
+    hand_start: np.ndarray
+    tasks: tuple[int | None, ...]
+
+    def __init__(self, task: int | None = None, render_mode: str | None = "rgb_array"):
+        if task not in self.tasks:
+            raise ValueError(
+                f"{type(self).__name__} has no task {task!r}; choose one of {list(self.tasks)}"
+            )
+        self.task = task
+        self.render_mode = render_mode
+        self.model, self.indices = build_model(self.scene)
+        self.data = mujoco.MjData(self.model)
+        self._renderer: FrameRenderer | None = None
+        image = gym.spaces.Box(0, 255, (IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
+        self.observation_space = gym.spaces.Dict(
+            {"observation": image, "desired_goal": image, "achieved_goal": image}
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+        self._home = self._settle_home_pose()
+        self._goal: dict[str, np.ndarray] = {}
+        self._goal_image = np.zeros((IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
+        self._steps = 0
+
+    # ----- physics helpers ---------------------------------------------------------------
+    def _settle_home_pose(self) -> np.ndarray:
+        """Drive the arm to the start pose once; every reset starts from this snapshot."""
+        mujoco.mj_resetData(self.model, self.data)
+        for _ in range(SETTLE_STEPS):
+            self.data.mocap_pos[0] = self.hand_start
+            self.data.mocap_quat[0] = _HAND_QUAT
+            self.data.ctrl[:] = (-1.0, 1.0)
+            mujoco.mj_step(self.model, self.data, FRAME_SKIP)
+        self.data.qvel[:] = 0.0
+        self.data.time = 0.0
+        return self._physics_state()
+
+    def _physics_state(self) -> np.ndarray:
+        state = np.empty(mujoco.mj_stateSize(self.model, _STATE_SPEC))
+        mujoco.mj_getState(self.model, self.data, state, _STATE_SPEC)
+        return state
+
+    def _set_physics_state(self, state: np.ndarray) -> None:
+        mujoco.mj_setState(self.model, self.data, state, _STATE_SPEC)
+        mujoco.mj_forward(self.model, self.data)
+
+    def _settle(self, steps: int) -> None:
+        for _ in range(steps):
+            mujoco.mj_step(self.model, self.data, FRAME_SKIP)
+
+    @property
+    def block_pos(self) -> np.ndarray:
+        """(3, 2) x, y of the pink, green and blue blocks in world coordinates."""
+        return self.data.qpos[self.indices.block_qpos] + np.asarray(BLOCK_CENTRE)
+
+    def set_block_pos(self, xy: np.ndarray) -> None:
+        self.data.qpos[self.indices.block_qpos] = np.asarray(xy) - np.asarray(BLOCK_CENTRE)
+        self.data.qvel[self.indices.block_dofs] = 0.0
+
+    @property
+    def hand_pos(self) -> np.ndarray:
+        return self.data.xpos[self.indices.hand_body].copy()
+
+    # ----- what subclasses provide -------------------------------------------------------
+    def _reset_layout(self) -> None:
+        """Place the objects and set ``self._goal`` (uses ``self.np_random``)."""
+        raise NotImplementedError
+
+    def _pose_goal(self) -> None:
+        """Move the objects to the goal configuration (for rendering the goal image)."""
+        raise NotImplementedError
+
+    def _distances(self) -> dict[str, float]:
+        """Task distances, e.g. block-to-goal distances or the door-angle error."""
+        raise NotImplementedError
+
+    def _success(self, distances: dict[str, float]) -> bool:
+        raise NotImplementedError
+
+    def _scene_state(self) -> dict[str, np.ndarray]:
+        return {}
+
+    # ----- Gymnasium API -----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._set_physics_state(self._home)
+        self._reset_layout()
+        mujoco.mj_forward(self.model, self.data)
+        self._goal_image = self._render_goal_image()
+        self._steps = 0
+        return self._observation(), self._info()
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (4,):
+            raise ValueError(f"action must have shape (4,), got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action.tolist()}")
+        action = np.clip(action, -1.0, 1.0)
+        target = self.data.mocap_pos[0] + action[:3] * self.action_scale
+        self.data.mocap_pos[0] = np.clip(target, self.hand_low, self.hand_high)
+        self.data.mocap_quat[0] = _HAND_QUAT
+        self.data.ctrl[:] = (action[3], -action[3])
+        mujoco.mj_step(self.model, self.data, FRAME_SKIP)
+        self._steps += 1
+        observation, info = self._observation(), self._info()
+        reward = float(self.compute_reward(observation["achieved_goal"], self._goal_image, info))
+        return observation, reward, bool(info["is_success"]), False, info
+
+    def render(self) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = FrameRenderer(self.model)
+        return self._renderer.render(self.data)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    @staticmethod
+    def compute_reward(achieved_goal, desired_goal, info=None) -> np.ndarray:
+        """Minus the squared pixel distance (the paper's C) on [0, 1] images, batched."""
+        diff = (np.asarray(achieved_goal, np.float32) - np.asarray(desired_goal, np.float32)) / 255
+        return -np.square(diff).sum(axis=(-3, -2, -1))
+
+    # ----- snapshots ---------------------------------------------------------------------
+    def get_sim_state(self) -> SimState:
+        """Snapshot the full physics state and the goal."""
+        return SimState(
+            physics=self._physics_state(),
+            goal={k: v.copy() for k, v in self._goal.items()},
+            goal_image=self._goal_image.copy(),
+            steps=self._steps,
+        )
+
+    def set_sim_state(self, state: SimState) -> None:
+        """Restore a snapshot from :meth:`get_sim_state`; replays are then bit-identical."""
+        self._set_physics_state(state.physics)
+        self._goal = {k: v.copy() for k, v in state.goal.items()}
+        self._goal_image = state.goal_image.copy()
+        self._steps = state.steps
+
+    # ----- observation and info ----------------------------------------------------------
+    def _render_goal_image(self) -> np.ndarray:
+        snapshot = self._physics_state()
+        self._pose_goal()
+        mujoco.mj_forward(self.model, self.data)
+        image = self.render()
+        self._set_physics_state(snapshot)
+        return image
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        image = self.render()
+        return {"observation": image, "desired_goal": self._goal_image.copy(), "achieved_goal": image}
+
+    def _info(self) -> dict[str, Any]:
+        distances = self._distances()
+        state = {"hand_pos": self.hand_pos, "block_pos": self.block_pos, **self._scene_state()}
+        state.update({k: v.copy() for k, v in self._goal.items()})
+        return {"is_success": self._success(distances), "distances": distances, "state": state}

@@ -1,0 +1,166 @@
+"""Build the two MuJoCo scenes from Meta-World's packaged Sawyer assets with MjSpec.
+
+Both scenes start from Meta-World's ``sawyer_push_v3.xml`` (table, Sawyer arm, mocap weld,
+gripper actuators), drop its puck and goal site, and add three pushable blocks; the door
+scene also adds a hinged door. The visual settings are the fast ones: no shadows,
+reflections, skybox, fog or multisampling, and a 64x64 offscreen buffer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib.resources import files
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+Scene = Literal["blocks", "door"]
+
+BLOCK_NAMES = ("pink", "green", "blue")  # the documented order of `block_pos` rows
+BLOCK_RGBA = ((1.0, 0.5, 1.0, 1.0), (0.15, 0.8, 0.15, 1.0), (0.15, 0.3, 1.0, 1.0))
+BLOCK_HALF_SIZE = 0.06  # half edge in x and y (SPEC §4)
+BLOCK_HALF_HEIGHT = 0.05
+BLOCK_CENTRE = (0.0, 0.6)  # slide joints measure offsets from here
+BLOCK_SLIDE_RANGE = 0.3
+DOOR_HINGE = (-0.18, 0.75)  # world x, y of the hinge axis
+DOOR_HALF_LENGTH = 0.18
+CAMERA_NAME = "gap_camera"
+IMAGE_SIZE = 64
+
+# Collision bits: blocks and the door collide with each other and with the arm
+# (contype 1) but not with the table or its retaining wall, so they slide without friction
+# from the tabletop; their slide joints carry damping so they stop when no longer pushed.
+_OBJECT_CONTYPE = 2
+_OBJECT_CONAFFINITY = 3
+
+
+@dataclass(frozen=True)
+class SceneIndices:
+    """Addresses into qpos/qvel of the scene's movable parts."""
+
+    block_qpos: np.ndarray  # (3, 2) qpos addresses of each block's x and y slides
+    block_dofs: np.ndarray  # (3, 2) qvel addresses
+    door_qpos: int | None
+    door_dof: int | None
+    hand_body: int
+
+
+def _meta_world_base() -> mujoco.MjSpec:
+    path = files("metaworld") / "assets" / "sawyer_xyz" / "sawyer_push_v3.xml"
+    spec = mujoco.MjSpec.from_file(str(path))
+    spec.detach_body(spec.body("obj"))
+    spec.site("goal").delete()
+    return spec
+
+
+def _add_blocks(spec: mujoco.MjSpec) -> None:
+    for name, rgba in zip(BLOCK_NAMES, BLOCK_RGBA, strict=True):
+        body = spec.worldbody.add_body(
+            name=f"block_{name}", pos=[BLOCK_CENTRE[0], BLOCK_CENTRE[1], BLOCK_HALF_HEIGHT]
+        )
+        # Meta-World's compiler takes inertia only from geom groups 4-5: give it explicitly.
+        body.explicitinertial = True
+        body.mass = 0.05
+        body.inertia = [1e-4, 1e-4, 1e-4]
+        for axis_name, axis in (("x", [1, 0, 0]), ("y", [0, 1, 0])):
+            body.add_joint(
+                name=f"block_{name}_{axis_name}",
+                type=mujoco.mjtJoint.mjJNT_SLIDE,
+                axis=axis,
+                range=[-BLOCK_SLIDE_RANGE, BLOCK_SLIDE_RANGE],
+                limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                damping=5.0,
+            )
+        body.add_geom(
+            name=f"block_{name}_geom",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[BLOCK_HALF_SIZE, BLOCK_HALF_SIZE, BLOCK_HALF_HEIGHT],
+            rgba=rgba,
+            contype=_OBJECT_CONTYPE,
+            conaffinity=_OBJECT_CONAFFINITY,
+            group=1,
+        )
+
+
+def _add_door(spec: mujoco.MjSpec) -> None:
+    """A free-standing door panel hinged at its left end; negative angles swing it away."""
+    door = spec.worldbody.add_body(name="door", pos=[DOOR_HINGE[0], DOOR_HINGE[1], 0.0])
+    door.explicitinertial = True
+    door.mass = 0.3
+    door.inertia = [0.01, 0.01, 0.01]
+    door.ipos = [DOOR_HALF_LENGTH, 0.0, 0.07]
+    door.add_joint(
+        name="door_hinge",
+        type=mujoco.mjtJoint.mjJNT_HINGE,
+        axis=[0, 0, -1],
+        range=[-np.pi / 2, 0.0],
+        limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+        damping=1.0,
+    )
+    door.add_geom(
+        name="door_panel",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[DOOR_HALF_LENGTH, 0.01, 0.07],
+        pos=[DOOR_HALF_LENGTH, 0.0, 0.07],
+        rgba=(0.65, 0.42, 0.2, 1.0),
+        contype=_OBJECT_CONTYPE,
+        conaffinity=_OBJECT_CONAFFINITY,
+        group=1,
+    )
+    door.add_geom(
+        name="door_post",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[0.015, 0.08, 0.0],
+        pos=[0.0, 0.0, 0.08],
+        rgba=(0.25, 0.25, 0.25, 1.0),
+        contype=0,
+        conaffinity=0,
+        group=1,
+    )
+
+
+def _add_camera(spec: mujoco.MjSpec) -> None:
+    """A fixed camera behind the table looking down at the arm, blocks and door, upright."""
+    tilt = np.radians(62.0)
+    spec.worldbody.add_camera(
+        name=CAMERA_NAME,
+        pos=[0.0, 1.15, 1.05],
+        xyaxes=[-1, 0, 0, 0, -np.sin(tilt), np.cos(tilt)],
+        fovy=50.0,
+    )
+
+
+def _fast_visuals(spec: mujoco.MjSpec) -> None:
+    spec.visual.quality.shadowsize = 0
+    spec.visual.quality.offsamples = 0
+    spec.visual.global_.offwidth = IMAGE_SIZE
+    spec.visual.global_.offheight = IMAGE_SIZE
+    for material in spec.materials:
+        material.reflectance = 0.0
+
+
+def build_model(scene: Scene) -> tuple[mujoco.MjModel, SceneIndices]:
+    """Compile the block or door scene and return the model with its joint addresses."""
+    if scene not in ("blocks", "door"):
+        raise ValueError(f"unknown scene {scene!r}; expected 'blocks' or 'door'")
+    spec = _meta_world_base()
+    _add_blocks(spec)
+    if scene == "door":
+        _add_door(spec)
+    _add_camera(spec)
+    _fast_visuals(spec)
+    model = spec.compile()
+    # Weld the mocap body to the hand with zero relative pose (Meta-World's reset_mocap_welds).
+    model.eq_data[0, :] = 0.0
+    model.eq_data[0, 6] = 1.0  # relative quaternion w
+    model.eq_data[0, 10] = 1.0  # torque scale
+    block_joints = [[model.joint(f"block_{n}_{a}") for a in "xy"] for n in BLOCK_NAMES]
+    indices = SceneIndices(
+        block_qpos=np.array([[j.qposadr[0] for j in pair] for pair in block_joints]),
+        block_dofs=np.array([[j.dofadr[0] for j in pair] for pair in block_joints]),
+        door_qpos=int(model.joint("door_hinge").qposadr[0]) if scene == "door" else None,
+        door_dof=int(model.joint("door_hinge").dofadr[0]) if scene == "door" else None,
+        hand_body=model.body("hand").id,
+    )
+    return model, indices

@@ -1,0 +1,152 @@
+"""The building blocks every model shares: conv encoder, deconv decoder, latent dynamics, MLP.
+
+Shapes are the paper's (appendix A). The encoder maps (B, C, 64, 64) to a diagonal Gaussian
+over a latent of size L; the decoder maps (B, L) to (B, 3, 64, 64); the dynamics map
+(z_t, a_t) to z_{t+1}.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from gap.models.config import IMAGE_CHANNELS, IMAGE_SIZE
+
+# (channels, kernel, stride); 3x3 convs are padded by 1, the 4x4 stride-2 convs are not.
+ENCODER_CONVS: tuple[tuple[int, int, int], ...] = (
+    (32, 4, 2),
+    (32, 3, 1),
+    (64, 4, 2),
+    (64, 3, 1),
+    (128, 4, 2),
+    (128, 3, 1),
+    (256, 4, 2),
+    (256, 3, 1),
+)
+ENCODER_FC = 512
+DECODER_FC: tuple[int, ...] = (128, 128, 128)
+# (channels, kernel, stride), from a 1x1 map: 1 -> 5 -> 13 -> 30 -> 64.
+DECODER_DECONVS: tuple[tuple[int, int, int], ...] = ((128, 5, 2), (64, 5, 2), (32, 6, 2), (3, 6, 2))
+DYNAMICS_FC: tuple[int, ...] = (128, 128, 128)
+INVERSE_FC: tuple[int, ...] = (128, 128)
+LOG_VAR_RANGE = (-12.0, 8.0)  # keeps exp(log_var) finite in bf16 and fp32
+
+
+@dataclass(frozen=True)
+class DiagonalGaussian:
+    """A batch of diagonal Gaussians over the latent, kept in float32."""
+
+    mean: torch.Tensor  # (B, L)
+    log_var: torch.Tensor  # (B, L)
+
+    @property
+    def std(self) -> torch.Tensor:
+        return torch.exp(0.5 * self.log_var)
+
+    def rsample(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A reparameterised sample; ``generator`` makes it reproducible."""
+        noise = torch.randn(
+            self.mean.shape, generator=generator, device=self.mean.device, dtype=self.mean.dtype
+        )
+        return self.mean + self.std * noise
+
+    def kl_to_standard_normal(self) -> torch.Tensor:
+        """KL(q || N(0, I)) summed over latent dimensions: shape (B,)."""
+        return 0.5 * (self.mean.square() + self.log_var.exp() - 1.0 - self.log_var).sum(-1)
+
+
+def mlp(sizes: tuple[int, ...]) -> nn.Sequential:
+    """Fully connected layers of the given sizes, ReLU after every layer except the last."""
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(n_in, n_out))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class Encoder(nn.Module):
+    """Conv stack -> flatten (1024) -> FC 512 -> FC 2L, read as (mean, log-variance)."""
+
+    def __init__(self, in_channels: int, latent_dim: int) -> None:
+        super().__init__()
+        self.in_channels = in_channels
+        self.latent_dim = latent_dim
+        layers: list[nn.Module] = []
+        channels = in_channels
+        for out_channels, kernel, stride in ENCODER_CONVS:
+            padding = 1 if kernel == 3 else 0
+            layers += [nn.Conv2d(channels, out_channels, kernel, stride, padding), nn.ReLU()]
+            channels = out_channels
+        self.convs = nn.Sequential(*layers)
+        flat = channels * _encoder_spatial(IMAGE_SIZE) ** 2
+        self.fc = nn.Sequential(
+            nn.Flatten(), nn.Linear(flat, ENCODER_FC), nn.ReLU(), nn.Linear(ENCODER_FC, 2 * latent_dim)
+        )
+
+    def forward(self, x: torch.Tensor) -> DiagonalGaussian:
+        stats = self.fc(self.convs(x)).float()
+        mean, log_var = stats.chunk(2, dim=-1)
+        return DiagonalGaussian(mean, log_var.clamp(*LOG_VAR_RANGE))
+
+
+class Decoder(nn.Module):
+    """FC 128, 128, 128 -> 1x1 map -> deconvs to (3, 64, 64), with the given last activation."""
+
+    def __init__(self, latent_dim: int, output: str) -> None:
+        super().__init__()
+        if output not in ("sigmoid", "tanh", "linear"):
+            raise ValueError(f"unknown decoder output {output!r}")
+        self.output = output
+        self.fc = nn.Sequential(mlp((latent_dim, *DECODER_FC)), nn.ReLU())
+        layers: list[nn.Module] = []
+        channels = DECODER_FC[-1]
+        for i, (out_channels, kernel, stride) in enumerate(DECODER_DECONVS):
+            layers.append(nn.ConvTranspose2d(channels, out_channels, kernel, stride))
+            if i < len(DECODER_DECONVS) - 1:
+                layers.append(nn.ReLU())
+            channels = out_channels
+        self.deconvs = nn.Sequential(*layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        h = self.fc(z)
+        x = self.deconvs(h.reshape(h.shape[0], h.shape[1], 1, 1))
+        if self.output == "sigmoid":
+            return torch.sigmoid(x)
+        if self.output == "tanh":
+            return torch.tanh(x)
+        return x
+
+
+class Dynamics(nn.Module):
+    """Deterministic latent forward model: FC 128, 128, 128, L on concat(z_t, a_t)."""
+
+    def __init__(self, latent_dim: int, action_dim: int, residual: bool = False) -> None:
+        super().__init__()
+        self.residual = residual
+        self.net = mlp((latent_dim + action_dim, *DYNAMICS_FC, latent_dim))
+
+    def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        out = self.net(torch.cat([z, action.to(z.dtype)], dim=-1)).to(z.dtype)
+        return z + out if self.residual else out
+
+
+def _encoder_spatial(size: int) -> int:
+    for _, kernel, stride in ENCODER_CONVS:
+        padding = 1 if kernel == 3 else 0
+        size = (size + 2 * padding - kernel) // stride + 1
+    return size
+
+
+def decoder_spatial() -> int:
+    """The decoder's output side length (64 for the paper's deconvs)."""
+    size = 1
+    for _, kernel, stride in DECODER_DECONVS:
+        size = (size - 1) * stride + kernel
+    return size
+
+
+assert _encoder_spatial(IMAGE_SIZE) == 2 and decoder_spatial() == IMAGE_SIZE
+assert DECODER_DECONVS[-1][0] == IMAGE_CHANNELS

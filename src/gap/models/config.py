@@ -1,0 +1,59 @@
+"""The one typed configuration that every model is built from."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from gap.errors import GapError
+
+IMAGE_SIZE = 64  # the encoder and decoder shapes below are exact for 64x64 frames
+IMAGE_CHANNELS = 3
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes and loss weights shared by all models (the paper's appendix A, SPEC section 2).
+
+    The conv stacks are fixed (they are the paper's); only the latent size, the loss weights
+    and two documented options vary.
+
+    ``beta`` weighs the KL term against the per-frame sum of squared pixel errors (images in
+    [0, 1], residuals in [-1, 1]). ``loss = SSE + beta * KL`` is the negative ELBO of a
+    Gaussian decoder with variance ``beta / 2`` multiplied by ``2 * variance``; the default
+    0.05 is a pixel standard deviation of about 0.16 (40 grey levels out of 255). See
+    docs/models.md for the measurement behind it.
+    """
+
+    latent_dim: int = 256
+    action_dim: int = 4
+    beta: float = 0.05
+    # Dynamics form: False = z_{t+1} = f(z_t, a_t) (the paper's), True = z_t + f(z_t, a_t).
+    residual_dynamics: bool = False
+    # Last decoder layer where the target is a residual in [-1, 1]: "linear" (authors' code)
+    # or "tanh" (bounded). Image targets always use a sigmoid.
+    residual_activation: str = "linear"
+    # Inverse model only: weights of its three terms (action SSE + latent dynamics + KL).
+    inverse_dynamics_weight: float = 1.0
+    inverse_beta: float = 0.001
+
+    def __post_init__(self) -> None:
+        if self.latent_dim < 1 or self.action_dim < 1:
+            raise GapError("latent_dim and action_dim must be positive")
+        if self.beta < 0 or self.inverse_beta < 0 or self.inverse_dynamics_weight < 0:
+            raise GapError("loss weights must be non-negative")
+        if self.residual_activation not in ("linear", "tanh"):
+            raise GapError(
+                f"residual_activation must be 'linear' or 'tanh', not {self.residual_activation!r}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise GapError(f"unknown model config fields: {', '.join(sorted(unknown))}")
+        return cls(**values)
