@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
+import weakref
+
 import mujoco
 import numpy as np
 
@@ -15,11 +18,25 @@ _OFF_FLAGS = (
 )
 
 
+_LIVE_RENDERERS: weakref.WeakSet[FrameRenderer] = weakref.WeakSet()
+
+
+def _close_live_renderers() -> None:
+    """Free GL contexts before the GL backend tears down at exit (no EGL tracebacks)."""
+    for renderer in list(_LIVE_RENDERERS):
+        renderer.close()
+
+
 class FrameRenderer:
     """Renders the scene camera to a (64, 64, 3) uint8 image, right side up."""
 
     def __init__(self, model: mujoco.MjModel, size: int = IMAGE_SIZE):
         self._renderer = mujoco.Renderer(model, size, size)
+        if not _LIVE_RENDERERS:
+            # Registered after the GL backend's own exit hook, so it runs before it.
+            atexit.unregister(_close_live_renderers)
+            atexit.register(_close_live_renderers)
+        _LIVE_RENDERERS.add(self)
         self._camera = model.camera(CAMERA_NAME).id
         for flag in _OFF_FLAGS:
             self._renderer.scene.flags[flag] = 0

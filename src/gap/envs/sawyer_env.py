@@ -195,7 +195,11 @@ class SawyerGoalEnv(gym.Env):
 
     def _observation(self) -> dict[str, np.ndarray]:
         image = self.render()
-        return {"observation": image, "desired_goal": self._goal_image.copy(), "achieved_goal": image}
+        return {
+            "observation": image,
+            "desired_goal": self._goal_image.copy(),
+            "achieved_goal": image,
+        }
 
     def _info(self) -> dict[str, Any]:
         distances = self._distances()

@@ -23,8 +23,8 @@ BLOCK_HALF_SIZE = 0.06  # half edge in x and y (SPEC §4)
 BLOCK_HALF_HEIGHT = 0.05
 BLOCK_CENTRE = (0.0, 0.6)  # slide joints measure offsets from here
 BLOCK_SLIDE_RANGE = 0.3
-DOOR_HINGE = (-0.18, 0.75)  # world x, y of the hinge axis
-DOOR_HALF_LENGTH = 0.18
+DOOR_HINGE = (-0.15, 0.72)  # world x, y of the hinge axis
+DOOR_HALF_LENGTH = 0.15
 CAMERA_NAME = "gap_camera"
 IMAGE_SIZE = 64
 
@@ -89,7 +89,7 @@ def _add_door(spec: mujoco.MjSpec) -> None:
     door.explicitinertial = True
     door.mass = 0.3
     door.inertia = [0.01, 0.01, 0.01]
-    door.ipos = [DOOR_HALF_LENGTH, 0.0, 0.07]
+    door.ipos = [DOOR_HALF_LENGTH, 0.0, 0.1]
     door.add_joint(
         name="door_hinge",
         type=mujoco.mjtJoint.mjJNT_HINGE,
@@ -101,8 +101,8 @@ def _add_door(spec: mujoco.MjSpec) -> None:
     door.add_geom(
         name="door_panel",
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[DOOR_HALF_LENGTH, 0.01, 0.07],
-        pos=[DOOR_HALF_LENGTH, 0.0, 0.07],
+        size=[DOOR_HALF_LENGTH, 0.012, 0.1],
+        pos=[DOOR_HALF_LENGTH, 0.0, 0.1],
         rgba=(0.65, 0.42, 0.2, 1.0),
         contype=_OBJECT_CONTYPE,
         conaffinity=_OBJECT_CONAFFINITY,
@@ -111,8 +111,8 @@ def _add_door(spec: mujoco.MjSpec) -> None:
     door.add_geom(
         name="door_post",
         type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        size=[0.015, 0.08, 0.0],
-        pos=[0.0, 0.0, 0.08],
+        size=[0.015, 0.11, 0.0],
+        pos=[0.0, 0.0, 0.11],
         rgba=(0.25, 0.25, 0.25, 1.0),
         contype=0,
         conaffinity=0,

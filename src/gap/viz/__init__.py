@@ -1,0 +1,1 @@
+"""Figures: the task picture and helpers shared by experiment plots."""

@@ -1,0 +1,182 @@
+"""Random-policy data collection in parallel worker processes, crash-safe and resumable.
+
+Episodes are collected in shards by W worker processes. Each finished shard is written
+atomically into ``<out>.partial/``; when all are done they are packed into a Minari dataset
+at ``<out>.tmp`` which is then renamed to ``<out>``. An interrupted run (Ctrl-C or kill -9)
+therefore never leaves a dataset under the final name, and rerunning the same command
+resumes from the shards already written. Episode ``i`` is seeded from (seed, i) alone, so
+the data do not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from gap.envs import ENV_IDS
+from gap.errors import GapError
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """What to collect: ``episodes`` x ``steps`` uniformly random actions in one scene."""
+
+    env: str = "blocks"  # "blocks" or "door"
+    episodes: int = 2000
+    steps: int = 50
+    workers: int = 2
+    seed: int = 0
+    shard_episodes: int = 10  # episodes per resumable unit of work
+
+    def validate(self) -> None:
+        if self.env not in ENV_IDS:
+            raise GapError(f"unknown env {self.env!r}; choose one of {sorted(ENV_IDS)}")
+        for name in ("episodes", "steps", "workers", "shard_episodes"):
+            if getattr(self, name) < 1:
+                raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The reset seed of episode ``index``: a function of the run seed and the index only."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def collect_episode(env, seed: int, steps: int) -> dict[str, np.ndarray]:
+    """Run one episode of uniformly random actions; frames, actions and per-step states."""
+    rng = np.random.default_rng(seed)
+    observation, info = env.reset(seed=seed)
+    frames = [observation["observation"]]
+    states = [_flat_state(info["state"])]
+    actions = rng.uniform(-1.0, 1.0, size=(steps, 4)).astype(np.float32)
+    for action in actions:
+        observation, _, _, _, info = env.step(action)
+        frames.append(observation["observation"])
+        states.append(_flat_state(info["state"]))
+    return {
+        "seed": np.int64(seed),
+        "frames": np.stack(frames),
+        "actions": actions,
+        "states": {k: np.stack([s[k] for s in states]) for k in states[0]},
+    }
+
+
+def _flat_state(state: dict) -> dict[str, np.ndarray]:
+    """The per-step true state that is stored: hand, blocks and (door scene) the door angle."""
+    keep = ("hand_pos", "block_pos", "door_angle")
+    return {k: np.asarray(state[k], np.float32) for k in keep if k in state}
+
+
+def _collect_shard(job: tuple[str, int, int, int, int, str]) -> tuple[int, int]:
+    env_name, seed, start, stop, steps, shard_dir = job
+    import gymnasium as gym
+
+    import gap.envs  # noqa: F401  (registers the environments in this worker)
+
+    env = gym.make(ENV_IDS[env_name]).unwrapped
+    try:
+        episodes = [collect_episode(env, episode_seed(seed, i), steps) for i in range(start, stop)]
+    finally:
+        env.close()
+    arrays = {
+        "seed": np.stack([e["seed"] for e in episodes]),
+        "frames": np.stack([e["frames"] for e in episodes]),
+        "actions": np.stack([e["actions"] for e in episodes]),
+    }
+    for key in episodes[0]["states"]:
+        arrays[f"state/{key}"] = np.stack([e["states"][key] for e in episodes])
+    final = Path(shard_dir) / f"shard_{start:07d}.npz"
+    temporary = final.with_suffix(".tmp.npz")
+    np.savez(temporary, **arrays)
+    os.replace(temporary, final)
+    return start, (stop - start) * (steps + 1)
+
+
+def _shard_episodes(path: Path):
+    with np.load(path) as shard:
+        states = {k.split("/", 1)[1]: shard[k] for k in shard.files if k.startswith("state/")}
+        for i in range(len(shard["seed"])):
+            yield {
+                "seed": shard["seed"][i],
+                "frames": shard["frames"][i],
+                "actions": shard["actions"][i],
+                "states": {k: v[i] for k, v in states.items()},
+            }
+
+
+def collect(config: CollectConfig, out: str | Path, force: bool = False) -> Path:
+    """Collect a dataset into ``out`` (a Minari dataset folder) and return its path."""
+    from gap.data.storage import write_dataset
+
+    config.validate()
+    out = Path(out)
+    if out.exists():
+        if not force:
+            raise GapError(f"{out} already exists; choose another --out or pass --force")
+        if not (out / "metadata.json").is_file():
+            raise GapError(f"{out} exists and is not a dataset; refusing to overwrite it")
+    partial = out.with_name(out.name + ".partial")
+    temporary = out.with_name(out.name + ".tmp")
+    _prepare_partial(partial, config)
+    shutil.rmtree(temporary, ignore_errors=True)
+
+    jobs = [
+        (
+            config.env,
+            config.seed,
+            a,
+            min(a + config.shard_episodes, config.episodes),
+            config.steps,
+            str(partial),
+        )
+        for a in range(0, config.episodes, config.shard_episodes)
+        if not (partial / f"shard_{a:07d}.npz").exists()
+    ]
+    total_frames = config.episodes * (config.steps + 1)
+    done_frames = total_frames - sum((b - a) * (config.steps + 1) for _, _, a, b, _, _ in jobs)
+    with tqdm(
+        total=total_frames,
+        initial=done_frames,
+        unit="frame",
+        unit_scale=True,
+        desc=f"collect {config.env}",
+        smoothing=0.1,
+    ) as bar:
+        if jobs:
+            context = mp.get_context("spawn")  # no OpenGL state crosses a fork
+            with context.Pool(min(config.workers, len(jobs))) as pool:
+                for _, frames in pool.imap_unordered(_collect_shard, jobs):
+                    bar.update(frames)
+
+    shards = sorted(partial.glob("shard_*.npz"))
+    episodes = (episode for shard in shards for episode in _shard_episodes(shard))
+    description = (
+        f"{config.episodes} episodes x {config.steps} uniformly random actions in "
+        f"{ENV_IDS[config.env]} (seed {config.seed}), collected {time.strftime('%Y-%m-%d')}"
+    )
+    write_dataset(temporary, ENV_IDS[config.env], episodes, description)
+    (temporary / "collect_config.json").write_text(json.dumps(asdict(config), indent=2))
+    if out.exists():  # --force on an existing dataset: replace it only now, when complete
+        shutil.rmtree(out)
+    os.replace(temporary, out)
+    shutil.rmtree(partial)
+    return out
+
+
+def _prepare_partial(partial: Path, config: CollectConfig) -> None:
+    """Reuse the shards of an interrupted run with the same config; otherwise start clean."""
+    config_file = partial / "config.json"
+    wanted = json.dumps(asdict(config), sort_keys=True)
+    if partial.exists() and (not config_file.is_file() or config_file.read_text() != wanted):
+        shutil.rmtree(partial)
+    partial.mkdir(parents=True, exist_ok=True)
+    for leftover in partial.glob("*.tmp.npz"):
+        leftover.unlink()
+    config_file.write_text(wanted)

@@ -1,0 +1,31 @@
+"""`gap collect {blocks,door}`: random-policy episodes into a Minari dataset."""
+
+from __future__ import annotations
+
+import argparse
+
+from gap.data.collect import CollectConfig, collect
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    defaults = CollectConfig()
+    parser.add_argument("env", help="scene to collect in: blocks or door")
+    parser.add_argument("--episodes", type=int, default=defaults.episodes)
+    parser.add_argument("--steps", type=int, default=defaults.steps, help="actions per episode")
+    parser.add_argument("--workers", type=int, default=defaults.workers, help="processes")
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--out", required=True, help="dataset folder to create")
+    parser.add_argument("--force", action="store_true", help="replace an existing dataset")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = CollectConfig(
+        env=args.env,
+        episodes=args.episodes,
+        steps=args.steps,
+        workers=args.workers,
+        seed=args.seed,
+    )
+    path = collect(config, args.out, force=args.force)
+    print(f"wrote {config.episodes} episodes x {config.steps} steps to {path}")
+    return 0

@@ -1,0 +1,73 @@
+"""`gap show`: one picture of Tasks 1-4: start image, goal image and random-policy frames."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from gap.viz.files import save_figure
+
+RANDOM_FRAME_STEPS = (5, 10, 20, 30)
+TASK_TITLES = {
+    1: "Task 1: push one block",
+    2: "Task 2: push two blocks",
+    3: "Task 3: close the door",
+    4: "Task 4: open the door",
+}
+
+
+def task_frames(task: int, seed: int) -> list[tuple[str, np.ndarray]]:
+    """(label, image) pairs: start, goal, then frames of one random-action episode."""
+    from gap.envs import make_task_env
+
+    env = make_task_env(task)
+    try:
+        observation, _ = env.reset(seed=seed)
+        frames = [("start", observation["observation"]), ("goal", observation["desired_goal"])]
+        rng = np.random.default_rng(seed)
+        for step in range(1, max(RANDOM_FRAME_STEPS) + 1):
+            observation, *_ = env.step(rng.uniform(-1, 1, 4))
+            if step in RANDOM_FRAME_STEPS:
+                frames.append((f"random t={step}", observation["observation"]))
+    finally:
+        env.close()
+    return frames
+
+
+def draw_tasks(out: str | Path, seed: int = 0, scale: int = 4) -> Path:
+    """Write the task picture (each 64x64 frame upscaled ``scale`` times, nearest)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = {task: task_frames(task, seed) for task in TASK_TITLES}
+    columns = len(next(iter(rows.values())))
+    inches = 64 * scale / 100
+    figure, axes = plt.subplots(
+        len(rows), columns, figsize=(columns * inches, len(rows) * (inches + 0.35)), squeeze=False
+    )
+    for row, (task, frames) in enumerate(rows.items()):
+        for column, (label, image) in enumerate(frames):
+            axis = axes[row, column]
+            axis.imshow(np.kron(image, np.ones((scale, scale, 1), np.uint8)))
+            axis.set_xticks([])
+            axis.set_yticks([])
+            axis.set_title(label, fontsize=9)
+        axes[row, 0].set_ylabel(TASK_TITLES[task], fontsize=9)
+    figure.tight_layout()
+    path = save_figure(figure, out, dpi=100)
+    plt.close(figure)
+    return path
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="tasks.png", help="PNG file to write")
+    parser.add_argument("--seed", type=int, default=0, help="reset seed of every task")
+
+
+def run(args: argparse.Namespace) -> int:
+    print(f"wrote {draw_tasks(args.out, args.seed)}")
+    return 0

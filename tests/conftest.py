@@ -1,0 +1,21 @@
+"""Shared fixtures: small real datasets collected once per test session."""
+
+from __future__ import annotations
+
+import pytest
+
+from gap.data.collect import CollectConfig, collect
+
+
+@pytest.fixture(scope="session")
+def tiny_blocks_path(tmp_path_factory):
+    """A real block-scene dataset: 6 random-policy episodes of 35 steps (chunks of 30 fit)."""
+    out = tmp_path_factory.mktemp("data") / "blocks"
+    return collect(CollectConfig(env="blocks", episodes=6, steps=35, workers=2, seed=0), out)
+
+
+@pytest.fixture(scope="session")
+def tiny_blocks_dataset(tiny_blocks_path):
+    from gap.data import load
+
+    return load(tiny_blocks_path)

@@ -1,0 +1,150 @@
+"""Data collection: shapes, episode boundaries, determinism, crash safety, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from gap.data import load
+from gap.data.collect import CollectConfig, collect, episode_seed
+from gap.envs import ENV_IDS
+from gap.errors import GapError
+
+GAP = [sys.executable, "-m", "gap.cli"]
+
+
+def test_dataset_shapes_and_states(tiny_blocks_dataset):
+    data = tiny_blocks_dataset
+    assert data.env_id == ENV_IDS["blocks"]
+    assert data.frames.shape == (6, 36, 64, 64, 3) and data.frames.dtype == np.uint8
+    assert data.actions.shape == (6, 35, 4) and data.actions.dtype == np.float32
+    assert np.abs(data.actions).max() <= 1.0
+    assert data.states["hand_pos"].shape == (6, 36, 3)
+    assert data.states["block_pos"].shape == (6, 36, 3, 2)
+    assert data.frames.flags.c_contiguous
+    assert list(data.episode_starts) == [0, 36, 72, 108, 144, 180, 216]
+
+
+def test_episode_boundaries_match_fresh_resets(tiny_blocks_dataset):
+    import gymnasium as gym
+
+    env = gym.make(ENV_IDS["blocks"]).unwrapped
+    for episode in (0, 5):
+        observation, info = env.reset(seed=episode_seed(0, episode))
+        assert np.array_equal(tiny_blocks_dataset.frames[episode, 0], observation["observation"])
+        np.testing.assert_allclose(
+            tiny_blocks_dataset.states["block_pos"][episode, 0],
+            info["state"]["block_pos"],
+            atol=1e-6,
+        )
+    env.close()
+    # Consecutive frames within an episode differ (the random policy moves the arm).
+    assert not np.array_equal(tiny_blocks_dataset.frames[0, 0], tiny_blocks_dataset.frames[0, 10])
+
+
+def test_door_dataset_and_worker_count_independence(tmp_path):
+    one = load(
+        collect(
+            CollectConfig("door", episodes=3, steps=4, workers=1, shard_episodes=2),
+            tmp_path / "one",
+        )
+    )
+    two = load(
+        collect(
+            CollectConfig("door", episodes=3, steps=4, workers=2, shard_episodes=1),
+            tmp_path / "two",
+        )
+    )
+    assert one.states["door_angle"].shape == (3, 5)
+    assert np.array_equal(one.frames, two.frames)
+    assert np.array_equal(one.actions, two.actions)
+
+
+def test_minari_can_open_the_dataset(tiny_blocks_path):
+    import minari
+
+    dataset = minari.MinariDataset(tiny_blocks_path)
+    assert dataset.total_episodes == 6
+    episode = next(dataset.iterate_episodes())
+    assert episode.observations.shape == (36, 64, 64, 3)
+    assert episode.actions.shape == (35, 4)
+
+
+def test_kill_nine_leaves_no_dataset_and_rerun_resumes(tmp_path):
+    out = tmp_path / "killed"
+    partial = tmp_path / "killed.partial"
+    code = (
+        "from gap.data.collect import CollectConfig, collect; "
+        f"collect(CollectConfig('blocks', episodes=6, steps=3, workers=1, shard_episodes=1), "
+        f"r'{out}')"
+    )
+    process = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(partial.glob("shard_*.npz"))) < 2:
+        time.sleep(0.05)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not out.exists()
+    kept = len(list(partial.glob("shard_*.npz")))
+    assert 2 <= kept < 6
+    with pytest.raises(GapError):
+        load(out)
+    resumed = load(collect(CollectConfig("blocks", 6, 3, 1, 0, shard_episodes=1), out))
+    fresh = load(collect(CollectConfig("blocks", 6, 3, 2, 0, shard_episodes=3), tmp_path / "ok"))
+    assert np.array_equal(resumed.frames, fresh.frames)
+    assert not partial.exists()
+
+
+def run_cli(*args):
+    return subprocess.run([*GAP, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_cli_refuses_unknown_env(tmp_path):
+    result = run_cli("collect", "kitchen", "--episodes", "1", "--out", str(tmp_path / "x"))
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "gap collect: error: unknown env 'kitchen'; choose one of ['blocks', 'door']"
+    ]
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli_refuses_to_overwrite_data(tiny_blocks_path, tmp_path):
+    before = (tiny_blocks_path / "metadata.json").read_text()
+    result = run_cli(
+        "collect", "blocks", "--episodes", "1", "--steps", "2", "--out", str(tiny_blocks_path)
+    )
+    assert result.returncode == 2
+    assert "already exists" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert (tiny_blocks_path / "metadata.json").read_text() == before
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "keep.txt").write_text("mine")
+    result = run_cli("collect", "blocks", "--episodes", "1", "--out", str(other), "--force")
+    assert result.returncode == 2 and "not a dataset" in result.stderr
+    assert (other / "keep.txt").read_text() == "mine"
+
+
+def test_cli_refuses_bad_counts(tmp_path):
+    result = run_cli("collect", "door", "--episodes", "0", "--out", str(tmp_path / "y"))
+    assert result.returncode == 2 and "--episodes must be at least 1" in result.stderr
+
+
+def test_missing_and_corrupt_datasets_are_refused(tiny_blocks_path, tmp_path):
+    with pytest.raises(GapError, match="not a dataset"):
+        load(tmp_path / "nothing")
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "metadata.json").write_text(
+        json.dumps(json.loads((tiny_blocks_path / "metadata.json").read_text()))
+    )
+    data = (tiny_blocks_path / "main_data.hdf5").read_bytes()
+    (broken / "main_data.hdf5").write_bytes(data[: len(data) // 3])
+    with pytest.raises(GapError, match="corrupt or incomplete"):
+        load(broken)

@@ -1,0 +1,155 @@
+"""The four Sawyer tasks: API, scripted pushes, goal images, determinism, snapshots."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import gap.envs  # noqa: F401  (registers the environments)
+from gap.envs import ENV_IDS, make_task_env
+
+
+def make(env: str, task=None):
+    return gym.make(ENV_IDS[env], task=task).unwrapped
+
+
+def drive_hand(env, target_xy, steps):
+    """Move the hand's mocap target toward x, y with the gripper closed; the last info."""
+    info = None
+    for _ in range(steps):
+        delta = (np.asarray(target_xy) - env.data.mocap_pos[0, :2]) / env.action_scale
+        _, _, _, _, info = env.step(np.array([*np.clip(delta, -1, 1), 0.0, 1.0]))
+    return info
+
+
+@pytest.mark.parametrize(("env_name", "tasks"), [("blocks", (None, 1, 2)), ("door", (None, 3, 4))])
+def test_observation_and_info_layout(env_name, tasks):
+    for task in tasks:
+        env = make(env_name, task)
+        observation, info = env.reset(seed=1)
+        assert env.action_space == gym.spaces.Box(-1, 1, (4,), np.float32)
+        for key in ("observation", "desired_goal", "achieved_goal"):
+            assert observation[key].shape == (64, 64, 3)
+            assert observation[key].dtype == np.uint8
+        assert np.array_equal(observation["observation"], observation["achieved_goal"])
+        state = info["state"]
+        assert state["hand_pos"].shape == (3,)
+        assert state["block_pos"].shape == (3, 2)
+        assert isinstance(info["is_success"], bool)
+        if env_name == "door":
+            assert -np.pi / 2 - 1e-6 <= float(state["door_angle"]) <= 1e-6
+            assert "goal_angle" in state
+        else:
+            assert len(state["target_blocks"]) == len(state["goal_pos"])
+        env.close()
+
+
+def test_task1_scripted_push_reaches_goal_and_succeeds():
+    env = make_task_env(1)
+    _, info = env.reset(seed=4)
+    target = int(info["state"]["target_blocks"][0])
+    block = info["state"]["block_pos"][target].copy()
+    goal = info["state"]["goal_pos"][0]
+    start_distance = info["distances"]["block_distance"]
+    assert not info["is_success"]
+    drive_hand(env, (block[0], block[1] - 0.13), 12)  # in front of the block
+    info = drive_hand(env, (goal[0], goal[1] - 0.075), 20)  # push it forward
+    moved = info["state"]["block_pos"][target]
+    assert info["distances"]["block_distance"] < start_distance / 2
+    assert moved[1] > block[1] + 0.1
+    assert info["is_success"]
+    env.close()
+
+
+def test_goal_image_differs_where_the_target_moved():
+    env = make_task_env(1)
+    observation, info = env.reset(seed=2)
+    difference = np.abs(
+        observation["observation"].astype(int) - observation["desired_goal"].astype(int)
+    ).sum(axis=-1)
+    changed_rows, changed_cols = np.nonzero(difference > 30)
+    assert len(changed_rows) > 20  # a block-sized patch changed
+    # The rest of the picture (the arm, the other blocks) is identical.
+    assert (difference == 0).mean() > 0.8
+    env.close()
+
+
+def test_compute_reward_is_minus_squared_pixel_distance_and_batched():
+    env = make_task_env(2)
+    observation, info = env.reset(seed=0)
+    start, goal = observation["observation"], observation["desired_goal"]
+    expected = -np.square(start / 255.0 - goal / 255.0).sum()
+    assert env.compute_reward(start, goal, info) == pytest.approx(expected, rel=1e-5)
+    batch = env.compute_reward(np.stack([start, goal]), np.stack([goal, goal]), None)
+    assert batch.shape == (2,)
+    assert batch[1] == 0.0 and batch[0] < 0
+    env.close()
+
+
+@pytest.mark.parametrize("env_name", ["blocks", "door"])
+def test_reset_with_seed_is_bit_reproducible(env_name):
+    first, second = make(env_name), make(env_name)
+    a, info_a = first.reset(seed=11)
+    b, info_b = second.reset(seed=11)
+    for key in a:
+        assert np.array_equal(a[key], b[key])
+    assert np.array_equal(info_a["state"]["block_pos"], info_b["state"]["block_pos"])
+    c, _ = first.reset(seed=12)
+    assert not np.array_equal(a["desired_goal"], c["desired_goal"])
+    first.close()
+    second.close()
+
+
+@pytest.mark.parametrize("task", [1, 3])
+def test_restore_and_replay_is_bit_identical(task):
+    env = make_task_env(task)
+    env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for action in rng.uniform(-1, 1, (5, 4)):
+        env.step(action)
+    snapshot = env.get_sim_state()
+    actions = rng.uniform(-1, 1, (12, 4))
+    runs = []
+    for _ in range(2):
+        env.set_sim_state(snapshot)
+        frames, states = [], []
+        for action in actions:
+            observation, _, _, _, info = env.step(action)
+            frames.append(observation["observation"])
+            states.append(
+                np.concatenate([info["state"]["hand_pos"], info["state"]["block_pos"].ravel()])
+            )
+        runs.append((np.stack(frames), np.stack(states), observation["desired_goal"]))
+    assert np.array_equal(runs[0][0], runs[1][0])
+    assert np.array_equal(runs[0][1], runs[1][1])
+    assert np.array_equal(runs[0][2], runs[1][2])
+    assert not np.array_equal(runs[0][0][0], runs[0][0][-1])  # the replay did move things
+    env.close()
+
+
+def test_door_push_changes_the_angle():
+    env = make_task_env(4)  # open: start between -pi/3 and 0, push the door away from the arm
+    _, info = env.reset(seed=0)
+    start_angle = float(info["state"]["door_angle"])
+    drive_hand(env, (0.1, 0.6), 6)
+    info = drive_hand(env, (0.05, 1.0), 20)
+    assert float(info["state"]["door_angle"]) < start_angle - 0.3
+    env.close()
+
+
+@pytest.mark.parametrize("bad", [np.zeros(3), np.zeros((2, 4)), np.array([0.0, np.nan, 0.0, 0.0])])
+def test_bad_actions_are_refused(bad):
+    env = make_task_env(1)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must"):
+        env.step(bad)
+    env.close()
+
+
+@pytest.mark.parametrize(("env_name", "task"), [("blocks", 3), ("door", 1), ("blocks", "x")])
+def test_unknown_task_is_refused(env_name, task):
+    with pytest.raises(ValueError, match="has no task"):
+        make(env_name, task)
+    with pytest.raises(ValueError, match="unknown task"):
+        make_task_env(7)
