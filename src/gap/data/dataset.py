@@ -1,4 +1,4 @@
-"""The in-memory form of a collected dataset: contiguous arrays ready for sub-trajectory sampling."""
+"""The in-memory form of a dataset: contiguous arrays ready for sub-trajectory sampling."""
 
 from __future__ import annotations
 

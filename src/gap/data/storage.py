@@ -25,8 +25,14 @@ METADATA_FILE = "metadata.json"
 
 
 def write_dataset(path: Path, env_id: str, episodes, description: str) -> None:
-    """Write episodes (dicts of frames, actions, states) as a new Minari dataset at ``path``."""
-    from minari.data_collector import EpisodeBuffer
+    """Write episodes (dicts of frames, actions, states) as a new Minari dataset at ``path``.
+
+    Minari creates the folder and its metadata; the episode groups are written with h5py in
+    Minari's own layout, but with one chunk per episode and LZF compression (Minari's
+    automatic chunking pads 3-channel images to 4 and stores them uncompressed, about 1.4x
+    the raw size). Minari and h5py read the result transparently.
+    """
+    import h5py
     from minari.dataset.minari_storage import MinariStorage
 
     storage = MinariStorage.new(
@@ -36,26 +42,29 @@ def write_dataset(path: Path, env_id: str, episodes, description: str) -> None:
         data_format="hdf5",
         jpeg_encoding=False,
     )
-    count = 0
-    for index, episode in enumerate(episodes):
-        steps = len(episode["actions"])
-        storage.update_episodes(
-            [
-                EpisodeBuffer(
-                    id=index,
-                    seed=int(episode["seed"]),
-                    observations=episode["frames"],
-                    actions=episode["actions"],
-                    rewards=np.zeros(steps),
-                    terminations=np.zeros(steps, bool),
-                    truncations=np.eye(1, steps, steps - 1, dtype=bool)[0],
-                    infos=episode["states"],
-                )
-            ]
-        )
-        count += 1
+    total_steps = 0
+    with h5py.File(path / "main_data.hdf5", "a", track_order=True) as file:
+        for index, episode in enumerate(episodes):
+            steps = len(episode["actions"])
+            group = file.create_group(f"episode_{index}")
+            group.attrs.update({"id": index, "seed": int(episode["seed"]), "total_steps": steps})
+            _write_array(group, "observations", episode["frames"])
+            _write_array(group, "actions", np.asarray(episode["actions"], np.float32))
+            _write_array(group, "rewards", np.zeros(steps))
+            _write_array(group, "terminations", np.zeros(steps, bool))
+            _write_array(group, "truncations", np.arange(steps) == steps - 1)
+            infos = group.create_group("infos")
+            for key, value in episode["states"].items():
+                _write_array(infos, key, value)
+            total_steps += steps
+        total_episodes = len(file.keys())
+    if total_episodes == 0:
+        raise GapError("no episodes to write")
     storage.update_metadata(
         {
+            "total_episodes": total_episodes,
+            "total_steps": total_steps,
+            "dataset_size": storage.get_size(),
             "dataset_id": f"gap/{env_id.split('/')[-1].lower()}-random",
             "env_id": env_id,
             "algorithm_name": "uniform random policy",
@@ -63,8 +72,10 @@ def write_dataset(path: Path, env_id: str, episodes, description: str) -> None:
             "minari_version": _minari_version(),
         }
     )
-    if count == 0:
-        raise GapError("no episodes to write")
+
+
+def _write_array(group, name: str, array: np.ndarray) -> None:
+    group.create_dataset(name, data=array, chunks=array.shape, compression="lzf")
 
 
 def _minari_version() -> str:
