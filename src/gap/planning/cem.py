@@ -72,7 +72,9 @@ def action_box(
     lo = torch.as_tensor(low, dtype=dtype, device=device).reshape(-1)
     hi = torch.as_tensor(high, dtype=dtype, device=device).reshape(-1)
     if lo.shape != hi.shape:
-        raise ValueError(f"action box bounds differ in shape: {tuple(lo.shape)} vs {tuple(hi.shape)}")
+        raise ValueError(
+            f"action box bounds differ in shape: {tuple(lo.shape)} vs {tuple(hi.shape)}"
+        )
     if not bool(torch.all(lo <= hi)):
         raise ValueError("action box has low > high in some dimension")
     return lo, hi
@@ -113,7 +115,7 @@ def select_best(costs: Tensor) -> Tensor:
 
 
 def select_elites(costs: Tensor, count: int) -> Tensor:
-    """Indices of the ``count`` lowest costs, best first (NaN counts as +inf): ``[B, N] -> [B, K]``."""
+    """Indices of the ``count`` lowest costs, best first (NaN as +inf): ``[B, N] -> [B, K]``."""
     return torch.topk(_nan_to_inf(costs), count, dim=-1, largest=False, sorted=True).indices
 
 
@@ -151,10 +153,6 @@ def cem(
     with torch.no_grad():
         actions = sample_uniform(batch, samples, horizon, lo, hi, generator)
         for iteration in range(config.iterations):
-            if iteration > 0:
-                elites = gather_sequences(actions, select_elites(costs, config.elites))
-                mean, std = elites.mean(dim=1), elites.std(dim=1, correction=0)
-                actions = sample_gaussian(mean, std, samples, lo, hi, generator)
             costs = cost_fn(actions)
             if costs.shape != (batch, samples):
                 raise ValueError(
@@ -167,6 +165,10 @@ def cem(
             best_cost = torch.where(better, cost, best_cost)
             chosen = gather_sequences(actions, index)
             best_actions = torch.where(better[:, None, None], chosen, best_actions)
+            if iteration + 1 < config.iterations:
+                elites = gather_sequences(actions, select_elites(costs, config.elites))
+                mean, std = elites.mean(dim=1), elites.std(dim=1, correction=0)
+                actions = sample_gaussian(mean, std, samples, lo, hi, generator)
     return CEMResult(actions=best_actions, cost=best_cost)
 
 
