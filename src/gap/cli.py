@@ -14,6 +14,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "show": ("gap.viz.tasks_figure", "write a picture of Tasks 1-4 (start, goal, random frames)"),
     "theorem": ("gap.experiments.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
     "train": ("gap.training.train_cli", "train a latent dynamics model (GAP or a baseline)"),
+    "eval": ("gap.experiments.evaluate", "success rate of latent MPC or the oracle on a task"),
+    "model-error": ("gap.experiments.model_error", "Experiment 1: model error by true-cost group"),
+    "reproduce": (
+        "gap.experiments.reproduce",
+        "the whole pipeline, resumable, ending in report.md",
+    ),
 }
 
 
@@ -26,7 +32,7 @@ def build_parser(selected: str | None = None) -> argparse.ArgumentParser:
         if name == selected:
             module = importlib.import_module(module_name)
             module.configure_parser(command_parser)
-            command_parser.set_defaults(run=module.run)
+            command_parser.set_defaults(handler=module.run)
     return parser
 
 
@@ -35,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     selected = next((arg for arg in argv if not arg.startswith("-")), None)
     args = build_parser(selected).parse_args(argv)
     try:
-        return int(args.run(args) or 0)
+        return int(args.handler(args) or 0)
     except GapError as error:
         print(f"gap {args.command}: error: {error}", file=sys.stderr)
         return 2

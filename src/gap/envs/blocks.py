@@ -60,9 +60,15 @@ class BlocksEnv(SawyerGoalEnv):
         blocks[self._goal["target_blocks"]] = self._goal["goal_pos"]
         self.set_block_pos(blocks)
 
-    def _distances(self) -> dict[str, float]:
+    def _target_distances(self) -> np.ndarray:
         gaps = self.block_pos[self._goal["target_blocks"]] - self._goal["goal_pos"]
-        return {"block_distance": float(np.linalg.norm(gaps, axis=1).max())}
+        return np.linalg.norm(gaps, axis=1)
+
+    def _distances(self) -> dict[str, float]:
+        return {"block_distance": float(self._target_distances().max())}
+
+    def task_cost(self) -> float:
+        return float(self._target_distances().sum())
 
     def _success(self, distances: dict[str, float]) -> bool:
         return distances["block_distance"] < SUCCESS_THRESHOLD[self.task]

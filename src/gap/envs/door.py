@@ -57,8 +57,11 @@ class DoorEnv(SawyerGoalEnv):
     def _scene_state(self) -> dict[str, np.ndarray]:
         return {"door_angle": np.array(self.door_angle)}
 
+    def task_cost(self) -> float:
+        return abs(self.door_angle - float(self._goal["goal_angle"]))
+
     def _distances(self) -> dict[str, float]:
-        return {"angle_distance": abs(self.door_angle - float(self._goal["goal_angle"]))}
+        return {"angle_distance": self.task_cost()}
 
     def _success(self, distances: dict[str, float]) -> bool:
         return distances["angle_distance"] < SUCCESS_ANGLE

@@ -140,6 +140,12 @@ class SawyerGoalEnv(gym.Env):
             raise ValueError(f"action must have shape (4,), got {action.shape}")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"action must be finite, got {action.tolist()}")
+        self._apply_action(action)
+        observation, info = self._observation(), self._info()
+        reward = float(self.compute_reward(observation["achieved_goal"], self._goal_image, info))
+        return observation, reward, bool(info["is_success"]), False, info
+
+    def _apply_action(self, action: np.ndarray) -> None:
         action = np.clip(action, -1.0, 1.0)
         target = self.data.mocap_pos[0] + action[:3] * self.action_scale
         self.data.mocap_pos[0] = np.clip(target, self.hand_low, self.hand_high)
@@ -147,9 +153,20 @@ class SawyerGoalEnv(gym.Env):
         self.data.ctrl[:] = (action[3], -action[3])
         mujoco.mj_step(self.model, self.data, FRAME_SKIP)
         self._steps += 1
-        observation, info = self._observation(), self._info()
-        reward = float(self.compute_reward(observation["achieved_goal"], self._goal_image, info))
-        return observation, reward, bool(info["is_success"]), False, info
+
+    def simulate(self, actions: np.ndarray) -> float:
+        """Apply actions (H, 4) without rendering and return the final :meth:`task_cost`.
+
+        The fast path for planners that score candidates in the true simulator; pair it
+        with :meth:`get_sim_state` / :meth:`set_sim_state`.
+        """
+        for action in np.asarray(actions, dtype=np.float64):
+            self._apply_action(action)
+        return self.task_cost()
+
+    def task_cost(self) -> float:
+        """The true task distance: summed over target blocks, or the door-angle error."""
+        raise NotImplementedError
 
     def render(self) -> np.ndarray:
         if self._renderer is None:

@@ -1,0 +1,213 @@
+"""`gap eval`: success rate of latent MPC (or the oracle) on one of Tasks 1-4.
+
+Trials are planned in batches of episodes (one CEM call per batch). Writes a per-trial CSV,
+a summary JSON and an animated GIF (goal | actual | the model's predicted frame).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gap.errors import GapError
+from gap.experiments.stats import wilson_interval
+from gap.planning.cem import CEMConfig, make_generator
+from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes
+from gap.viz.files import temporary_twin
+
+TASKS = (1, 2, 3, 4)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    task: int
+    trials: int = 200
+    seed: int = 0
+    batch: int = 50  # episodes planned together
+    videos: int = 3
+    cem: CEMConfig = CEMConfig()
+    mpc: MPCConfig = MPCConfig()
+
+
+@dataclass(frozen=True)
+class EvalSummary:
+    task: int
+    planner: str
+    trials: int
+    successes: int
+    rate: float
+    low: float
+    high: float
+    mean_final_distance: float
+    mean_planning_seconds: float
+
+
+def trial_seed(seed: int, trial: int) -> int:
+    """Reset seed of one trial: depends on (seed, trial) only, the same for every model."""
+    return int(np.random.SeedSequence([seed, 7, trial]).generate_state(1)[0])
+
+
+def evaluate(planner, planner_name: str, config: EvalConfig, out: Path, progress: bool = True):
+    """Run ``config.trials`` episodes of ``config.task``; write CSV, JSON and GIF into ``out``."""
+    from gap.envs import make_task_env
+
+    if config.task not in TASKS:
+        raise GapError(f"unknown task {config.task!r}; tasks are 1, 2, 3 and 4")
+    if config.trials < 1:
+        raise GapError(f"--trials must be at least 1, got {config.trials}")
+    out.mkdir(parents=True, exist_ok=True)
+    generator = make_generator(config.seed)
+    batch = min(config.batch, config.trials)
+    envs = [make_task_env(config.task) for _ in range(batch)]
+    records: list[EpisodeRecord] = []
+    try:
+        with tqdm(
+            total=config.trials,
+            desc=f"task {config.task} {planner_name}",
+            unit="trial",
+            disable=not progress,
+        ) as bar:
+            for first in range(0, config.trials, batch):
+                seeds = [
+                    trial_seed(config.seed, t)
+                    for t in range(first, min(first + batch, config.trials))
+                ]
+                record = max(0, config.videos - len(records))
+                records += run_episodes(
+                    envs[: len(seeds)], planner, seeds, config.mpc, generator, record=record
+                )
+                bar.update(len(seeds))
+                bar.set_postfix(success=f"{np.mean([r.success for r in records]):.2f}")
+    finally:
+        for env in envs:
+            env.close()
+    summary = summarise(records, config.task, planner_name)
+    _write_outputs(records, summary, config, out)
+    return summary
+
+
+def summarise(records: list[EpisodeRecord], task: int, planner_name: str) -> EvalSummary:
+    successes = sum(r.success for r in records)
+    low, high = wilson_interval(successes, len(records))
+    return EvalSummary(
+        task=task,
+        planner=planner_name,
+        trials=len(records),
+        successes=successes,
+        rate=successes / len(records),
+        low=low,
+        high=high,
+        mean_final_distance=float(np.mean([r.final_distance for r in records])),
+        mean_planning_seconds=float(np.mean([r.planning_seconds for r in records])),
+    )
+
+
+def _write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path) -> None:
+    import imageio.v2 as imageio
+
+    table = out / "trials.csv"
+    temporary = temporary_twin(table)
+    with open(temporary, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["trial", "seed", "success", "final_distance", "planning_seconds"])
+        for trial, r in enumerate(records):
+            writer.writerow(
+                [
+                    trial,
+                    r.seed,
+                    int(r.success),
+                    f"{r.final_distance:.5f}",
+                    f"{r.planning_seconds:.4f}",
+                ]
+            )
+    os.replace(temporary, table)
+    summary_file = out / "summary.json"
+    temporary = temporary_twin(summary_file)
+    temporary.write_text(json.dumps({**asdict(summary), "config": asdict(config)}, indent=2))
+    os.replace(temporary, summary_file)
+    frames = [np.kron(f, np.ones((3, 3, 1), np.uint8)) for r in records for f in r.frames]
+    if frames:
+        video = out / "episodes.gif"
+        temporary = temporary_twin(video)
+        imageio.mimsave(temporary, frames, duration=0.12, loop=0)
+        os.replace(temporary, video)
+
+
+def build_planner(run: str | None, oracle: bool, device: str, cem_config: CEMConfig):
+    """The oracle, or latent MPC with the model trained in ``run``; and its name."""
+    from gap.planning.latent_mpc import LatentPlanner
+    from gap.planning.oracle import OraclePlanner
+
+    if oracle:
+        return OraclePlanner(cem_config), "oracle"
+    if run is None:
+        raise GapError("give --run RUN_DIR (a trained model) or --oracle")
+    from gap.models.registry import load_model
+    from gap.training.runtime import resolve_device
+
+    torch_device = resolve_device(device)
+    model = load_model(run, torch_device)
+    return LatentPlanner(model, cem_config, torch_device), model.name
+
+
+def check_run_scene(run: str, task: int) -> None:
+    """Refuse a model trained on the other scene's data."""
+    from gap.envs import ENV_IDS, TASK_ENV
+
+    config_file = Path(run) / "config.json"
+    if not config_file.is_file():
+        return
+    env_id = json.loads(config_file.read_text()).get("data", {}).get("env_id")
+    expected = ENV_IDS[TASK_ENV[task]]
+    if env_id is not None and env_id != expected:
+        raise GapError(f"{run} was trained on {env_id} data; task {task} needs {expected}")
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run", help="run directory of a trained model")
+    parser.add_argument("--task", type=int, required=True, choices=TASKS)
+    parser.add_argument("--trials", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--oracle", action="store_true", help="score candidates in the simulator")
+    parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
+    parser.add_argument("--samples", type=int, default=CEMConfig.samples, help="CEM samples")
+    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    parser.add_argument("--videos", type=int, default=3, help="episodes in the GIF")
+    parser.add_argument("--out", help="output folder (default RUN_DIR/eval/taskN)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.batch < 1:
+        raise GapError(f"--batch must be at least 1, got {args.batch}")
+    cem_config = CEMConfig(samples=args.samples, elites=min(CEMConfig.elites, args.samples))
+    planner, name = build_planner(args.run, args.oracle, args.device, cem_config)
+    if args.run and not args.oracle:
+        check_run_scene(args.run, args.task)
+    default = Path(args.run or "out") / ("eval" if args.run else "oracle") / f"task{args.task}"
+    out = Path(args.out) if args.out else default
+    if args.oracle and args.out is None and args.run:
+        out = Path(args.run) / "eval" / f"task{args.task}-oracle"
+    torch.set_grad_enabled(False)
+    config = EvalConfig(
+        task=args.task,
+        trials=args.trials,
+        seed=args.seed,
+        batch=args.batch,
+        videos=args.videos,
+        cem=cem_config,
+    )
+    summary = evaluate(planner, name, config, out)
+    print(
+        f"task {summary.task} {summary.planner}: success {summary.successes}/{summary.trials}"
+        f" = {summary.rate:.1%} (95% CI {summary.low:.1%}-{summary.high:.1%}),"
+        f" planning {summary.mean_planning_seconds:.2f} s/trial; wrote {out}"
+    )
+    return 0

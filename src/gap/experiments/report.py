@@ -1,0 +1,154 @@
+"""`report.md` of a reproduction: our numbers next to the paper's expected outcomes."""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+from gap.experiments.stats import wilson_interval
+from gap.viz.files import temporary_twin
+
+PAPER_SUCCESS = (
+    "GAP best on every task, +10-20 points absolute over the comparisons on 3 of 4 tasks, "
+    "the largest margin on Task 2; GAP (-Goal Cond) competitive on the door tasks (3, 4)."
+)
+PAPER_MODEL_ERROR = (
+    "GAP's error is not the lowest over all 1,000 sequences but is by far the lowest on the "
+    "best 10; GAP (-Goal Cond) gets worse on the best 10."
+)
+TASK_NAMES = {
+    1: "1: push one block",
+    2: "2: push two blocks",
+    3: "3: close door",
+    4: "4: open door",
+}
+
+
+def _rate(summary: dict) -> str:
+    return f"{summary['rate']:.0%} [{summary['low']:.0%}, {summary['high']:.0%}]"
+
+
+def _loose_task1(out: Path, model: str) -> str | None:
+    """Task 1 success at the main text's 0.1 threshold, from the per-trial distances."""
+    table = out / "eval" / model / "task1" / "trials.csv"
+    if not table.is_file():
+        return None
+    with open(table) as file:
+        distances = [float(row["final_distance"]) for row in csv.DictReader(file)]
+    hits = sum(d < 0.1 for d in distances)
+    low, high = wilson_interval(hits, len(distances))
+    return f"{hits / len(distances):.0%} [{low:.0%}, {high:.0%}]"
+
+
+def _model_error_rows(out: Path) -> list[str]:
+    table = out / "model-error" / "model_error.csv"
+    if not table.is_file():
+        return []
+    with open(table) as file:
+        rows = [r for r in csv.DictReader(file) if r["step"] == "all"]
+    groups = list(dict.fromkeys(r["group"] for r in rows))
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    lines = ["| model | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
+    for model in models:
+        cells = [
+            f"{float(r['mse_mean']):.4f} ± {float(r['mse_se']):.4f}"
+            for g in groups
+            for r in rows
+            if r["model"] == model and r["group"] == g
+        ]
+        lines.append(f"| {model} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _verdicts(results: dict, models: list[str], tasks: list[int]) -> list[str]:
+    if "gap" not in models or len(models) < 2:
+        return []
+    lines = []
+    for task in tasks:
+        gap_rate = results["gap", task]["rate"]
+        others = {m: results[m, task]["rate"] for m in models if m != "gap"}
+        best_other = max(others, key=others.get)
+        margin = gap_rate - others[best_other]
+        verdict = "GAP best" if margin > 0 else ("tie" if margin == 0 else f"{best_other} best")
+        lines.append(
+            f"- Task {task}: {verdict} (GAP {gap_rate:.0%} vs {best_other} "
+            f"{others[best_other]:.0%}, {margin * 100:+.0f} points)"
+        )
+    return lines
+
+
+def write_report(out: Path, preset, results: dict, timings: dict[str, float]) -> Path:
+    """Write ``out/report.md`` (atomically) and return its path."""
+    models = [m for m in preset.models if any((m, t) in results for t in preset.tasks)]
+    planners = models + (["oracle"] if preset.oracle_trials else [])
+    tasks = list(preset.tasks)
+    lines = [
+        f"# GAP reproduction: `{preset.name}` preset",
+        "",
+        f"Data: {preset.episodes} random-policy episodes x {preset.steps} steps per scene; "
+        f"models: {', '.join(preset.models)} (training preset `{preset.train}`); "
+        f"{preset.eval_trials} trials per model and task. Total time "
+        f"{sum(timings.values()) / 60:.0f} min.",
+        "",
+        "## Experiment 2: task success (paper §5.3, Figs. 6-7)",
+        "",
+        "Success rate with its 95 % Wilson interval.",
+        "",
+        "| model | " + " | ".join(f"Task {TASK_NAMES[t]}" for t in tasks) + " |",
+        "|---" * (len(tasks) + 1) + "|",
+    ]
+    for planner in planners:
+        cells = [_rate(results[planner, t]) if (planner, t) in results else "-" for t in tasks]
+        lines.append(f"| {planner} | " + " | ".join(cells) + " |")
+    loose = {m: _loose_task1(out, m) for m in planners if 1 in tasks}
+    if any(loose.values()):
+        lines += [
+            "",
+            "Task 1 at the main text's 0.1 threshold (the table uses the appendix's "
+            "0.08): " + ", ".join(f"{m} {v}" for m, v in loose.items() if v) + ".",
+        ]
+    lines += ["", f"**Paper's expectation:** {PAPER_SUCCESS}", "", "**Ours:**", ""]
+    lines += _verdicts(results, models, tasks) or ["- (needs GAP and one comparison)"]
+    lines += [
+        "",
+        "Episodes (goal | actual | model's prediction): "
+        + ", ".join(
+            f"[{m} task {t}](eval/{m}/task{t}/episodes.gif)"
+            for m in models
+            for t in tasks
+            if (m, t) in results
+        ),
+    ]
+    error_rows = _model_error_rows(out)
+    if error_rows:
+        lines += [
+            "",
+            "## Experiment 1: where the model error falls (paper §5.2, Fig. 5)",
+            "",
+            "Task 1, random action sequences from one start: per-step image MSE "
+            "(mean ± s.e.) over all sequences and the best by true cost.",
+            "",
+            *error_rows,
+            "",
+            "![model error](model-error/model_error.png)",
+            "",
+            f"**Paper's expectation:** {PAPER_MODEL_ERROR}",
+        ]
+    if (out / "theorem" / "theorem.png").is_file():
+        lines += [
+            "",
+            "## Theorem 1 study (paper §3.3, Fig. 2)",
+            "",
+            "![theorem](theorem/theorem.png)",
+            "",
+            "**Paper's expectation:** noise on the best decile hurts a lot, on the "
+            "worst deciles hardly at all. Rates: `theorem/theorem.csv`.",
+        ]
+    lines += ["", "## Time per stage", "", "| stage | minutes |", "|---|---|"]
+    lines += [f"| {name} | {seconds / 60:.1f} |" for name, seconds in timings.items()]
+    report = out / "report.md"
+    temporary = temporary_twin(report)
+    temporary.write_text("\n".join(lines) + "\n")
+    os.replace(temporary, report)
+    return report

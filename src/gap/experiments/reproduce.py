@@ -1,0 +1,259 @@
+"""`gap reproduce`: the paper's pipeline in one resumable command, ending in a report.
+
+Stages, each skipped when its output exists (so a rerun resumes where it stopped):
+collect the two datasets, train every model of the preset on each scene, the Theorem 1
+study, Experiment 1 (model error on Task 1), Experiment 2 (success on Tasks 1-4; optionally
+the oracle), then ``report.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from gap.errors import GapError
+
+SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
+
+
+@dataclass(frozen=True)
+class ReproducePreset:
+    """What one reproduction runs; `train` names the training preset of every model."""
+
+    name: str
+    episodes: int
+    steps: int
+    models: tuple[str, ...]
+    train: str
+    iterations: int | None  # None: the training preset's own
+    eval_trials: int
+    oracle_trials: int
+    error_sequences: int
+    error_starts: int
+    theorem_trials: int
+    tasks: tuple[int, ...] = (1, 2, 3, 4)
+    workers: int = 2
+    extra: dict = field(default_factory=dict)
+
+
+PRESETS = {
+    # Measured on the 2-core CPU: see the README's "Quick reproduction" section.
+    "quick": ReproducePreset(
+        name="quick",
+        episodes=400,
+        steps=50,
+        models=("gap", "standard"),
+        train="quick",
+        iterations=None,
+        eval_trials=100,
+        oracle_trials=0,
+        error_sequences=1000,
+        error_starts=1,
+        theorem_trials=500,
+    ),
+    "paper": ReproducePreset(
+        name="paper",
+        episodes=2000,
+        steps=50,
+        models=("gap", "gap-no-goal", "gap-no-residual", "standard", "inverse"),
+        train="paper",
+        iterations=None,
+        eval_trials=200,
+        oracle_trials=20,
+        error_sequences=1000,
+        error_starts=5,
+        theorem_trials=500,
+    ),
+    "smoke": ReproducePreset(
+        name="smoke",
+        episodes=4,
+        steps=35,
+        models=("gap", "standard"),
+        train="smoke",
+        iterations=None,
+        eval_trials=2,
+        oracle_trials=0,
+        error_sequences=12,
+        error_starts=1,
+        theorem_trials=20,
+        extra={"samples": 40, "elites": 4},
+    ),
+}
+
+
+def _stage(name: str) -> None:
+    print(f"\n=== {time.strftime('%H:%M:%S')} {name}", flush=True)
+
+
+def reproduce(preset: ReproducePreset, out: Path, device: str = "auto") -> Path:
+    """Run (or resume) every stage into ``out``; returns the report's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "preset.json").write_text(json.dumps(asdict(preset), indent=2))
+    timings: dict[str, float] = {}
+
+    def timed(name, fn):
+        began = time.perf_counter()
+        _stage(name)
+        result = fn()
+        timings[name] = time.perf_counter() - began
+        return result
+
+    datasets = {
+        scene: timed(f"collect {scene}", lambda s=scene: _collect(preset, out, s))
+        for scene in SCENE_TASKS
+        if any(t in preset.tasks for t in SCENE_TASKS[scene])
+    }
+    runs = {}
+    for scene, data_path in datasets.items():
+        for model in preset.models:
+            runs[scene, model] = timed(
+                f"train {model} on {scene}",
+                lambda s=scene, m=model, d=data_path: _train(preset, out, s, m, d, device),
+            )
+    timed("theorem study", lambda: _theorem(preset, out))
+    if "blocks" in datasets:
+        timed("experiment 1: model error", lambda: _model_error(preset, out, runs, device))
+    results = {}
+    for task in preset.tasks:
+        scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
+        for model in preset.models:
+            results[model, task] = timed(
+                f"experiment 2: {model} on task {task}",
+                lambda m=model, t=task, s=scene: _evaluate(preset, out, runs[s, m], m, t, device),
+            )
+        if preset.oracle_trials:
+            results["oracle", task] = timed(
+                f"oracle on task {task}",
+                lambda t=task: _evaluate(preset, out, None, "oracle", t, device),
+            )
+    _stage("report")
+    from gap.experiments.report import write_report
+
+    log = out / "timings.json"
+    previous = json.loads(log.read_text()) if log.exists() else {}
+    previous.update({k: v for k, v in timings.items() if v > 1.0 or k not in previous})
+    log.write_text(json.dumps(previous, indent=2))
+    return write_report(out, preset, results, previous)
+
+
+def _collect(preset: ReproducePreset, out: Path, scene: str) -> Path:
+    from gap.data.collect import CollectConfig, collect
+
+    path = out / "data" / scene
+    if (path / "metadata.json").is_file():
+        print(f"{path} exists")
+        return path
+    config = CollectConfig(
+        env=scene,
+        episodes=preset.episodes,
+        steps=preset.steps,
+        workers=preset.workers,
+        seed={"blocks": 0, "door": 1}[scene],
+    )
+    return collect(config, path)
+
+
+def _train(preset, out: Path, scene: str, model: str, data_path: Path, device: str) -> Path:
+    from dataclasses import replace
+
+    from gap.data import load
+    from gap.envs import ENV_IDS
+    from gap.training.presets import PRESETS as TRAIN_PRESETS
+    from gap.training.trainer import Trainer
+
+    run_dir = out / "runs" / f"{scene}-{model}"
+    config = TRAIN_PRESETS[preset.train](model)
+    config = replace(config, device=device)
+    if preset.iterations is not None:
+        config = replace(config, iterations=preset.iterations)
+    done = run_dir / "checkpoint.pt"
+    if done.exists() and _trained_iterations(run_dir) >= config.iterations:
+        print(f"{run_dir} is trained")
+        return run_dir
+    trainer = Trainer(
+        config, load(data_path), run_dir, data_path=str(data_path), expected_env=ENV_IDS[scene]
+    )
+    trainer.run()
+    return run_dir
+
+
+def _trained_iterations(run_dir: Path) -> int:
+    import torch
+
+    try:
+        payload = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
+        return int(payload["iteration"])
+    except Exception:
+        return -1
+
+
+def _theorem(preset: ReproducePreset, out: Path) -> None:
+    from gap.cli import main
+
+    target = out / "theorem"
+    if (target / "theorem.csv").is_file():
+        print(f"{target} exists")
+        return
+    code = main(["theorem", "--trials", str(preset.theorem_trials), "--out", str(target)])
+    if code:
+        raise GapError("the theorem study failed")
+
+
+def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) -> None:
+    from gap.experiments.model_error import ModelErrorConfig, run_experiment, write_outputs
+
+    target = out / "model-error"
+    if (target / "model_error.csv").is_file():
+        print(f"{target} exists")
+        return
+    blocks_runs = [str(runs["blocks", m]) for m in preset.models if ("blocks", m) in runs]
+    config = ModelErrorConfig(
+        task=1,
+        sequences=preset.error_sequences,
+        starts=preset.error_starts,
+        seed=0,
+        groups=(0, 100, 10) if preset.error_sequences >= 100 else (0, 10),
+    )
+    write_outputs(run_experiment(blocks_runs, config, device), config, target)
+
+
+def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> dict:
+    from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
+    from gap.planning.cem import CEMConfig
+
+    target = out / "eval" / name / f"task{task}"
+    summary_file = target / "summary.json"
+    if summary_file.is_file():
+        print(f"{target} exists")
+        return json.loads(summary_file.read_text())
+    cem = CEMConfig(**preset.extra) if preset.extra else CEMConfig()
+    trials = preset.oracle_trials if name == "oracle" else preset.eval_trials
+    planner, _ = build_planner(
+        None if run_dir is None else str(run_dir), name == "oracle", device, cem
+    )
+    config = EvalConfig(
+        task=task, trials=trials, seed=0, cem=cem, batch=10 if name == "oracle" else 50
+    )
+    evaluate(planner, name, config, target)
+    return json.loads(summary_file.read_text())
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick")
+    parser.add_argument("--out", required=True, help="folder for data, runs and the report")
+    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise GapError(f"{out} is a file, not a folder")
+    saved = out / "preset.json"
+    if saved.is_file() and json.loads(saved.read_text())["name"] != args.preset:
+        raise GapError(f"{out} holds a reproduction with another preset; use another --out")
+    report = reproduce(PRESETS[args.preset], out, args.device)
+    print(f"\nreport: {report}")
+    return 0

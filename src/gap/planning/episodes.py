@@ -1,0 +1,86 @@
+"""Run MPC episodes: plan H actions for B environments together, execute, replan.
+
+The paper's protocol: plan 15 actions, execute them, replan once from the new image;
+30 steps per episode. Any planner with ``plan(envs, observations, starts, generator)``
+(latent or oracle) runs here.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Episode protocol: ``episode_steps`` steps, replanning every ``plan_horizon``."""
+
+    plan_horizon: int = 15
+    episode_steps: int = 30
+
+
+@dataclass
+class EpisodeRecord:
+    """One trial's outcome; ``frames`` (goal | actual | predicted) only when recorded."""
+
+    seed: int
+    success: bool
+    final_distance: float
+    planning_seconds: float
+    frames: list[np.ndarray] = field(default_factory=list)
+
+
+def run_episodes(
+    envs, planner, seeds, config: MPCConfig, generator: torch.Generator, record: int = 0
+) -> list[EpisodeRecord]:
+    """Run one episode per environment (seeded with ``seeds``), planned as one batch.
+
+    The first ``record`` episodes keep (goal, actual, predicted) frame triples for videos.
+    Planning time is the batch's wall time divided among its episodes.
+    """
+    resets = [env.reset(seed=int(seed)) for env, seed in zip(envs, seeds, strict=True)]
+    observations = [observation for observation, _ in resets]
+    infos = [info for _, info in resets]
+    starts = np.stack([o["observation"] for o in observations])
+    planning = 0.0
+    frames: list[list[np.ndarray]] = [[] for _ in range(min(record, len(envs)))]
+    for _ in range(config.episode_steps // config.plan_horizon):
+        began = time.perf_counter()
+        actions, _ = planner.plan(envs, observations, starts, generator)
+        planning += time.perf_counter() - began
+        predictions = [
+            planner.predict_images(observations[b], starts[b], actions[b, : config.plan_horizon])
+            for b in range(len(frames))
+        ]
+        for h in range(config.plan_horizon):
+            for b, env in enumerate(envs):
+                observations[b], _, _, _, infos[b] = env.step(actions[b, h])
+            for b, episode_frames in enumerate(frames):
+                predicted = predictions[b][h] if len(predictions[b]) else None
+                episode_frames.append(_triple(observations[b], predicted))
+    return [
+        EpisodeRecord(
+            seed=int(seed),
+            success=bool(info["is_success"]),
+            final_distance=float(next(iter(info["distances"].values()))),
+            planning_seconds=planning / len(envs),
+            frames=frames[b] if b < len(frames) else [],
+        )
+        for b, (seed, info) in enumerate(zip(seeds, infos, strict=True))
+    ]
+
+
+def _triple(observation, predicted: np.ndarray | None) -> np.ndarray:
+    """goal | actual | predicted side by side (a grey panel when there is no prediction)."""
+    blank = np.full_like(observation["observation"], 128)
+    return np.concatenate(
+        [
+            observation["desired_goal"],
+            observation["observation"],
+            blank if predicted is None else predicted,
+        ],
+        axis=1,
+    )
