@@ -13,15 +13,10 @@ $(STAMP): pyproject.toml scripts/setup.sh
 	bash scripts/setup.sh
 	touch $(STAMP)
 
-# Until the planning stage lands, the demo collects a small dataset and draws the tasks.
-demo: out/demo/blocks/metadata.json out/demo/tasks.png
-	@echo "demo: dataset in out/demo/blocks, task picture in out/demo/tasks.png"
-
-out/demo/blocks/metadata.json: $(STAMP)
-	$(VENV)/bin/gap collect blocks --episodes 40 --steps 50 --workers 2 --seed 0 --out out/demo/blocks --force
-
-out/demo/tasks.png: $(STAMP)
-	$(VENV)/bin/gap show --out out/demo/tasks.png
+# The quick reproduction: data, GAP and Standard on both scenes, the theorem study,
+# Experiments 1 and 2, then reproduce/quick/report.md. Resumes where it stopped.
+demo: $(STAMP)
+	$(VENV)/bin/gap reproduce --preset quick --out reproduce/quick
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests bench

@@ -148,3 +148,10 @@ def test_missing_and_corrupt_datasets_are_refused(tiny_blocks_path, tmp_path):
     (broken / "main_data.hdf5").write_bytes(data[: len(data) // 3])
     with pytest.raises(GapError, match="corrupt or incomplete"):
         load(broken)
+
+
+def test_relative_output_path(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = collect(CollectConfig("blocks", episodes=1, steps=2, workers=1), "data/rel")
+    assert load(path).frames.shape == (1, 3, 64, 64, 3)
+    assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["rel"]

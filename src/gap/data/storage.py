@@ -35,6 +35,7 @@ def write_dataset(path: Path, env_id: str, episodes, description: str) -> None:
     import h5py
     from minari.dataset.minari_storage import MinariStorage
 
+    path = Path(path).resolve()  # Minari joins relative paths onto themselves
     storage = MinariStorage.new(
         path,
         observation_space=IMAGE_SPACE,

@@ -57,6 +57,26 @@ class DiagonalGaussian:
         return 0.5 * (self.mean.square() + self.log_var.exp() - 1.0 - self.log_var).sum(-1)
 
 
+def he_init(module: nn.Module) -> None:
+    """He (Kaiming) normal weights for every conv and linear layer, zero biases.
+
+    PyTorch's default init (uniform with a = sqrt(5)) loses about half the signal's variance
+    per ReLU layer: through the encoder's ten layers the latent mean hardly depends on the
+    image, the decoder sees only the posterior's unit noise, learns to ignore its input, and
+    training collapses to the mean target (measured: KL -> 0, error = predicting zero
+    residual, for every beta tried). He init keeps the variance through ReLU layers.
+    """
+    for layer in module.modules():
+        if isinstance(layer, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
+            nn.init.kaiming_normal_(layer.weight, nonlinearity="relu")
+            if isinstance(layer, nn.ConvTranspose2d):  # fan_in of a transposed conv
+                fan_in = layer.in_channels * layer.kernel_size[0] * layer.kernel_size[1]
+                stride = layer.stride[0] * layer.stride[1]
+                nn.init.normal_(layer.weight, std=(2.0 * stride / fan_in) ** 0.5)
+            if layer.bias is not None:
+                nn.init.zeros_(layer.bias)
+
+
 def mlp(sizes: tuple[int, ...]) -> nn.Sequential:
     """Fully connected layers of the given sizes, ReLU after every layer except the last."""
     layers: list[nn.Module] = []
@@ -70,7 +90,7 @@ def mlp(sizes: tuple[int, ...]) -> nn.Sequential:
 class Encoder(nn.Module):
     """Conv stack -> flatten (1024) -> FC 512 -> FC 2L, read as (mean, log-variance)."""
 
-    def __init__(self, in_channels: int, latent_dim: int) -> None:
+    def __init__(self, in_channels: int, latent_dim: int, init_log_var: float = 0.0) -> None:
         super().__init__()
         self.in_channels = in_channels
         self.latent_dim = latent_dim
@@ -83,8 +103,14 @@ class Encoder(nn.Module):
         self.convs = nn.Sequential(*layers)
         flat = channels * _encoder_spatial(IMAGE_SIZE) ** 2
         self.fc = nn.Sequential(
-            nn.Flatten(), nn.Linear(flat, ENCODER_FC), nn.ReLU(), nn.Linear(ENCODER_FC, 2 * latent_dim)
+            nn.Flatten(),
+            nn.Linear(flat, ENCODER_FC),
+            nn.ReLU(),
+            nn.Linear(ENCODER_FC, 2 * latent_dim),
         )
+        he_init(self)
+        with torch.no_grad():
+            self.fc[-1].bias[latent_dim:] = init_log_var
 
     def forward(self, x: torch.Tensor) -> DiagonalGaussian:
         stats = self.fc(self.convs(x)).float()
@@ -109,6 +135,7 @@ class Decoder(nn.Module):
                 layers.append(nn.ReLU())
             channels = out_channels
         self.deconvs = nn.Sequential(*layers)
+        he_init(self)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         h = self.fc(z)
@@ -127,6 +154,7 @@ class Dynamics(nn.Module):
         super().__init__()
         self.residual = residual
         self.net = mlp((latent_dim + action_dim, *DYNAMICS_FC, latent_dim))
+        he_init(self)
 
     def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         out = self.net(torch.cat([z, action.to(z.dtype)], dim=-1)).to(z.dtype)

@@ -20,14 +20,17 @@ class ModelConfig:
 
     ``beta`` weighs the KL term against the per-frame sum of squared pixel errors (images in
     [0, 1], residuals in [-1, 1]). ``loss = SSE + beta * KL`` is the negative ELBO of a
-    Gaussian decoder with variance ``beta / 2`` multiplied by ``2 * variance``; the default
-    0.05 is a pixel standard deviation of about 0.16 (40 grey levels out of 255). See
-    docs/models.md for the measurement behind it.
+    Gaussian decoder with variance ``beta / 2``, times ``2 * variance``. The default 1e-3 and
+    ``init_log_var`` were chosen by measurement (docs/models.md): at beta >= 0.01, or with
+    the posterior starting at unit variance, training collapses to the mean target (KL -> 0).
     """
 
     latent_dim: int = 256
     action_dim: int = 4
-    beta: float = 0.05
+    beta: float = 0.001
+    # Initial posterior log-variance (the bias of the encoder's log-variance half): -6 is a
+    # standard deviation of 0.05, so that the decoder can see the latent mean from the start.
+    init_log_var: float = -6.0
     # Dynamics form: False = z_{t+1} = f(z_t, a_t) (the paper's), True = z_t + f(z_t, a_t).
     residual_dynamics: bool = False
     # Last decoder layer where the target is a residual in [-1, 1]: "linear" (authors' code)
@@ -36,6 +39,7 @@ class ModelConfig:
     # Inverse model only: weights of its three terms (action SSE + latent dynamics + KL).
     inverse_dynamics_weight: float = 1.0
     inverse_beta: float = 0.001
+    inverse_sample: bool = False  # the action head sees posterior samples (True) or means
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1 or self.action_dim < 1:

@@ -15,24 +15,30 @@ from gap.models.base import LatentModel, images_to_tensor
 from gap.planning.cem import CEMConfig, cem
 
 
-def latent_cost_fn(step, z: torch.Tensor, z_goal: torch.Tensor):
+def latent_cost_fn(step, z: torch.Tensor, z_goal: torch.Tensor, chunk_rows: int = 4096):
     """The planning cost over candidates (B, N, H, A) from latents z, z_goal (B, L).
 
     ``step(z, a)`` is one latent dynamics step on a batch. The cost is accumulated step by
-    step, so memory stays at one latent per candidate whatever the horizon.
+    step over chunks of ``chunk_rows`` candidates, so the working set stays in cache and
+    memory stays at one latent per candidate of a chunk, whatever B, N and H are.
     """
     batch, latent = z.shape
 
     def cost(actions: torch.Tensor) -> torch.Tensor:
         _, samples, horizon, action_dim = actions.shape
-        state = z[:, None].expand(batch, samples, latent).reshape(-1, latent)
-        target = z_goal[:, None].expand(batch, samples, latent).reshape(-1, latent)
         flat = actions.reshape(-1, horizon, action_dim)
-        total = torch.zeros(state.shape[0], device=state.device)
-        for h in range(horizon):
-            state = step(state, flat[:, h])
-            total += (state - target).square().mean(dim=-1)
-        return (total / horizon).reshape(batch, samples)
+        starts = z[:, None].expand(batch, samples, latent).reshape(-1, latent)
+        targets = z_goal[:, None].expand(batch, samples, latent).reshape(-1, latent)
+        total = torch.empty(flat.shape[0], device=z.device)
+        for first in range(0, flat.shape[0], chunk_rows):
+            rows = slice(first, first + chunk_rows)
+            state, target, chunk = starts[rows], targets[rows], flat[rows]
+            running = torch.zeros(state.shape[0], device=z.device)
+            for h in range(horizon):
+                state = step(state, chunk[:, h])
+                running += (state - target).square().mean(dim=-1)
+            total[rows] = running / horizon
+        return total.reshape(batch, samples)
 
     return cost
 

@@ -1,0 +1,189 @@
+"""The interface every model exposes, so that planners and experiments never branch on a name.
+
+Images enter every method as float tensors in [0, 1], shape (B, 3, 64, 64) (NCHW; any memory
+format); `images_to_tensor` converts uint8 frames (..., 64, 64, 3) as stored in a dataset.
+Latents are (B, L) float32 and actions (B, 4) in [-1, 1].
+
+Three frames can matter to a model: the image being encoded, the goal image and the start
+image (the first frame of the training chunk, or of the episode at planning time). Each
+model says which one it conditions on (`conditioning`); the others are ignored, so a caller
+always passes all it has.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+import torch
+from torch import nn
+
+from gap.errors import GapError
+from gap.models.blocks import DiagonalGaussian, Dynamics
+from gap.models.config import IMAGE_CHANNELS, IMAGE_SIZE, ModelConfig
+
+
+@dataclass(frozen=True)
+class LossOutput:
+    """The scalar to minimise and its named terms (detached, for logging)."""
+
+    total: torch.Tensor
+    terms: dict[str, torch.Tensor]
+
+
+def images_to_tensor(
+    frames: np.ndarray | torch.Tensor, device: torch.device | str = "cpu"
+) -> torch.Tensor:
+    """uint8 frames (..., 64, 64, 3) -> float (..., 3, 64, 64) in [0, 1] on ``device``.
+
+    The result has channels-last strides (a permuted view of the stored layout), which is the
+    fast layout for the convolutions on CPU and GPU alike.
+    """
+    tensor = torch.as_tensor(frames)
+    if tensor.dtype != torch.uint8 or tuple(tensor.shape[-3:]) != (
+        IMAGE_SIZE,
+        IMAGE_SIZE,
+        IMAGE_CHANNELS,
+    ):
+        raise GapError(
+            f"expected uint8 frames of shape (..., {IMAGE_SIZE}, {IMAGE_SIZE}, {IMAGE_CHANNELS}),"
+            f" got {tensor.dtype} {tuple(tensor.shape)}"
+        )
+    tensor = tensor.to(device, non_blocking=True)
+    dims = list(range(tensor.dim() - 3))
+    n = len(dims)
+    return tensor.permute(*dims, n + 2, n, n + 1).float().div_(255.0)
+
+
+class LatentModel(nn.Module):
+    """Encoder + latent dynamics (+ decoder): the planner-facing interface.
+
+    Subclasses set the class attributes and implement `loss`. A planner uses only
+    `encode`, `goal_latent`, `step` / `rollout`, and where `has_decoder`, `decode` and
+    `prediction_to_image`.
+    """
+
+    name: ClassVar[str]
+    conditioning: ClassVar[str]  # "goal", "start" or "none": the second image the encoder sees
+    predicts: ClassVar[str]  # what the decoder (or head) reconstructs, in words
+    has_decoder: ClassVar[bool] = True
+    has_dynamics: ClassVar[bool] = True
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.dynamics: Dynamics | None = None
+        if self.has_dynamics:
+            self.dynamics = Dynamics(config.latent_dim, config.action_dim, config.residual_dynamics)
+
+    # ---- the interface --------------------------------------------------------------------
+
+    @property
+    def latent_dim(self) -> int:
+        return self.config.latent_dim
+
+    @property
+    def in_channels(self) -> int:
+        return 2 * IMAGE_CHANNELS if self.conditioning != "none" else IMAGE_CHANNELS
+
+    def encode(
+        self,
+        image: torch.Tensor,
+        goal: torch.Tensor | None = None,
+        start: torch.Tensor | None = None,
+    ) -> DiagonalGaussian:
+        """q(z | image, conditioning image): a diagonal Gaussian over the latent, float32."""
+        return self.encoder(self._encoder_input(image, goal, start))
+
+    def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
+        """The latent a planner drives toward (mean of the encoding), shape (B, L)."""
+        raise NotImplementedError
+
+    def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """One latent dynamics step on a batch: (B, L), (B, A) -> (B, L)."""
+        if self.dynamics is None:
+            raise GapError(f"model {self.name!r} has no latent dynamics")
+        return self.dynamics(z, action)
+
+    def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Apply `step` along actions (B, H, A): latents z_{t+1..t+H}, shape (B, H, L)."""
+        latents = []
+        for h in range(actions.shape[1]):
+            z = self.step(z, actions[:, h])
+            latents.append(z)
+        if not latents:
+            return z.new_zeros((z.shape[0], 0, z.shape[1]))
+        return torch.stack(latents, dim=1)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """The decoder's output for latents (B, L): what `predicts` says, (B, 3, 64, 64)."""
+        if not self.has_decoder:
+            raise GapError(f"model {self.name!r} has no image decoder")
+        return self.decoder(z)
+
+    def prediction_to_image(
+        self,
+        decoded: torch.Tensor,
+        goal: torch.Tensor | None = None,
+        start: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Turn a decoded prediction into an image estimate in [0, 1] (undoing a residual)."""
+        return decoded.clamp(0.0, 1.0)
+
+    def actions_needed(self, horizon: int) -> int:
+        """Actions (and frames - 1) a training sample needs at prediction horizon ``horizon``."""
+        return horizon
+
+    def max_horizon(self, chunk_length: int) -> int:
+        """The largest trainable horizon inside a chunk of ``chunk_length`` frames."""
+        horizon = chunk_length - 1
+        while horizon > 0 and self.actions_needed(horizon) > chunk_length - 1:
+            horizon -= 1
+        return horizon if self.has_dynamics else 0
+
+    def loss(
+        self,
+        frames: torch.Tensor,
+        actions: torch.Tensor,
+        goal: torch.Tensor,
+        start: torch.Tensor,
+        horizon: int,
+        generator: torch.Generator | None = None,
+        sample: bool = True,
+        kl_scale: float = 1.0,
+    ) -> LossOutput:
+        """Training loss on a batch of sub-trajectories.
+
+        frames (B, W + 1, 3, 64, 64) hold s_t..s_{t+W} with W = `actions_needed(horizon)`,
+        actions (B, W, A) hold a_t..a_{t+W-1}; goal and start are the chunk's last and first
+        frames, (B, 3, 64, 64). The latent is a reparameterised sample drawn with
+        ``generator`` (``sample=False``: the posterior mean, for noise-free comparisons);
+        ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up).
+        """
+        raise NotImplementedError
+
+    # ---- helpers ---------------------------------------------------------------------------
+
+    def _conditioning_image(
+        self, goal: torch.Tensor | None, start: torch.Tensor | None
+    ) -> torch.Tensor | None:
+        if self.conditioning == "goal":
+            if goal is None:
+                raise GapError(f"model {self.name!r} needs the goal image")
+            return goal
+        if self.conditioning == "start":
+            if start is None:
+                raise GapError(f"model {self.name!r} needs the start image")
+            return start
+        return None
+
+    def _encoder_input(
+        self, image: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
+    ) -> torch.Tensor:
+        condition = self._conditioning_image(goal, start)
+        if condition is None:
+            return image
+        if condition.shape[0] != image.shape[0]:
+            condition = condition.expand(image.shape[0], *condition.shape[1:])
+        return torch.cat([image, condition], dim=1)

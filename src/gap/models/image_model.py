@@ -1,0 +1,108 @@
+"""The multi-step latent dynamics model with an image-space target, shared by GAP, its two
+ablations, Standard and the VAE. Subclasses only say what the encoder conditions on and what
+the decoder reconstructs.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from gap.models.base import LatentModel, LossOutput
+from gap.models.blocks import Decoder, Encoder
+from gap.models.config import ModelConfig
+
+
+class ImageModel(LatentModel):
+    """enc(s_t [, c]) -> z_t; z_{t+h+1} = f(z_{t+h}, a_{t+h}); dec(z_{t+h}) -> target_{t+h}.
+
+    Loss (per sample, averaged over the batch):
+    ``mean_h SSE(dec(z_{t+h}), target_{t+h}) + beta * KL(q(z_t) || N(0, I))`` for
+    h = 0..H, where z_t is a reparameterised sample and z_{t+h} its dynamics rollout.
+    """
+
+    residual_target: bool = False  # True where the target is a difference in [-1, 1]
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__(config)
+        self.encoder = Encoder(self.in_channels, config.latent_dim, config.init_log_var)
+        output = config.residual_activation if self.residual_target else "sigmoid"
+        self.decoder = Decoder(config.latent_dim, output)
+
+    def target(
+        self, frames: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The decoder target for frames (B, S, 3, 64, 64); goal, start are (B, 3, 64, 64)."""
+        return frames
+
+    def prediction_to_image(
+        self,
+        decoded: torch.Tensor,
+        goal: torch.Tensor | None = None,
+        start: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Decoded (B, [S,] 3, 64, 64) -> image estimate in [0, 1]; goal, start (B, 3, 64, 64)."""
+        return self.undo_target(decoded, goal, start).clamp(0.0, 1.0)
+
+    def undo_target(
+        self, decoded: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The inverse of `target`: the frame that a decoded prediction stands for."""
+        return decoded
+
+    def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
+        return self.encode(goal, goal, start).mean
+
+    def predict(
+        self,
+        image: torch.Tensor,
+        actions: torch.Tensor,
+        goal: torch.Tensor | None = None,
+        start: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Decoded predictions for h = 0..H from the mean latent: (B, H + 1, 3, 64, 64)."""
+        z = self.encode(image, goal, start).mean
+        latents = torch.cat([z.unsqueeze(1), self.rollout(z, actions)], dim=1)
+        batch, steps = latents.shape[:2]
+        decoded = self.decode(latents.reshape(batch * steps, -1))
+        return decoded.reshape(batch, steps, *decoded.shape[1:])
+
+    def loss(
+        self,
+        frames: torch.Tensor,
+        actions: torch.Tensor,
+        goal: torch.Tensor,
+        start: torch.Tensor,
+        horizon: int,
+        generator: torch.Generator | None = None,
+        sample: bool = True,
+        kl_scale: float = 1.0,
+    ) -> LossOutput:
+        batch = frames.shape[0]
+        if not self.has_dynamics:
+            horizon = 0
+        steps = horizon + 1
+        posterior = self.encode(frames[:, 0], goal, start)
+        z = posterior.rsample(generator) if sample else posterior.mean
+        if horizon > 0:
+            latents = torch.cat([z.unsqueeze(1), self.rollout(z, actions[:, :horizon])], dim=1)
+        else:
+            latents = z.unsqueeze(1)
+        decoded = self.decode(latents.reshape(batch * steps, -1)).float()
+        decoded = decoded.reshape(batch, steps, *decoded.shape[1:])
+        targets = self.target(frames[:, :steps], goal, start)
+        sse = (decoded - targets).square().sum(dim=(2, 3, 4))
+        kl = posterior.kl_to_standard_normal().mean()
+        total = sse.mean() + kl_scale * self.config.beta * kl
+        terms = {"recon": sse[:, 0].mean().detach(), "kl": kl.detach()}
+        if horizon > 0:
+            terms["pred"] = sse[:, 1:].mean().detach()
+        return LossOutput(total, terms)
+
+
+def align(reference: torch.Tensor, image: torch.Tensor | None) -> torch.Tensor:
+    """``image`` (B, 3, 64, 64) shaped to broadcast against ``reference`` (B, [S,] 3, 64, 64)."""
+    if image is None:
+        raise ValueError("a residual model needs its conditioning image here")
+    while image.dim() < reference.dim():
+        image = image.unsqueeze(1)
+    return image

@@ -1,0 +1,156 @@
+"""Held-out multi-step prediction error and the true-vs-predicted image grids.
+
+The held-out batch is drawn once, with a fixed seed, from episodes that training never sees,
+so every evaluation (and every model) is scored on the same sub-trajectories. Image models
+are scored in image space: the prediction is turned back into a frame (GAP: s_g - residual)
+and compared with the true frame s_{t+h}, so the numbers compare across models. The inverse
+model has no image decoder: it is scored by its action error and its relative latent error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from gap.data.dataset import Dataset
+from gap.models.base import LatentModel
+from gap.models.image_model import ImageModel
+from gap.models.inverse import Inverse
+from gap.training.batches import SubTrajectorySampler, TensorBatch, to_device
+
+EVAL_SEED = 20200713  # fixed: the held-out batch must not depend on the training seed
+REPORT_STEPS = (1, 5, 10, 15)
+GRID_SAMPLES = 4
+GRID_STEPS = 8
+
+
+class HeldOutEvaluator:
+    """Scores a model on a fixed batch of held-out sub-trajectories."""
+
+    def __init__(
+        self,
+        held_out: Dataset,
+        model: LatentModel,
+        chunk_length: int,
+        horizon: int,
+        samples: int,
+        device: torch.device,
+        autocast: Callable[[], contextlib.AbstractContextManager],
+    ) -> None:
+        self.horizon = min(horizon, model.max_horizon(chunk_length))
+        sampler = SubTrajectorySampler(held_out, chunk_length)
+        window = model.actions_needed(self.horizon)
+        batch = sampler.sample(samples, window, np.random.default_rng(EVAL_SEED))
+        self.batch: TensorBatch = to_device(batch, device)
+        self.autocast = autocast
+
+    @torch.no_grad()
+    def evaluate(self, model: LatentModel) -> dict[str, float]:
+        was_training = model.training
+        model.eval()
+        try:
+            with self.autocast():
+                if isinstance(model, Inverse):
+                    return self._evaluate_inverse(model)
+                assert isinstance(model, ImageModel)
+                return self._evaluate_image(model)
+        finally:
+            model.train(was_training)
+
+    def _evaluate_image(self, model: ImageModel) -> dict[str, float]:
+        b = self.batch
+        per_step = self._image_errors(model, b)  # (H + 1,)
+        metrics = {"heldout/image_mse_h0": float(per_step[0])}
+        if self.horizon > 0:
+            metrics["heldout/image_mse"] = float(per_step[1:].mean())
+            metrics.update(self._baselines())
+            for h in REPORT_STEPS:
+                if h <= self.horizon:
+                    metrics[f"heldout/image_mse_h{h}"] = float(per_step[h])
+        return metrics
+
+    def _baselines(self) -> dict[str, float]:
+        """Errors of two trivial predictors over steps 1..H: copy s_t, or output the goal."""
+        b = self.batch
+        future = b.frames[:, 1 : self.horizon + 1]
+        copy = (future - b.frames[:, :1]).square().mean()
+        goal = (future - b.goal.unsqueeze(1)).square().mean()
+        return {"heldout/baseline_copy_mse": float(copy), "heldout/baseline_goal_mse": float(goal)}
+
+    def _image_errors(self, model: ImageModel, b: TensorBatch) -> torch.Tensor:
+        errors = []
+        for chunk in _chunks(b.frames.shape[0], 32):
+            decoded = model.predict(
+                b.frames[chunk, 0], b.actions[chunk, : self.horizon], b.goal[chunk], b.start[chunk]
+            ).float()
+            images = model.prediction_to_image(decoded, b.goal[chunk], b.start[chunk])
+            truth = b.frames[chunk, : self.horizon + 1]
+            errors.append((images - truth).square().mean(dim=(2, 3, 4)))
+        return torch.cat(errors).mean(0).cpu()
+
+    def _evaluate_inverse(self, model: Inverse) -> dict[str, float]:
+        b = self.batch
+        transitions = self.horizon + 1
+        means = []
+        for chunk in _chunks(b.frames.shape[0], 32):
+            frames = b.frames[chunk, : transitions + 1]
+            mean = model.encode(frames.flatten(0, 1)).mean
+            means.append(mean.reshape(frames.shape[0], transitions + 1, -1))
+        mean = torch.cat(means)
+        actions = b.actions[:, :transitions]
+        predicted = model.predict_action(mean[:, :-1], mean[:, 1:])
+        rolled = model.rollout(mean[:, 0], actions)
+        spread = (mean - mean.mean(dim=(0, 1))).square().sum(-1).mean().clamp_min(1e-12)
+        latent = (rolled - mean[:, 1:]).square().sum(-1).mean(0) / spread  # (H + 1,)
+        metrics = {
+            "heldout/action_mse": float((predicted - actions).square().mean()),
+            "heldout/latent_rel": float(latent.mean()),
+        }
+        for h in REPORT_STEPS:
+            if h <= transitions:
+                metrics[f"heldout/latent_rel_h{h}"] = float(latent[h - 1])
+        return metrics
+
+    @torch.no_grad()
+    def image_grid(self, model: LatentModel) -> torch.Tensor | None:
+        """(3, H, W) in [0, 1]: per sample, rows of true and predicted frames over the horizon,
+        plus true and predicted residuals (mapped from [-1, 1]) for residual models."""
+        if not isinstance(model, ImageModel):
+            return None
+        was_training = model.training
+        model.eval()
+        try:
+            b = self.batch
+            n = min(GRID_SAMPLES, b.frames.shape[0])
+            steps = min(self.horizon, GRID_STEPS - 1)
+            with self.autocast():
+                decoded = model.predict(
+                    b.frames[:n, 0], b.actions[:n, :steps], b.goal[:n], b.start[:n]
+                ).float()
+            truth = b.frames[:n, : steps + 1]
+            rows = [truth, model.prediction_to_image(decoded, b.goal[:n], b.start[:n])]
+            if model.residual_target:
+                target = model.target(truth, b.goal[:n], b.start[:n])
+                rows += [(target + 1) / 2, ((decoded + 1) / 2).clamp(0, 1)]
+            grid = torch.stack(rows, dim=1)  # (n, rows, steps + 1, 3, 64, 64)
+            return _tile(grid.flatten(0, 1)).cpu()
+        finally:
+            model.train(was_training)
+
+
+def _chunks(total: int, size: int) -> list[slice]:
+    return [slice(i, min(i + size, total)) for i in range(0, total, size)]
+
+
+def _tile(images: torch.Tensor, pad: int = 2) -> torch.Tensor:
+    """(rows, cols, 3, h, w) -> one (3, H, W) picture with white gaps."""
+    rows, cols, channels, h, w = images.shape
+    canvas = images.new_ones((channels, rows * (h + pad) - pad, cols * (w + pad) - pad))
+    for r in range(rows):
+        for c in range(cols):
+            y, x = r * (h + pad), c * (w + pad)
+            canvas[:, y : y + h, x : x + w] = images[r, c]
+    return canvas

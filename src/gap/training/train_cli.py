@@ -1,0 +1,91 @@
+"""`gap train`: train one model on a collected dataset into a (resumable) run directory."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from gap.errors import GapError
+from gap.models.registry import MODEL_NAMES
+from gap.training.config import DEVICES, PRECISIONS
+from gap.training.presets import PRESETS
+
+ENV_ALIASES = {"blocks": "gap/Blocks-v0", "door": "gap/Door-v0"}
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="dataset directory written by `gap collect`")
+    parser.add_argument("--model", required=True, choices=MODEL_NAMES, help="which model to train")
+    parser.add_argument(
+        "--preset",
+        default="quick",
+        choices=tuple(PRESETS),
+        help="schedule: paper (300k iterations), quick (the CPU budget), smoke (seconds)",
+    )
+    parser.add_argument("--out", required=True, help="run directory; re-running on it resumes")
+    parser.add_argument("--iterations", type=int, help="total training iterations")
+    parser.add_argument("--batch-size", type=int, help="sub-trajectories per iteration")
+    parser.add_argument("--lr", type=float, help="Adam learning rate")
+    parser.add_argument("--seed", type=int, help="seed for initialisation, batches and noise")
+    parser.add_argument("--device", choices=DEVICES, help="auto picks cuda when available")
+    parser.add_argument(
+        "--precision", choices=PRECISIONS, help="auto: bf16 autocast where the hardware has it"
+    )
+    parser.add_argument("--horizon-every", type=int, help="K: the horizon grows every K iterations")
+    parser.add_argument("--horizon-cap", type=int, help="largest prediction horizon")
+    parser.add_argument("--episodes", type=int, help="train on the first N episodes only")
+    parser.add_argument("--beta", type=float, help="KL weight (see docs/models.md)")
+    parser.add_argument(
+        "--env",
+        help="refuse data from any other env (blocks, door, or a full id like gap/Blocks-v0)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def build_config(args: argparse.Namespace):
+    """The preset for ``args.model`` with the command-line overrides applied."""
+    from dataclasses import replace
+
+    config = PRESETS[args.preset](args.model)
+    config = config.with_overrides(
+        iterations=args.iterations,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        device=args.device,
+        precision=args.precision,
+        horizon_every=args.horizon_every,
+        horizon_cap=args.horizon_cap,
+        episodes=args.episodes,
+    )
+    if args.beta is not None:
+        model_config = replace(config.model_config, beta=args.beta)
+        config = replace(config, model_config=model_config)
+    return config
+
+
+def run(args: argparse.Namespace) -> int:
+    from gap import data  # the lead's loader; imported here so this module always imports
+
+    load = getattr(data, "load", None)
+    if load is None:
+        raise GapError("this build has no dataset loader (gap.data.load)")
+    from gap.training.trainer import Trainer
+
+    config = build_config(args)
+    expected_env = ENV_ALIASES.get(args.env, args.env) if args.env else None
+    dataset = load(args.data)
+    trainer = Trainer(
+        config,
+        dataset,
+        args.out,
+        data_path=str(args.data),
+        expected_env=expected_env,
+        progress=not args.no_progress,
+    )
+    if trainer.resumed_from:
+        print(f"resuming {args.out} from iteration {trainer.resumed_from}", file=sys.stderr)
+    result = trainer.run()
+    summary = ", ".join(f"{k}={v:.4g}" for k, v in result.metrics.items() if k != "iteration")
+    print(f"trained {config.model} to iteration {result.iteration} in {args.out}: {summary}")
+    return 0

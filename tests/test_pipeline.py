@@ -1,0 +1,125 @@
+"""Planning and the reproduction pipeline, end to end on real (tiny) data and models."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from gap.envs import make_task_env
+from gap.experiments.reproduce import PRESETS, reproduce
+from gap.planning.cem import CEMConfig, make_generator
+from gap.planning.episodes import MPCConfig, run_episodes
+from gap.planning.oracle import OraclePlanner
+
+
+@pytest.fixture(scope="module")
+def smoke_reproduction(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    return out, reproduce(PRESETS["smoke"], out, device="cpu")
+
+
+def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
+    out, report = smoke_reproduction
+    text = report.read_text()
+    for heading in ("Experiment 2: task success", "Experiment 1", "Theorem 1 study"):
+        assert heading in text
+    assert "| gap |" in text and "| standard |" in text
+    for model in ("gap", "standard"):
+        for task in (1, 2, 3, 4):
+            summary = json.loads(
+                (out / "eval" / model / f"task{task}" / "summary.json").read_text()
+            )
+            assert summary["trials"] == 2 and 0 <= summary["rate"] <= 1
+            with open(out / "eval" / model / f"task{task}" / "trials.csv") as file:
+                rows = list(csv.DictReader(file))
+            assert len(rows) == 2 and all(float(r["final_distance"]) >= 0 for r in rows)
+    assert (out / "eval" / "gap" / "task1" / "episodes.gif").stat().st_size > 0
+    with open(out / "model-error" / "model_error.csv") as file:
+        groups = {r["group"] for r in csv.DictReader(file)}
+    assert groups == {"all", "best 10"}
+
+
+def test_rerun_resumes_without_redoing_work(smoke_reproduction):
+    out, report = smoke_reproduction
+    checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"
+    stamp = checkpoint.stat().st_mtime_ns
+    summary = (out / "eval" / "gap" / "task3" / "summary.json").read_text()
+    again = reproduce(PRESETS["smoke"], out, device="cpu")
+    assert again == report
+    assert checkpoint.stat().st_mtime_ns == stamp
+    assert (out / "eval" / "gap" / "task3" / "summary.json").read_text() == summary
+
+
+def test_oracle_moves_the_block_toward_its_goal():
+    env = make_task_env(1)
+    _, info = env.reset(seed=3)
+    before = info["distances"]["block_distance"]
+    planner = OraclePlanner(CEMConfig(samples=60, elites=6, iterations=2))
+    records = run_episodes(
+        [env], planner, [3], MPCConfig(plan_horizon=15, episode_steps=30), make_generator(0)
+    )
+    env.close()
+    assert records[0].final_distance < before - 0.05
+
+
+def test_latent_planner_plans_a_batch_inside_the_box(smoke_reproduction):
+    from gap.models.registry import load_model
+    from gap.planning.latent_mpc import LatentPlanner
+
+    out, _ = smoke_reproduction
+    model = load_model(out / "runs" / "blocks-gap", "cpu")
+    planner = LatentPlanner(model, CEMConfig(samples=30, elites=3))
+    envs = [make_task_env(1) for _ in range(3)]
+    observations = [env.reset(seed=s)[0] for s, env in enumerate(envs)]
+    starts = np.stack([o["observation"] for o in observations])
+    actions, costs = planner.plan(envs, observations, starts, make_generator(0))
+    again, _ = planner.plan(envs, observations, starts, make_generator(0))
+    assert actions.shape == (3, 15, 4) and costs.shape == (3,)
+    assert np.abs(actions).max() <= 1.0
+    assert np.array_equal(actions, again)
+    predicted = planner.predict_images(observations[0], starts[0], actions[0])
+    assert predicted.shape == (15, 64, 64, 3) and predicted.dtype == np.uint8
+    for env in envs:
+        env.close()
+    torch.set_grad_enabled(True)
+
+
+def run_cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "gap.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path):
+    out, _ = smoke_reproduction
+    result = run_cli("eval", "--task", "1", "--trials", "1")
+    assert result.returncode == 2 and "give --run" in result.stderr
+    result = run_cli("eval", "--run", str(tmp_path), "--task", "1", "--trials", "1")
+    assert result.returncode == 2 and "no checkpoint" in result.stderr
+    result = run_cli(
+        "eval",
+        "--run",
+        str(out / "runs" / "door-gap"),
+        "--task",
+        "1",
+        "--trials",
+        "1",
+        "--samples",
+        "20",
+        "--out",
+        str(tmp_path / "e"),
+    )
+    assert result.returncode == 2 and "trained on gap/Door-v0" in result.stderr
+    assert not (tmp_path / "e").exists()
+
+
+def test_reproduce_refuses_another_preset_in_the_same_folder(smoke_reproduction):
+    out, _ = smoke_reproduction
+    result = run_cli("reproduce", "--preset", "quick", "--out", str(out))
+    assert result.returncode == 2 and "another preset" in result.stderr

@@ -1,0 +1,284 @@
+"""Training: relabelled batches, the curriculum, overfitting, resume, refusals and the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gap.cli import main
+from gap.data.dataset import Dataset
+from gap.errors import GapError
+from gap.models import MODEL_NAMES, build_model, load_model
+from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
+from gap.training.config import TrainConfig
+from gap.training.presets import PRESETS, paper, quick, smoke
+from gap.training.runtime import resolve_runtime
+from gap.training.trainer import Trainer, TrainingInterrupted, make_adam
+
+
+def labelled_dataset(episodes: int = 3, steps: int = 34) -> Dataset:
+    """Frames whose pixels spell out (episode, frame index); actions likewise."""
+    frames = np.zeros((episodes, steps + 1, 64, 64, 3), dtype=np.uint8)
+    frames[..., 0] = np.arange(steps + 1)[None, :, None, None]
+    frames[..., 1] = np.arange(episodes)[:, None, None, None]
+    actions = np.zeros((episodes, steps, 4), dtype=np.float32)
+    actions[..., 0] = np.arange(steps)[None, :]
+    actions[..., 1] = np.arange(episodes)[:, None]
+    return Dataset("gap/Blocks-v0", frames, actions)
+
+
+# ---- relabelled sub-trajectories --------------------------------------------------------------
+
+
+@settings(max_examples=25, deadline=None)
+@given(window=st.integers(0, 29), seed=st.integers(0, 2**31 - 1))
+def test_goal_is_the_last_frame_of_the_chunk(window, seed):
+    sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
+    batch = sampler.sample(16, window, np.random.default_rng(seed))
+    c, t, e = batch.chunk_start, batch.offset, batch.episode
+    assert batch.frames.shape == (16, window + 1, 64, 64, 3)
+    assert batch.actions.shape == (16, window, 4)
+    # the goal is frame c + 29 of the same episode, the start frame c
+    assert np.array_equal(batch.goal[:, 0, 0, 0], c + 29)
+    assert np.array_equal(batch.goal[:, 0, 0, 1], e)
+    assert np.array_equal(batch.start[:, 0, 0, 0], c)
+    assert np.array_equal(batch.start[:, 0, 0, 1], e)
+    # the window s_{c+t..c+t+W} and a_{c+t..} lies inside the chunk, before or at the goal
+    expected = (c + t)[:, None] + np.arange(window + 1)
+    assert np.array_equal(batch.frames[:, :, 0, 0, 0], expected)
+    assert np.array_equal(batch.frames[:, :, 0, 0, 1], np.repeat(e[:, None], window + 1, 1))
+    assert np.array_equal(batch.actions[..., 0], expected[:, :-1])
+    assert np.all(t + window <= 29) and np.all(c + 29 <= 34)
+
+
+def test_device_batch_is_float_in_unit_range():
+    sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
+    batch = to_device(sampler.sample(4, 3, np.random.default_rng(0)), torch.device("cpu"))
+    assert batch.frames.shape == (4, 4, 3, 64, 64) and batch.goal.shape == (4, 3, 64, 64)
+    assert (
+        batch.frames.dtype == torch.float32 and 0 <= batch.frames.min() <= batch.frames.max() <= 1
+    )
+    assert torch.allclose(batch.goal[:, 0, 0, 0] * 255, batch.frames.new_tensor(29.0), atol=30)
+
+
+def test_curriculum():
+    config = replace(smoke("gap"), horizon_every=10, horizon_cap=3)
+    assert [config.horizon(i, 29) for i in (0, 9, 10, 25, 30, 1000)] == [0, 0, 1, 2, 3, 3]
+    assert config.horizon(1000, 2) == 2  # never beyond what the model and chunk allow
+    warm = replace(config, kl_warmup=100)
+    assert [warm.kl_scale(i) for i in (0, 50, 100, 500)] == [0.0, 0.5, 1.0, 1.0]
+    assert replace(config, kl_warmup=0).kl_scale(0) == 1.0
+
+
+def test_presets():
+    p = paper("gap")
+    assert (p.iterations, p.batch_size, p.lr, p.horizon_every, p.chunk_length) == (
+        300_000,
+        32,
+        1e-4,
+        50_000,
+        30,
+    )
+    assert set(PRESETS) == {"paper", "quick", "smoke"}
+    assert quick("gap").iterations < p.iterations
+    for preset in PRESETS.values():
+        config = preset("gap")
+        assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+# ---- refusing bad data ------------------------------------------------------------------------
+
+
+def test_refuses_bad_data(tmp_path):
+    good = labelled_dataset()
+    cases = {
+        "from env": replace(good, env_id="gap/Other-v0"),
+        "frames must be": replace(good, frames=good.frames[:, :, :32]),
+        "uint8": replace(good, frames=good.frames.astype(np.float32)),
+        "do not match": replace(good, actions=good.actions[:, :-2]),
+        "fewer than the chunk length": labelled_dataset(steps=20),
+        "at least 2 episodes": labelled_dataset(episodes=1),
+    }
+    for message, data in cases.items():
+        with pytest.raises(GapError, match=message):
+            Trainer(smoke("gap"), data, tmp_path / "run", progress=False)
+    with pytest.raises(GapError, match="asked for"):
+        Trainer(smoke("gap"), good, tmp_path / "run", expected_env="gap/Door-v0", progress=False)
+    with pytest.raises(GapError, match="chunk"):
+        validate_dataset(good, chunk_length=40)
+
+
+def test_refuses_to_resume_with_other_config_or_data(tmp_path, tiny_blocks_dataset):
+    run_dir = tmp_path / "run"
+    config = replace(smoke("standard"), iterations=1)
+    Trainer(config, tiny_blocks_dataset, run_dir, progress=False).run()
+    with pytest.raises(GapError, match="different configuration.*lr"):
+        Trainer(replace(config, lr=0.5), tiny_blocks_dataset, run_dir, progress=False)
+    with pytest.raises(GapError, match="different data"):
+        Trainer(config, labelled_dataset(episodes=4, steps=35), run_dir, progress=False)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(GapError, match="not a training run"):
+        Trainer(config, tiny_blocks_dataset, tmp_path / "other", progress=False)
+
+
+# ---- learning ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_each_loss_term_decreases_when_overfitting(tiny_blocks_dataset, name):
+    """40 Adam steps on one batch of real sub-trajectories (the trainer's precision and layout).
+
+    The KL term is left out: it starts near 0 (an untrained encoder carries little
+    information) and may rise as information enters the latent; it must stay finite.
+    """
+    torch.manual_seed(0)
+    model = build_model(name).to(memory_format=torch.channels_last)
+    runtime = resolve_runtime("cpu", "auto")
+    optimizer = make_adam(model, lr=1e-3, eps=1e-4)
+    horizon = min(2, model.max_horizon(30))
+    sampler = SubTrajectorySampler(tiny_blocks_dataset, chunk_length=30)
+    batch = sampler.sample(8, model.actions_needed(horizon), np.random.default_rng(1))
+    b = to_device(batch, torch.device("cpu"))
+
+    def loss(generator=None):
+        with runtime.autocast():
+            return model.loss(b.frames, b.actions, b.goal, b.start, horizon, generator)
+
+    def terms() -> dict[str, float]:
+        with torch.no_grad():
+            out = loss(torch.Generator().manual_seed(0))
+        return {k: float(v) for k, v in out.terms.items()} | {"total": float(out.total)}
+
+    before = terms()
+    for _ in range(40):
+        optimizer.zero_grad()
+        loss().total.backward()
+        optimizer.step()
+    after = terms()
+    for key in before.keys() - {"kl"}:
+        assert after[key] < before[key], (key, before[key], after[key])
+    assert np.isfinite(after["kl"])
+
+
+# ---- the run directory, resume and stopping ---------------------------------------------------
+
+
+def _parameters(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in model.state_dict().items()}
+
+
+def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, tiny_blocks_dataset):
+    # 6 iterations, checkpoints every 3, horizon 0 -> 2: the stop falls mid-curriculum and
+    # between checkpoints, so resuming depends on the exit checkpoint and every RNG state.
+    config = replace(smoke("gap"), iterations=6, horizon_every=2)
+    straight = Trainer(config, tiny_blocks_dataset, tmp_path / "straight", progress=False)
+    straight.run()
+
+    def stop_at_4(trainer: Trainer) -> None:
+        if trainer.iteration == 4:  # a real Ctrl-C, delivered to this (main) thread
+            os.kill(os.getpid(), signal.SIGINT)
+
+    interrupted = Trainer(config, tiny_blocks_dataset, tmp_path / "resumed", progress=False)
+    with pytest.raises(TrainingInterrupted):
+        interrupted.run(on_iteration=stop_at_4)
+    assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=False)["iteration"] == 4
+    resumed = Trainer(config, tiny_blocks_dataset, tmp_path / "resumed", progress=False)
+    assert resumed.resumed_from == 4
+    result = resumed.run()
+    assert result.iteration == 6
+    a, b = _parameters(straight.model), _parameters(resumed.model)
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    lines = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(line)["iteration"] for line in lines] == [3, 4, 6]
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, tiny_blocks_dataset):
+    config = replace(smoke("standard"), iterations=6)
+    trainer = Trainer(config, tiny_blocks_dataset, tmp_path / "run", progress=False)
+    original = trainer.model.loss
+
+    def poisoned(*args, **kwargs):
+        out = original(*args, **kwargs)
+        if trainer.iteration == 4:  # the 5th step
+            return replace(out, total=out.total * float("nan"))
+        return out
+
+    trainer.model.loss = poisoned
+    with pytest.raises(GapError, match=r"loss became nan at iteration 5.*iteration 3"):
+        trainer.run()
+    state = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    assert state["iteration"] == 3
+    assert all(torch.isfinite(v).all() for v in state["model"].values())
+
+
+def test_cli_train_writes_a_complete_run_dir_and_resumes(tmp_path, tiny_blocks_path, capsys):
+    run_dir = tmp_path / "run"
+    args = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
+    args += ["--out", str(run_dir), "--seed", "3", "--no-progress"]
+    assert main([*args, "--iterations", "4"]) == 0
+    info = json.loads((run_dir / "config.json").read_text())
+    assert info["config"]["iterations"] == 4 and info["config"]["seed"] == 3
+    assert info["config"]["model_config"]["latent_dim"] == 256
+    assert info["git_commit"] and info["data"]["env_id"] == "gap/Blocks-v0"
+    assert (run_dir / "checkpoint.pt").exists() and list((run_dir / "tb").glob("events.*"))
+    assert json.loads((run_dir / "metrics.json").read_text())["iteration"] == 4
+    model = load_model(run_dir)
+    assert model.name == "gap" and not model.training
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir / "tb")).Reload()
+    tags = events.Tags()
+    assert {"loss/total", "loss/recon", "loss/pred", "loss/kl", "perf/iterations_per_s"} <= set(
+        tags["scalars"]
+    )
+    assert "heldout/image_mse" in tags["scalars"] and "predictions" in tags["images"]
+
+    # the same command again resumes: nothing left to do, same checkpoint iteration
+    assert main([*args, "--iterations", "4"]) == 0
+    assert "resuming" in capsys.readouterr().err
+    # more iterations extend the run
+    assert main([*args, "--iterations", "6"]) == 0
+    assert torch.load(run_dir / "checkpoint.pt", weights_only=False)["iteration"] == 6
+
+
+def test_cli_refuses_wrong_env_with_exit_code_2(tmp_path, tiny_blocks_path, capsys):
+    args = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
+    args += ["--out", str(tmp_path / "run"), "--env", "door", "--no-progress"]
+    assert main(args) == 2
+    assert "gap/Door-v0" in capsys.readouterr().err
+
+
+# ---- devices ----------------------------------------------------------------------------------
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU")
+@pytest.mark.parametrize("name", ["gap", "inverse"])
+# fp32 on CUDA runs convolutions in TF32 by default, hence the 5e-3
+@pytest.mark.parametrize(("precision", "tolerance"), [("fp32", 5e-3), ("bf16", 5e-2)])
+def test_cpu_and_cuda_give_the_same_loss(tiny_blocks_dataset, tmp_path, name, precision, tolerance):
+    losses = {}
+    for device in ("cpu", "cuda"):
+        config = replace(smoke(name), device=device, precision=precision)
+        trainer = Trainer(config, tiny_blocks_dataset, tmp_path / device, progress=False)
+        batch = trainer.sampler.sample(8, trainer.model.actions_needed(2), np.random.default_rng(0))
+        b = to_device(batch, trainer.runtime.device)
+        with torch.no_grad(), trainer.runtime.autocast():
+            # noise-free (the posterior mean), as the two devices' generators differ
+            out = trainer.model.loss(b.frames, b.actions, b.goal, b.start, 2, sample=False)
+        losses[device] = {k: float(v) for k, v in out.terms.items()} | {"total": float(out.total)}
+    for key, value in losses["cpu"].items():
+        if key == "latent_dyn_rel":  # a ratio of two small numbers at initialisation
+            continue
+        assert losses["cuda"][key] == pytest.approx(value, rel=tolerance, abs=1e-6), key
