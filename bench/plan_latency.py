@@ -52,7 +52,7 @@ def time_call(fn, repeats: int) -> float:
 def ours(dynamics: Dynamics, config: CEMConfig, batch: int, repeats: int) -> float:
     z = torch.randn(batch, LATENT)
     goal = torch.randn(batch, LATENT)
-    cost = latent_cost_fn(dynamics, z, goal)
+    cost = latent_cost_fn(dynamics.rollout_cost, z, goal)
     low = -torch.ones(ACTIONS)
     return time_call(lambda: cem(cost, low, -low, config, batch=batch, generator=0), repeats)
 
@@ -70,7 +70,7 @@ def mbrl_cem(dynamics: Dynamics, config: CEMConfig, repeats: int) -> float:
         device=torch.device("cpu"),
     )
     z, goal = torch.randn(1, LATENT), torch.randn(1, LATENT)
-    cost = latent_cost_fn(dynamics, z, goal)
+    cost = latent_cost_fn(dynamics.rollout_cost, z, goal)
     x0 = torch.zeros(config.horizon, ACTIONS)
     return time_call(lambda: optimizer.optimize(lambda pop: -cost(pop[None])[0], x0), repeats)
 

@@ -123,3 +123,20 @@ def test_reproduce_refuses_another_preset_in_the_same_folder(smoke_reproduction)
     out, _ = smoke_reproduction
     result = run_cli("reproduce", "--preset", "quick", "--out", str(out))
     assert result.returncode == 2 and "another preset" in result.stderr
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_fast_rollout_cost_equals_stepping_the_dynamics(residual):
+    from gap.models.blocks import Dynamics
+
+    torch.manual_seed(0)
+    dynamics = Dynamics(256, 4, residual=residual).eval()
+    z, target = torch.randn(7, 256), torch.randn(7, 256)
+    actions = torch.rand(7, 5, 4) * 2 - 1
+    state, expected = z, torch.zeros(7)
+    with torch.no_grad():
+        for h in range(5):
+            state = dynamics(state, actions[:, h])
+            expected += (state - target).square().mean(dim=-1) / 5
+        fast = dynamics.rollout_cost(z, actions, target)
+    torch.testing.assert_close(fast, expected, rtol=1e-5, atol=1e-6)

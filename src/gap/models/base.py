@@ -106,6 +106,14 @@ class LatentModel(nn.Module):
             raise GapError(f"model {self.name!r} has no latent dynamics")
         return self.dynamics(z, action)
 
+    def rollout_cost(
+        self, z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
+    ) -> torch.Tensor:
+        """The planning cost: mean over steps and dims of (z_{t+h} - target)^2, shape (B,)."""
+        if self.dynamics is None:
+            raise GapError(f"model {self.name!r} has no latent dynamics")
+        return self.dynamics.rollout_cost(z, actions, target)
+
     def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Apply `step` along actions (B, H, A): latents z_{t+1..t+H}, shape (B, H, L)."""
         latents = []

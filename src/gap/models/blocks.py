@@ -160,6 +160,33 @@ class Dynamics(nn.Module):
         out = self.net(torch.cat([z, action.to(z.dtype)], dim=-1)).to(z.dtype)
         return z + out if self.residual else out
 
+    def rollout_cost(
+        self, z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
+    ) -> torch.Tensor:
+        """Mean over steps and dimensions of (z_{t+h} - target)^2 along actions (R, H, A).
+
+        The same numbers as stepping `forward` H times, faster: the first layer's action part
+        is applied to all H steps in one matmul, so no step concatenates (z, a), and the
+        remaining layers run as fused multiply-adds with in-place ReLUs. Returns (R,).
+        """
+        first, *rest = [m for m in self.net if isinstance(m, nn.Linear)]
+        latent = z.shape[-1]
+        weight_z = first.weight[:, :latent].t()
+        rows, horizon, action_dim = actions.shape
+        projected = torch.addmm(
+            first.bias, actions.reshape(-1, action_dim).to(z.dtype), first.weight[:, latent:].t()
+        ).reshape(rows, horizon, -1)
+        total = torch.zeros(rows, device=z.device, dtype=z.dtype)
+        for h in range(horizon):
+            x = torch.addmm(projected[:, h], z, weight_z).relu_()
+            for i, layer in enumerate(rest):
+                x = torch.addmm(layer.bias, x, layer.weight.t())
+                if i < len(rest) - 1:
+                    x.relu_()
+            z = z + x if self.residual else x
+            total += (z - target).square_().mean(dim=-1)
+        return total / horizon
+
 
 def _encoder_spatial(size: int) -> int:
     for _, kernel, stride in ENCODER_CONVS:

@@ -15,12 +15,11 @@ from gap.models.base import LatentModel, images_to_tensor
 from gap.planning.cem import CEMConfig, cem
 
 
-def latent_cost_fn(step, z: torch.Tensor, z_goal: torch.Tensor, chunk_rows: int = 4096):
+def latent_cost_fn(rollout_cost, z: torch.Tensor, z_goal: torch.Tensor, chunk_rows: int = 4096):
     """The planning cost over candidates (B, N, H, A) from latents z, z_goal (B, L).
 
-    ``step(z, a)`` is one latent dynamics step on a batch. The cost is accumulated step by
-    step over chunks of ``chunk_rows`` candidates, so the working set stays in cache and
-    memory stays at one latent per candidate of a chunk, whatever B, N and H are.
+    ``rollout_cost(z, actions, target)`` is a model's `rollout_cost`. Candidates are scored in
+    chunks of ``chunk_rows`` so that a chunk's latents stay in cache, whatever B and N are.
     """
     batch, latent = z.shape
 
@@ -29,15 +28,10 @@ def latent_cost_fn(step, z: torch.Tensor, z_goal: torch.Tensor, chunk_rows: int 
         flat = actions.reshape(-1, horizon, action_dim)
         starts = z[:, None].expand(batch, samples, latent).reshape(-1, latent)
         targets = z_goal[:, None].expand(batch, samples, latent).reshape(-1, latent)
-        total = torch.empty(flat.shape[0], device=z.device)
+        total = torch.empty(flat.shape[0], device=z.device, dtype=z.dtype)
         for first in range(0, flat.shape[0], chunk_rows):
             rows = slice(first, first + chunk_rows)
-            state, target, chunk = starts[rows], targets[rows], flat[rows]
-            running = torch.zeros(state.shape[0], device=z.device)
-            for h in range(horizon):
-                state = step(state, chunk[:, h])
-                running += (state - target).square().mean(dim=-1)
-            total[rows] = running / horizon
+            total[rows] = rollout_cost(starts[rows], flat[rows], targets[rows])
         return total.reshape(batch, samples)
 
     return cost
@@ -66,7 +60,7 @@ class LatentPlanner:
         images = np.stack([o["observation"] for o in observations])
         goals = np.stack([o["desired_goal"] for o in observations])
         z, z_goal = self.latents(images, goals, starts)
-        cost = latent_cost_fn(self.model.step, z, z_goal)
+        cost = latent_cost_fn(self.model.rollout_cost, z, z_goal)
         low = torch.full((4,), -1.0, device=self.device)
         result = cem(cost, low, -low, self.config, batch=z.shape[0], generator=generator)
         return result.actions.cpu().numpy(), result.cost.cpu().numpy()
