@@ -171,6 +171,13 @@ def check_run_scene(run: str, task: int) -> None:
         raise GapError(f"{run} was trained on {env_id} data; task {task} needs {expected}")
 
 
+def default_output(run: str | None, oracle: bool, task: int) -> Path:
+    """RUN_DIR/eval/taskN for a model, .../taskN-oracle or out/oracle/taskN for the oracle."""
+    if run is None:
+        return Path("out") / "oracle" / f"task{task}"
+    return Path(run) / "eval" / (f"task{task}-oracle" if oracle else f"task{task}")
+
+
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", help="run directory of a trained model")
     parser.add_argument("--task", type=int, required=True, choices=TASKS)
@@ -191,10 +198,7 @@ def run(args: argparse.Namespace) -> int:
     planner, name = build_planner(args.run, args.oracle, args.device, cem_config)
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
-    default = Path(args.run or "out") / ("eval" if args.run else "oracle") / f"task{args.task}"
-    out = Path(args.out) if args.out else default
-    if args.oracle and args.out is None and args.run:
-        out = Path(args.run) / "eval" / f"task{args.task}-oracle"
+    out = Path(args.out) if args.out else default_output(args.run, args.oracle, args.task)
     torch.set_grad_enabled(False)
     config = EvalConfig(
         task=args.task,

@@ -101,7 +101,7 @@ def run_experiment(runs: list[str], config: ModelErrorConfig, device: str = "aut
         m: {g: [] for g in config.groups} for m in models
     }
     try:
-        for start in tqdm(range(config.starts), desc="model-error starts", unit="start"):
+        for _ in tqdm(range(config.starts), desc="model-error starts", unit="start"):
             observation, _ = env.reset(seed=int(rng.integers(2**31)))
             snapshot = env.get_sim_state()
             actions = rng.uniform(-1, 1, (config.sequences, config.horizon, 4))
@@ -112,7 +112,6 @@ def run_experiment(runs: list[str], config: ModelErrorConfig, device: str = "aut
                 for group in config.groups:
                     chosen = order if group == 0 else order[:group]
                     errors[name][group].append(per_sequence[chosen])
-            del start
     finally:
         env.close()
     return {
