@@ -87,7 +87,6 @@ def test_latent_planner_plans_a_batch_inside_the_box(smoke_reproduction):
     assert predicted.shape == (15, 64, 64, 3) and predicted.dtype == np.uint8
     for env in envs:
         env.close()
-    torch.set_grad_enabled(True)
 
 
 def run_cli(*args):

@@ -8,7 +8,7 @@ and success rule.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -32,7 +32,6 @@ class SimState:
     goal: dict[str, np.ndarray]
     goal_image: np.ndarray
     steps: int = 0
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class SawyerGoalEnv(gym.Env):

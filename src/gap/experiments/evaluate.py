@@ -14,7 +14,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from gap.errors import GapError
@@ -199,7 +198,6 @@ def run(args: argparse.Namespace) -> int:
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
     out = Path(args.out) if args.out else default_output(args.run, args.oracle, args.task)
-    torch.set_grad_enabled(False)
     config = EvalConfig(
         task=args.task,
         trials=args.trials,

@@ -11,10 +11,11 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from gap.errors import GapError
+from gap.planning.cem import CEMConfig
 
 SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
 
@@ -36,7 +37,7 @@ class ReproducePreset:
     theorem_trials: int
     tasks: tuple[int, ...] = (1, 2, 3, 4)
     workers: int = 2
-    extra: dict = field(default_factory=dict)
+    cem: CEMConfig = CEMConfig()  # the planner's settings in Experiment 2
 
 
 PRESETS = {
@@ -79,7 +80,7 @@ PRESETS = {
         error_sequences=12,
         error_starts=1,
         theorem_trials=20,
-        extra={"samples": 40, "elites": 4},
+        cem=CEMConfig(samples=40, elites=4),
     ),
 }
 
@@ -222,20 +223,18 @@ def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) ->
 
 def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> dict:
     from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
-    from gap.planning.cem import CEMConfig
 
     target = out / "eval" / name / f"task{task}"
     summary_file = target / "summary.json"
     if summary_file.is_file():
         print(f"{target} exists")
         return json.loads(summary_file.read_text())
-    cem = CEMConfig(**preset.extra) if preset.extra else CEMConfig()
     trials = preset.oracle_trials if name == "oracle" else preset.eval_trials
     planner, _ = build_planner(
-        None if run_dir is None else str(run_dir), name == "oracle", device, cem
+        None if run_dir is None else str(run_dir), name == "oracle", device, preset.cem
     )
     config = EvalConfig(
-        task=task, trials=trials, seed=0, cem=cem, batch=10 if name == "oracle" else 50
+        task=task, trials=trials, seed=0, cem=preset.cem, batch=10 if name == "oracle" else 50
     )
     evaluate(planner, name, config, target)
     return json.loads(summary_file.read_text())
