@@ -1,9 +1,10 @@
 """Planning latency: one CEM call (1000 samples x 15 steps x 3 iterations, latent 256).
 
 Prints ms per call for B = 1 and B = 200 problems with the library's planner cost (the
-paper's dynamics network, random weights), the FLOP-bound time at the fp32 matmul peak
-measured in the same run, and, when `bench/setup_mbrl.sh` has made its environment, the same
-settings with mbrl-lib's `CEMOptimizer` (one problem per call) on the same network.
+paper's dynamics network, random weights) at both planning precisions (fp32, and bf16
+compiled), the FLOP-bound time at the matmul peak of that precision measured in the same run,
+and, when `bench/setup_mbrl.sh` has made its environment, the same settings with mbrl-lib's
+`CEMOptimizer` (one problem per call, as once per episode) given the same cost function.
 
     .venv/bin/python bench/plan_latency.py           # ours
     bash bench/setup_mbrl.sh && bench/.venv-mbrl/bin/python bench/plan_latency.py --mbrl
@@ -17,8 +18,9 @@ import time
 import torch
 
 from gap.models.blocks import Dynamics
+from gap.models.registry import build_model
 from gap.planning.cem import CEMConfig, cem
-from gap.planning.latent_mpc import latent_cost_fn
+from gap.planning.latent_mpc import PRECISIONS, latent_cost_fn, planning_rollout_cost
 
 LATENT, ACTIONS = 256, 4
 
@@ -49,15 +51,15 @@ def time_call(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats
 
 
-def ours(dynamics: Dynamics, config: CEMConfig, batch: int, repeats: int) -> float:
+def ours(rollout_cost, config: CEMConfig, batch: int, repeats: int, padded: bool) -> float:
     z = torch.randn(batch, LATENT)
     goal = torch.randn(batch, LATENT)
-    cost = latent_cost_fn(dynamics.rollout_cost, z, goal)
+    cost = latent_cost_fn(rollout_cost, z, goal, pad_chunks=padded)
     low = -torch.ones(ACTIONS)
     return time_call(lambda: cem(cost, low, -low, config, batch=batch, generator=0), repeats)
 
 
-def mbrl_cem(dynamics: Dynamics, config: CEMConfig, repeats: int) -> float:
+def mbrl_cem(rollout_cost, config: CEMConfig, repeats: int, padded: bool) -> float:
     from mbrl.planning import CEMOptimizer
 
     optimizer = CEMOptimizer(
@@ -70,40 +72,64 @@ def mbrl_cem(dynamics: Dynamics, config: CEMConfig, repeats: int) -> float:
         device=torch.device("cpu"),
     )
     z, goal = torch.randn(1, LATENT), torch.randn(1, LATENT)
-    cost = latent_cost_fn(dynamics.rollout_cost, z, goal)
+    cost = latent_cost_fn(rollout_cost, z, goal, pad_chunks=padded)
     x0 = torch.zeros(config.horizon, ACTIONS)
     return time_call(lambda: optimizer.optimize(lambda pop: -cost(pop[None])[0], x0), repeats)
+
+
+def stepping_cost(model):
+    """The cost as a user of the model interface writes it: `rollout`, then the distance."""
+
+    def rollout_cost(z, actions, target):
+        latents = model.rollout(z, actions)
+        return (latents - target[:, None]).square().mean(dim=(1, 2))
+
+    return rollout_cost
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--mbrl", action="store_true", help="also time mbrl-lib's CEMOptimizer")
+    parser.add_argument("--precision", choices=PRECISIONS, nargs="+", default=list(PRECISIONS))
     args = parser.parse_args()
     torch.manual_seed(0)
     config = CEMConfig()
-    dynamics = Dynamics(LATENT, ACTIONS).eval()
-    peak = matmul_peak(torch.float32)
-    call_flops = dynamics_flops(dynamics) * config.samples * config.horizon * config.iterations
+    model = build_model("standard").eval()  # the paper's dynamics network, as in every model
+    call_flops = dynamics_flops(model.dynamics) * config.samples * config.horizon
+    call_flops *= config.iterations
     print(
-        f"torch {torch.__version__}, {torch.get_num_threads()} threads; fp32 matmul peak "
-        f"{peak / 1e9:.0f} GFLOP/s; one call {call_flops / 1e9:.2f} GFLOP per problem"
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads; one call "
+        f"{call_flops / 1e9:.2f} GFLOP per problem"
     )
-    with torch.inference_mode():
-        for batch in (1, 200):
-            seconds = ours(dynamics, config, batch, max(1, args.repeats // (batch // 20 + 1)))
-            bound = call_flops * batch / peak
-            print(
-                f"ours  B={batch:<4d} {seconds * 1e3:9.1f} ms/call  {batch / seconds:8.1f} plans/s"
-                f"  {call_flops * batch / seconds / 1e9:6.0f} GFLOP/s  FLOP bound "
-                f"{bound * 1e3:.1f} ms ({seconds / bound:.2f}x)"
-            )
-        if args.mbrl:
-            seconds = mbrl_cem(dynamics, config, args.repeats)
-            print(
-                f"mbrl  B=1    {seconds * 1e3:9.1f} ms/call  {1 / seconds:8.1f} plans/s "
-                "(one problem per call)"
-            )
+    for precision in args.precision:
+        dtype = torch.float32 if precision == "fp32" else torch.bfloat16
+        peak = matmul_peak(dtype)
+        rollout_cost = planning_rollout_cost(model, precision)
+        padded = precision != "fp32"
+        print(f"{precision}: matmul peak {peak / 1e9:.0f} GFLOP/s")
+        with torch.no_grad():
+            for batch in (1, 200):
+                repeats = max(1, args.repeats // (batch // 20 + 1))
+                seconds = ours(rollout_cost, config, batch, repeats, padded)
+                bound = call_flops * batch / peak
+                print(
+                    f"  ours  B={batch:<4d} {seconds * 1e3:9.1f} ms/call {batch / seconds:8.1f} "
+                    f"plans/s {call_flops * batch / seconds / 1e9:6.0f} GFLOP/s  FLOP bound "
+                    f"{bound * 1e3:.1f} ms ({seconds / bound:.2f}x)"
+                )
+            if args.mbrl:
+                seconds = mbrl_cem(rollout_cost, config, args.repeats, padded)
+                print(
+                    f"  mbrl  B=1    {seconds * 1e3:9.1f} ms/call {1 / seconds:8.1f} plans/s "
+                    "(CEMOptimizer, one problem per call, the same cost)"
+                )
+            if args.mbrl and precision == "fp32":
+                seconds = mbrl_cem(stepping_cost(model), config, args.repeats, False)
+                print(
+                    f"  mbrl  B=1    {seconds * 1e3:9.1f} ms/call {1 / seconds:8.1f} plans/s "
+                    "(CEMOptimizer, the cost through model.rollout)"
+                )
 
 
 if __name__ == "__main__":

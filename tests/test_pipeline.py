@@ -124,6 +124,33 @@ def test_reproduce_refuses_another_preset_in_the_same_folder(smoke_reproduction)
     assert result.returncode == 2 and "another preset" in result.stderr
 
 
+def test_reproduce_with_an_extra_model_trains_and_evaluates_only_that_one(
+    smoke_reproduction, tmp_path
+):
+    import shutil
+    from dataclasses import replace
+
+    source, _ = smoke_reproduction
+    out = tmp_path / "copy"
+    shutil.copytree(source, out)
+    checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"
+    trained_at = checkpoint.stat().st_mtime_ns
+    preset = replace(PRESETS["smoke"], models=("gap", "standard", "gap-no-goal"))
+    text = reproduce(preset, out, device="cpu").read_text()
+    assert checkpoint.stat().st_mtime_ns == trained_at
+    assert (out / "runs" / "door-gap-no-goal" / "checkpoint.pt").is_file()
+    success_rows = [line for line in text.splitlines() if line.startswith("| gap-no-goal |")]
+    assert len(success_rows) == 1 and success_rows[0].count("%]") == 4
+    assert "| gap-no-goal (blocks-gap-no-goal) |" in text  # Experiment 1 was rerun
+
+
+def test_reproduce_refuses_an_unknown_model(tmp_path):
+    result = run_cli(
+        "reproduce", "--preset", "smoke", "--models", "gap,rig", "--out", str(tmp_path)
+    )
+    assert result.returncode == 2 and "unknown model 'rig'" in result.stderr
+
+
 @pytest.mark.parametrize("residual", [False, True])
 def test_fast_rollout_cost_equals_stepping_the_dynamics(residual):
     from gap.models.blocks import Dynamics

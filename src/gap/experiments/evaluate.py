@@ -20,6 +20,7 @@ from gap.errors import GapError
 from gap.experiments.stats import wilson_interval
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes
+from gap.planning.latent_mpc import PRECISIONS
 from gap.viz.files import temporary_twin
 
 TASKS = (1, 2, 3, 4)
@@ -140,8 +141,11 @@ def _write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path)
         os.replace(temporary, video)
 
 
-def build_planner(run: str | None, oracle: bool, device: str, cem_config: CEMConfig):
-    """The oracle, or latent MPC with the model trained in ``run``; and its name."""
+def build_planner(
+    run: str | None, oracle: bool, device: str, cem_config: CEMConfig, precision: str = "fp32"
+):
+    """The oracle, or latent MPC with the model trained in ``run`` (rolled out at
+    ``precision``, see `gap.planning.latent_mpc`); and its name."""
     from gap.planning.latent_mpc import LatentPlanner
     from gap.planning.oracle import OraclePlanner
 
@@ -154,7 +158,7 @@ def build_planner(run: str | None, oracle: bool, device: str, cem_config: CEMCon
 
     torch_device = resolve_device(device)
     model = load_model(run, torch_device)
-    return LatentPlanner(model, cem_config, torch_device), model.name
+    return LatentPlanner(model, cem_config, torch_device, precision), model.name
 
 
 def check_run_scene(run: str, task: int) -> None:
@@ -186,6 +190,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
     parser.add_argument("--samples", type=int, default=CEMConfig.samples, help="CEM samples")
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    parser.add_argument(
+        "--precision",
+        default="fp32",
+        choices=PRECISIONS,
+        help="latent rollout precision: bf16 runs a compiled bfloat16 copy of the dynamics "
+        "(about 3x faster planning on a CPU with AMX; needs a C++ compiler)",
+    )
     parser.add_argument("--videos", type=int, default=3, help="episodes in the GIF")
     parser.add_argument("--out", help="output folder (default RUN_DIR/eval/taskN)")
 
@@ -194,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise GapError(f"--batch must be at least 1, got {args.batch}")
     cem_config = CEMConfig(samples=args.samples, elites=min(CEMConfig.elites, args.samples))
-    planner, name = build_planner(args.run, args.oracle, args.device, cem_config)
+    planner, name = build_planner(args.run, args.oracle, args.device, cem_config, args.precision)
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
     out = Path(args.out) if args.out else default_output(args.run, args.oracle, args.task)

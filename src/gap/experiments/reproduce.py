@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from gap.errors import GapError
@@ -158,8 +158,6 @@ def _collect(preset: ReproducePreset, out: Path, scene: str) -> Path:
 
 
 def _train(preset, out: Path, scene: str, model: str, data_path: Path, device: str) -> Path:
-    from dataclasses import replace
-
     from gap.data import load
     from gap.envs import ENV_IDS
     from gap.training.presets import PRESETS as TRAIN_PRESETS
@@ -207,10 +205,10 @@ def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) ->
     from gap.experiments.model_error import ModelErrorConfig, run_experiment, write_outputs
 
     target = out / "model-error"
-    if (target / "model_error.csv").is_file():
+    blocks_runs = [str(runs["blocks", m]) for m in preset.models if ("blocks", m) in runs]
+    if _model_error_covers(target / "model_error.csv", blocks_runs):
         print(f"{target} exists")
         return
-    blocks_runs = [str(runs["blocks", m]) for m in preset.models if ("blocks", m) in runs]
     config = ModelErrorConfig(
         task=1,
         sequences=preset.error_sequences,
@@ -219,6 +217,19 @@ def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) ->
         groups=(0, 100, 10) if preset.error_sequences >= 100 else (0, 10),
     )
     write_outputs(run_experiment(blocks_runs, config, device), config, target)
+
+
+def _model_error_covers(table: Path, runs: list[str]) -> bool:
+    """Whether an earlier Experiment 1 table already holds every run (an extra model reruns it)."""
+    import csv
+
+    if not table.is_file():
+        return False
+    with open(table) as file:
+        labels = {row["model"] for row in csv.DictReader(file)}
+    # A model without a decoder (inverse) never appears in the table.
+    wanted = {f"{Path(r).name.split('-', 1)[1]} ({Path(r).name})" for r in runs}
+    return wanted - {"inverse (blocks-inverse)"} <= labels
 
 
 def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> dict:
@@ -243,7 +254,27 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="quick")
     parser.add_argument("--out", required=True, help="folder for data, runs and the report")
+    parser.add_argument(
+        "--models",
+        type=_model_list,
+        help="comma-separated models instead of the preset's (e.g. "
+        "gap,standard,gap-no-goal,gap-no-residual,inverse); rerunning with more models into "
+        "the same --out trains and evaluates only the new ones",
+    )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+
+
+def _model_list(text: str) -> tuple[str, ...]:
+    from gap.models.registry import MODEL_NAMES
+
+    models = tuple(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
+    unknown = [m for m in models if m not in MODEL_NAMES or m == "vae"]
+    if unknown or not models:
+        choices = ", ".join(m for m in MODEL_NAMES if m != "vae")
+        raise argparse.ArgumentTypeError(
+            f"unknown model {unknown[0] if unknown else text!r}; choose from: {choices}"
+        )
+    return models
 
 
 def run(args: argparse.Namespace) -> int:
@@ -253,6 +284,9 @@ def run(args: argparse.Namespace) -> int:
     saved = out / "preset.json"
     if saved.is_file() and json.loads(saved.read_text())["name"] != args.preset:
         raise GapError(f"{out} holds a reproduction with another preset; use another --out")
-    report = reproduce(PRESETS[args.preset], out, args.device)
+    preset = PRESETS[args.preset]
+    if args.models:
+        preset = replace(preset, models=args.models)
+    report = reproduce(preset, out, args.device)
     print(f"\nreport: {report}")
     return 0

@@ -167,7 +167,8 @@ class Dynamics(nn.Module):
 
         The same numbers as stepping `forward` H times, faster: the first layer's action part
         is applied to all H steps in one matmul, so no step concatenates (z, a), and the
-        remaining layers run as fused multiply-adds with in-place ReLUs. Returns (R,).
+        remaining layers run as fused multiply-adds with in-place ReLUs. Returns (R,) in float32
+        whatever the network's dtype (a bf16 network accumulates its cost in float32).
         """
         first, *rest = [m for m in self.net if isinstance(m, nn.Linear)]
         latent = z.shape[-1]
@@ -176,7 +177,7 @@ class Dynamics(nn.Module):
         projected = torch.addmm(
             first.bias, actions.reshape(-1, action_dim).to(z.dtype), first.weight[:, latent:].t()
         ).reshape(rows, horizon, -1)
-        total = torch.zeros(rows, device=z.device, dtype=z.dtype)
+        total = torch.zeros(rows, device=z.device, dtype=torch.float32)
         for h in range(horizon):
             x = torch.addmm(projected[:, h], z, weight_z).relu_()
             for i, layer in enumerate(rest):
@@ -184,7 +185,7 @@ class Dynamics(nn.Module):
                 if i < len(rest) - 1:
                     x.relu_()
             z = z + x if self.residual else x
-            total += (z - target).square_().mean(dim=-1)
+            total += (z - target).square_().mean(dim=-1, dtype=torch.float32)
         return total / horizon
 
 

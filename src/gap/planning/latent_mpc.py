@@ -4,9 +4,17 @@ Works with every model through the common interface (`encode`, `goal_latent`, `s
 for predictions `decode` / `prediction_to_image`), so it never branches on a model's name.
 The cost of a candidate is the mean over steps and latent dimensions of
 ``(z_{t+h} - z_g)^2`` (the authors' code; the same ranking as the paper's sum).
+
+Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
+out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
+so matmul, bias and ReLU fuse into one oneDNN call), and returns float32 costs. On a CPU
+with AMX it is about 3-4x faster; the README's benchmark section measures its effect on
+success rates.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 import torch
@@ -14,38 +22,83 @@ import torch
 from gap.models.base import LatentModel, images_to_tensor
 from gap.planning.cem import CEMConfig, cem
 
+PRECISIONS = ("fp32", "bf16")
 
-def latent_cost_fn(rollout_cost, z: torch.Tensor, z_goal: torch.Tensor, chunk_rows: int = 4096):
+
+def latent_cost_fn(
+    rollout_cost,
+    z: torch.Tensor,
+    z_goal: torch.Tensor,
+    chunk_rows: int = 4096,
+    pad_chunks: bool = False,
+):
     """The planning cost over candidates (B, N, H, A) from latents z, z_goal (B, L).
 
     ``rollout_cost(z, actions, target)`` is a model's `rollout_cost`. Candidates are scored in
     chunks of ``chunk_rows`` so that a chunk's latents stay in cache, whatever B and N are.
+    With ``pad_chunks`` every chunk has the same number of rows (the last one is padded), so a
+    compiled ``rollout_cost`` sees one shape.
     """
-    batch, latent = z.shape
+    batch = z.shape[0]
 
     def cost(actions: torch.Tensor) -> torch.Tensor:
         _, samples, horizon, action_dim = actions.shape
         flat = actions.reshape(-1, horizon, action_dim)
-        starts = z[:, None].expand(batch, samples, latent).reshape(-1, latent)
-        targets = z_goal[:, None].expand(batch, samples, latent).reshape(-1, latent)
-        total = torch.empty(flat.shape[0], device=z.device, dtype=z.dtype)
-        for first in range(0, flat.shape[0], chunk_rows):
-            rows = slice(first, first + chunk_rows)
-            total[rows] = rollout_cost(starts[rows], flat[rows], targets[rows])
+        count = flat.shape[0]
+        chunk = min(chunk_rows, count)
+        total = torch.empty(count, device=z.device, dtype=z.dtype)
+        for first in range(0, count, chunk):
+            size = min(chunk, count - first)
+            rows = torch.arange(first, first + chunk, device=z.device).clamp_(max=count - 1)
+            if not pad_chunks:
+                rows = rows[:size]
+            problem = rows // samples  # each chunk gathers only its own rows' latents
+            costs = rollout_cost(z[problem], flat[rows], z_goal[problem])
+            total[first : first + size] = costs[:size]
         return total.reshape(batch, samples)
 
     return cost
 
 
+def planning_rollout_cost(model: LatentModel, precision: str = "fp32"):
+    """The model's `rollout_cost` at a planning precision (see the module's docstring)."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown planning precision {precision!r}; use one of {PRECISIONS}")
+    if precision == "fp32":
+        return model.rollout_cost
+    if model.dynamics is None:
+        return model.rollout_cost  # raises the model's own error when called
+    dynamics = copy.deepcopy(model.dynamics).eval().to(torch.bfloat16)
+    for parameter in dynamics.parameters():
+        parameter.requires_grad_(False)
+    compiled = torch.compile(dynamics.rollout_cost, dynamic=False)
+
+    def rollout_cost(z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor):
+        # Freezing folds the weights into the graph: the oneDNN linear+ReLU fusion needs it.
+        with torch._inductor.config.patch(freezing=True), torch.no_grad():
+            cost = compiled(z.bfloat16(), actions.bfloat16(), target.bfloat16())
+        return cost.float()
+
+    return rollout_cost
+
+
 class LatentPlanner:
     """Plans B problems at once: one CEM call over the model's latent dynamics."""
 
-    def __init__(self, model: LatentModel, config: CEMConfig, device: torch.device | str = "cpu"):
+    def __init__(
+        self,
+        model: LatentModel,
+        config: CEMConfig,
+        device: torch.device | str = "cpu",
+        precision: str = "fp32",
+    ):
         if not model.has_dynamics:
             raise ValueError(f"model {model.name!r} has no latent dynamics to plan with")
         self.model = model.eval()
         self.config = config
         self.device = torch.device(device)
+        self.precision = precision
+        self.rollout_cost = planning_rollout_cost(self.model, precision)
 
     @torch.no_grad()
     def latents(self, images: np.ndarray, goals: np.ndarray, starts: np.ndarray):
@@ -60,7 +113,7 @@ class LatentPlanner:
         images = np.stack([o["observation"] for o in observations])
         goals = np.stack([o["desired_goal"] for o in observations])
         z, z_goal = self.latents(images, goals, starts)
-        cost = latent_cost_fn(self.model.rollout_cost, z, z_goal)
+        cost = latent_cost_fn(self.rollout_cost, z, z_goal, pad_chunks=self.precision != "fp32")
         low = torch.full((4,), -1.0, device=self.device)
         result = cem(cost, low, -low, self.config, batch=z.shape[0], generator=generator)
         return result.actions.cpu().numpy(), result.cost.cpu().numpy()

@@ -1,0 +1,58 @@
+"""The latent planner's cost: chunking, padding and the bf16 planning precision."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gap.models.registry import build_model
+from gap.planning.latent_mpc import latent_cost_fn, planning_rollout_cost
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return build_model("gap").eval()
+
+
+def direct_costs(model, z, z_goal, actions):
+    """The cost of every candidate from one unchunked rollout_cost call."""
+    batch, samples = actions.shape[:2]
+    starts = z.repeat_interleave(samples, dim=0)
+    targets = z_goal.repeat_interleave(samples, dim=0)
+    flat = actions.reshape(batch * samples, *actions.shape[2:])
+    return model.rollout_cost(starts, flat, targets).reshape(batch, samples)
+
+
+@pytest.mark.parametrize("pad_chunks", [False, True])
+def test_chunked_costs_match_one_call_for_every_problem(model, pad_chunks):
+    torch.manual_seed(1)
+    z, z_goal = torch.randn(3, 256), torch.randn(3, 256)
+    actions = torch.rand(3, 11, 5, 4) * 2 - 1  # 33 rows: chunks of 7 leave a partial one
+    cost = latent_cost_fn(model.rollout_cost, z, z_goal, chunk_rows=7, pad_chunks=pad_chunks)
+    with torch.no_grad():
+        torch.testing.assert_close(cost(actions), direct_costs(model, z, z_goal, actions))
+
+
+def test_bf16_planning_cost_ranks_candidates_like_fp32(model):
+    torch.manual_seed(2)
+    z, z_goal = torch.randn(2, 256), torch.randn(2, 256)
+    actions = torch.rand(2, 300, 15, 4) * 2 - 1
+    fast = planning_rollout_cost(model, "bf16")
+    with torch.no_grad():
+        exact = latent_cost_fn(model.rollout_cost, z, z_goal)(actions)
+        approximate = latent_cost_fn(fast, z, z_goal, pad_chunks=True)(actions)
+    assert approximate.dtype == torch.float32
+    # An untrained network amplifies rounding (about 3 % here; a trained one 0.03 %).
+    assert ((approximate - exact).abs() / exact).max() < 0.1
+    for problem in range(2):
+        exact_rank = exact[problem].argsort().argsort().float()
+        approximate_rank = approximate[problem].argsort().argsort().float()
+        assert torch.corrcoef(torch.stack([exact_rank, approximate_rank]))[0, 1] > 0.98
+        # the candidate bf16 picks is among fp32's best few of 300
+        assert exact_rank[approximate[problem].argmin()] < 10
+
+
+def test_unknown_planning_precision_is_refused(model):
+    with pytest.raises(ValueError, match="unknown planning precision"):
+        planning_rollout_cost(model, "fp16")
