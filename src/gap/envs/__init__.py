@@ -7,12 +7,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from gap.env_ids import ENV_IDS, TASK_ENV
 from gap.envs.blocks import BlocksEnv
 from gap.envs.door import DoorEnv
 from gap.envs.sawyer_env import SawyerGoalEnv, SimState
-
-ENV_IDS = {"blocks": "gap/Blocks-v0", "door": "gap/Door-v0"}
-TASK_ENV = {1: "blocks", 2: "blocks", 3: "door", 4: "door"}
 
 if ENV_IDS["blocks"] not in gym.registry:
     gym.register(ENV_IDS["blocks"], entry_point=BlocksEnv, disable_env_checker=True)
@@ -26,4 +24,12 @@ def make_task_env(task: int) -> SawyerGoalEnv:
     return gym.make(ENV_IDS[TASK_ENV[task]], task=task).unwrapped
 
 
-__all__ = ["BlocksEnv", "DoorEnv", "ENV_IDS", "SawyerGoalEnv", "SimState", "make_task_env"]
+__all__ = [
+    "BlocksEnv",
+    "DoorEnv",
+    "ENV_IDS",
+    "TASK_ENV",
+    "SawyerGoalEnv",
+    "SimState",
+    "make_task_env",
+]

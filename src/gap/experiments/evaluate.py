@@ -163,7 +163,7 @@ def build_planner(
 
 def check_run_scene(run: str, task: int) -> None:
     """Refuse a model trained on the other scene's data."""
-    from gap.envs import ENV_IDS, TASK_ENV
+    from gap.env_ids import ENV_IDS, TASK_ENV
 
     config_file = Path(run) / "config.json"
     if not config_file.is_file():

@@ -159,7 +159,7 @@ def _collect(preset: ReproducePreset, out: Path, scene: str) -> Path:
 
 def _train(preset, out: Path, scene: str, model: str, data_path: Path, device: str) -> Path:
     from gap.data import load
-    from gap.envs import ENV_IDS
+    from gap.env_ids import ENV_IDS
     from gap.training.presets import PRESETS as TRAIN_PRESETS
     from gap.training.trainer import Trainer
 

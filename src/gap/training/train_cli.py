@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from gap.env_ids import ENV_IDS
 from gap.errors import GapError
 from gap.models.registry import MODEL_NAMES
 from gap.training.config import DEVICES, PRECISIONS
 from gap.training.presets import PRESETS
-
-ENV_ALIASES = {"blocks": "gap/Blocks-v0", "door": "gap/Door-v0"}
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -73,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from gap.training.trainer import Trainer
 
     config = build_config(args)
-    expected_env = ENV_ALIASES.get(args.env, args.env) if args.env else None
+    expected_env = ENV_IDS.get(args.env, args.env) if args.env else None
     dataset = load(args.data)
     trainer = Trainer(
         config,

@@ -35,6 +35,7 @@ import torch
 from tqdm import tqdm
 
 from gap.data.dataset import Dataset
+from gap.env_ids import ENV_IDS
 from gap.errors import GapError
 from gap.models.base import LatentModel
 from gap.models.registry import build_model
@@ -44,7 +45,7 @@ from gap.training.config import TrainConfig, config_differences
 from gap.training.evaluation import HeldOutEvaluator
 from gap.training.runtime import Runtime, resolve_runtime
 
-KNOWN_ENV_IDS = ("gap/Blocks-v0", "gap/Door-v0")
+KNOWN_ENV_IDS = tuple(ENV_IDS.values())
 HELD_OUT_SPLIT_SEED = 0  # one split for every model and seed, so their errors compare
 METRICS_LOG = "metrics.jsonl"
 METRICS = "metrics.json"
