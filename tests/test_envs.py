@@ -62,6 +62,17 @@ def test_task1_scripted_push_reaches_goal_and_succeeds():
     env.close()
 
 
+def test_task2_reports_each_target_blocks_distance():
+    env = make_task_env(2)
+    _, info = env.reset(seed=0)
+    state, distances = info["state"], info["distances"]
+    gaps = np.linalg.norm(state["block_pos"][[0, 2]] - state["goal_pos"], axis=1)
+    assert list(distances) == ["block_distance", "pink_distance", "blue_distance"]
+    np.testing.assert_allclose([distances["pink_distance"], distances["blue_distance"]], gaps)
+    assert distances["block_distance"] == max(gaps)
+    env.close()
+
+
 def test_goal_image_differs_where_the_target_moved():
     env = make_task_env(1)
     observation, info = env.reset(seed=2)

@@ -39,6 +39,10 @@ def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
             with open(out / "eval" / model / f"task{task}" / "trials.csv") as file:
                 rows = list(csv.DictReader(file))
             assert len(rows) == 2 and all(float(r["final_distance"]) >= 0 for r in rows)
+            if task == 2:  # the success distance is the farther of the two blocks
+                for r in rows:
+                    farther = max(float(r["pink_distance"]), float(r["blue_distance"]))
+                    assert float(r["final_distance"]) == farther
     assert (out / "eval" / "gap" / "task1" / "episodes.gif").stat().st_size > 0
     with open(out / "model-error" / "model_error.csv") as file:
         groups = {r["group"] for r in csv.DictReader(file)}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from gap.envs.sawyer_env import SETTLE_STEPS, SawyerGoalEnv
-from gap.envs.scene import BLOCK_CENTRE, BLOCK_SLIDE_RANGE
+from gap.envs.scene import BLOCK_CENTRE, BLOCK_NAMES, BLOCK_SLIDE_RANGE
 
 # Task layouts as block offsets from BLOCK_CENTRE (rows: pink, green, blue), SPEC §4.
 TASK1_LAYOUT = np.array([[-0.15, 0.0], [0.0, 0.0], [0.15, 0.0]])
@@ -65,7 +65,13 @@ class BlocksEnv(SawyerGoalEnv):
         return np.linalg.norm(gaps, axis=1)
 
     def _distances(self) -> dict[str, float]:
-        return {"block_distance": float(self._target_distances().max())}
+        """The farthest target block's distance (success); with two targets, each one's."""
+        each = self._target_distances()
+        distances = {"block_distance": float(each.max())}
+        if len(each) > 1:
+            for block, distance in zip(self._goal["target_blocks"], each, strict=True):
+                distances[f"{BLOCK_NAMES[block]}_distance"] = float(distance)
+        return distances
 
     def task_cost(self) -> float:
         return float(self._target_distances().sum())

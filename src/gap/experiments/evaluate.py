@@ -114,10 +114,11 @@ def _write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path)
     import imageio.v2 as imageio
 
     table = out / "trials.csv"
+    extra = list(records[0].distances)[1:]  # the first is final_distance
     temporary = temporary_twin(table)
     with open(temporary, "w", newline="") as file:
         writer = csv.writer(file)
-        writer.writerow(["trial", "seed", "success", "final_distance", "planning_seconds"])
+        writer.writerow(["trial", "seed", "success", "final_distance", *extra, "planning_seconds"])
         for trial, r in enumerate(records):
             writer.writerow(
                 [
@@ -125,6 +126,7 @@ def _write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path)
                     r.seed,
                     int(r.success),
                     f"{r.final_distance:.5f}",
+                    *(f"{r.distances[name]:.5f}" for name in extra),
                     f"{r.planning_seconds:.4f}",
                 ]
             )

@@ -24,12 +24,17 @@ class MPCConfig:
 
 @dataclass
 class EpisodeRecord:
-    """One trial's outcome; ``frames`` (goal | actual | predicted) only when recorded."""
+    """One trial's outcome; ``frames`` (goal | actual | predicted) only when recorded.
+
+    ``final_distance`` is the distance success is judged on; ``distances`` holds every
+    distance the task reports at the end (Task 2: each block's too).
+    """
 
     seed: int
     success: bool
     final_distance: float
     planning_seconds: float
+    distances: dict[str, float] = field(default_factory=dict)
     frames: list[np.ndarray] = field(default_factory=list)
 
 
@@ -67,6 +72,7 @@ def run_episodes(
             success=bool(info["is_success"]),
             final_distance=float(next(iter(info["distances"].values()))),
             planning_seconds=planning / len(envs),
+            distances={name: float(value) for name, value in info["distances"].items()},
             frames=frames[b] if b < len(frames) else [],
         )
         for b, (seed, info) in enumerate(zip(seeds, infos, strict=True))
