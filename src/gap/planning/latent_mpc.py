@@ -7,9 +7,9 @@ The cost of a candidate is the mean over steps and latent dimensions of
 
 Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
 out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
-so matmul, bias and ReLU fuse into one oneDNN call), and returns float32 costs. On a CPU
-with AMX it is about 3-4x faster; the README's benchmark section measures its effect on
-success rates.
+so most layers run matmul, bias and ReLU as one oneDNN call), and returns float32 costs. On
+a CPU with AMX it plans about 3x faster; the README's benchmark section measures its effect
+on success rates.
 """
 
 from __future__ import annotations
