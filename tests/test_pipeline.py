@@ -93,6 +93,29 @@ def test_latent_planner_plans_a_batch_inside_the_box(smoke_reproduction):
         env.close()
 
 
+def test_bf16_latent_planner_predicts_the_fp32_cost_of_its_plan(smoke_reproduction):
+    from gap.models.registry import load_model
+    from gap.planning.latent_mpc import LatentPlanner
+
+    out, _ = smoke_reproduction
+    model = load_model(out / "runs" / "door-standard", "cpu")
+    config = CEMConfig(samples=64, elites=6)
+    fast = LatentPlanner(model, config, precision="bf16")
+    envs = [make_task_env(4) for _ in range(2)]
+    observations = [env.reset(seed=s)[0] for s, env in enumerate(envs)]
+    starts = np.stack([o["observation"] for o in observations])
+    actions, costs = fast.plan(envs, observations, starts, make_generator(0))
+    assert actions.shape == (2, 15, 4) and np.abs(actions).max() <= 1.0
+    with torch.no_grad():
+        z, z_goal = fast.latents(
+            starts, np.stack([o["desired_goal"] for o in observations]), starts
+        )
+        exact = model.rollout_cost(z, torch.as_tensor(actions), z_goal).numpy()
+    np.testing.assert_allclose(costs, exact, rtol=0.05)
+    for env in envs:
+        env.close()
+
+
 def run_cli(*args):
     return subprocess.run(
         [sys.executable, "-m", "gap.cli", *args], capture_output=True, text=True, timeout=120
