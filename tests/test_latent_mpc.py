@@ -56,3 +56,12 @@ def test_bf16_planning_cost_ranks_candidates_like_fp32(model):
 def test_unknown_planning_precision_is_refused(model):
     with pytest.raises(ValueError, match="unknown planning precision"):
         planning_rollout_cost(model, "fp16")
+
+
+def test_bf16_without_a_compiler_is_one_clear_error(model, monkeypatch):
+    from gap.errors import GapError
+
+    monkeypatch.setenv("PATH", "/nonexistent")
+    monkeypatch.delenv("CXX", raising=False)
+    with pytest.raises(GapError, match="needs a C\\+\\+ compiler"):
+        planning_rollout_cost(model, "bf16")

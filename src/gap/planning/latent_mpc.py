@@ -15,10 +15,13 @@ on success rates.
 from __future__ import annotations
 
 import copy
+import os
+import shutil
 
 import numpy as np
 import torch
 
+from gap.errors import GapError
 from gap.models.base import LatentModel, images_to_tensor
 from gap.planning.cem import CEMConfig, cem
 
@@ -68,6 +71,12 @@ def planning_rollout_cost(model: LatentModel, precision: str = "fp32"):
         return model.rollout_cost
     if model.dynamics is None:
         return model.rollout_cost  # raises the model's own error when called
+    on_cpu = next(model.dynamics.parameters()).device.type == "cpu"
+    if on_cpu and not any(shutil.which(c) for c in (os.environ.get("CXX", "g++"), "clang++")):
+        raise GapError(
+            "bf16 planning compiles the dynamics with torch.compile, which needs a C++ "
+            "compiler (g++ or clang++) on PATH; install one or plan in fp32"
+        )
     dynamics = copy.deepcopy(model.dynamics).eval().to(torch.bfloat16)
     for parameter in dynamics.parameters():
         parameter.requires_grad_(False)
