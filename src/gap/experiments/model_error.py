@@ -78,6 +78,11 @@ def prediction_errors(
     return errors
 
 
+def model_label(model_name: str, run: str | Path) -> str:
+    """How a run's model is named in the table: "gap (blocks-gap)"."""
+    return f"{model_name} ({Path(run).name})"
+
+
 def run_experiment(runs: list[str], config: ModelErrorConfig, device: str = "auto"):
     """Per model and group: (per-step mean, per-step s.e., overall mean, overall s.e.)."""
     from gap.envs import make_task_env
@@ -92,7 +97,7 @@ def run_experiment(runs: list[str], config: ModelErrorConfig, device: str = "aut
         if not model.has_decoder:
             print(f"model-error: skipping {run} ({model.name} has no image decoder)")
             continue
-        models[f"{model.name} ({Path(run).name})"] = model
+        models[model_label(model.name, run)] = model
     if not models:
         raise GapError("none of the given runs has a model with an image decoder")
     env = make_task_env(config.task)

@@ -202,11 +202,18 @@ def _theorem(preset: ReproducePreset, out: Path) -> None:
 
 
 def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) -> None:
-    from gap.experiments.model_error import ModelErrorConfig, run_experiment, write_outputs
+    from gap.experiments.model_error import (
+        ModelErrorConfig,
+        model_label,
+        run_experiment,
+        write_outputs,
+    )
+    from gap.models.registry import MODELS
 
     target = out / "model-error"
-    blocks_runs = [str(runs["blocks", m]) for m in preset.models if ("blocks", m) in runs]
-    if _model_error_covers(target / "model_error.csv", blocks_runs):
+    blocks_runs = {m: runs["blocks", m] for m in preset.models if ("blocks", m) in runs}
+    labels = {model_label(m, run) for m, run in blocks_runs.items() if MODELS[m].has_decoder}
+    if _table_models(target / "model_error.csv") >= labels:
         print(f"{target} exists")
         return
     config = ModelErrorConfig(
@@ -216,20 +223,19 @@ def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) ->
         seed=0,
         groups=(0, 100, 10) if preset.error_sequences >= 100 else (0, 10),
     )
-    write_outputs(run_experiment(blocks_runs, config, device), config, target)
+    write_outputs(
+        run_experiment([str(r) for r in blocks_runs.values()], config, device), config, target
+    )
 
 
-def _model_error_covers(table: Path, runs: list[str]) -> bool:
-    """Whether an earlier Experiment 1 table already holds every run (an extra model reruns it)."""
+def _table_models(table: Path) -> set[str]:
+    """The models an earlier Experiment 1 table holds (an extra model reruns it)."""
     import csv
 
     if not table.is_file():
-        return False
+        return set()
     with open(table) as file:
-        labels = {row["model"] for row in csv.DictReader(file)}
-    # A model without a decoder (inverse) never appears in the table.
-    wanted = {f"{Path(r).name.split('-', 1)[1]} ({Path(r).name})" for r in runs}
-    return wanted - {"inverse (blocks-inverse)"} <= labels
+        return {row["model"] for row in csv.DictReader(file)}
 
 
 def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> dict:

@@ -26,16 +26,19 @@ class MPCConfig:
 class EpisodeRecord:
     """One trial's outcome; ``frames`` (goal | actual | predicted) only when recorded.
 
-    ``final_distance`` is the distance success is judged on; ``distances`` holds every
-    distance the task reports at the end (Task 2: each block's too).
+    ``distances`` holds every distance the task reports at the end (Task 2: each block's
+    too); the first is the one success is judged on, ``final_distance``.
     """
 
     seed: int
     success: bool
-    final_distance: float
     planning_seconds: float
-    distances: dict[str, float] = field(default_factory=dict)
+    distances: dict[str, float]
     frames: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def final_distance(self) -> float:
+        return next(iter(self.distances.values()))
 
 
 def run_episodes(
@@ -70,7 +73,6 @@ def run_episodes(
         EpisodeRecord(
             seed=int(seed),
             success=bool(info["is_success"]),
-            final_distance=float(next(iter(info["distances"].values()))),
             planning_seconds=planning / len(envs),
             distances={name: float(value) for name, value in info["distances"].items()},
             frames=frames[b] if b < len(frames) else [],
