@@ -65,3 +65,44 @@ def test_bf16_without_a_compiler_is_one_clear_error(model, monkeypatch):
     monkeypatch.delenv("CXX", raising=False)
     with pytest.raises(GapError, match="needs a C\\+\\+ compiler"):
         planning_rollout_cost(model, "bf16")
+
+
+def test_final_step_cost_scores_only_the_last_latent(model):
+    g = torch.Generator().manual_seed(3)
+    z, target = torch.randn(5, 256, generator=g), torch.randn(5, 256, generator=g)
+    actions = torch.rand(5, 4, 4, generator=g) * 2 - 1
+    with torch.no_grad():
+        last = model.rollout(z, actions)[:, -1]
+        expected = (last - target).square().mean(-1)
+        final = model.rollout_cost(z, actions, target, final=True)
+    assert torch.allclose(final, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_image_final_cost_is_the_pixel_distance_of_the_predicted_last_frame():
+    from gap.planning.latent_mpc import image_cost_fn
+
+    torch.manual_seed(0)
+    gap = build_model("gap").eval()
+    g = torch.Generator().manual_seed(4)
+    image, goal = torch.rand(2, 3, 64, 64, generator=g), torch.rand(2, 3, 64, 64, generator=g)
+    actions = torch.rand(2, 3, 5, 4, generator=g) * 2 - 1
+    with torch.no_grad():
+        z = gap.encode(image, goal).mean
+        costs = image_cost_fn(gap, z, goal, image, chunk_rows=4)(actions)
+        last = gap.rollout(z[1:2].expand(3, -1), actions[1])[:, -1]
+        residual = gap.decode(last)  # GAP: the image cost is the predicted residual's norm
+        picture = (goal[1:2] - residual).clamp(0, 1)
+        expected = (picture - goal[1:2]).square().mean(dim=(1, 2, 3))
+    assert costs.shape == (2, 3)
+    assert torch.allclose(costs[1], expected, rtol=1e-5, atol=1e-7)
+
+
+def test_unknown_cost_and_image_cost_without_decoder_are_refused():
+    from gap.errors import GapError
+    from gap.planning.cem import CEMConfig
+    from gap.planning.latent_mpc import LatentPlanner
+
+    with pytest.raises(GapError, match="unknown planning cost"):
+        LatentPlanner(build_model("gap"), CEMConfig(), cost="reward")
+    with pytest.raises(GapError, match="needs a decoder"):
+        LatentPlanner(build_model("inverse"), CEMConfig(), cost="image-final")

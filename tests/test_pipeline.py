@@ -49,6 +49,37 @@ def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
     assert groups == {"all", "best 10"}
 
 
+def test_smoke_diagnosis_has_every_row_and_probe(smoke_reproduction):
+    out, report = smoke_reproduction
+    folder = out / "diagnose" / "task1"
+    with open(folder / "diagnose.csv") as file:
+        rows = list(csv.DictReader(file))
+    planning = {r["name"] for r in rows if r["section"] == "planning"}
+    expected = {"oracle", "sim + pixel"}
+    for run in ("blocks-gap", "blocks-standard"):
+        expected |= {run, f"sim + {run} cost"}
+    assert planning == expected
+    for run in ("blocks-gap", "blocks-standard"):
+        metrics = {r["metric"] for r in rows if r["section"] == "probe" and r["name"] == run}
+        assert {"latent_rollout_mse", "latent_copy_mse", "cost_spearman"} <= metrics
+        steps = [r for r in rows if r["name"] == run and r["metric"] == "latent_rollout_mse"]
+        assert [int(r["step"]) for r in steps] == list(range(1, 16))
+        assert all(float(r["value"]) >= 0 for r in steps)
+    assert (folder / "diagnose.png").stat().st_size > 0
+    verdict = (folder / "verdict.txt").read_text()
+    assert "oracle" in verdict and "blocks-gap" in verdict
+    assert "gap diagnose`: Task 1" in report.read_text()
+
+
+def test_diagnose_refuses_a_run_of_the_other_scene(smoke_reproduction, capsys):
+    from gap.cli import main
+
+    out, _ = smoke_reproduction
+    code = main(["diagnose", "--run", str(out / "runs" / "door-gap"), "--task", "1"])
+    assert code == 2
+    assert "task 1 needs gap/Blocks-v0" in capsys.readouterr().err
+
+
 def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     out, report = smoke_reproduction
     checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"
@@ -70,6 +101,24 @@ def test_oracle_moves_the_block_toward_its_goal():
     )
     env.close()
     assert records[0].final_distance < before - 0.05
+
+
+def test_simulator_planner_gives_the_same_plans_with_two_worker_processes():
+    from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
+
+    envs = [make_task_env(1) for _ in range(2)]
+    observations = [env.reset(seed=s)[0] for env, s in zip(envs, (3, 4), strict=True)]
+    starts = np.stack([o["observation"] for o in observations])
+    config = CEMConfig(samples=12, elites=3, iterations=2)
+    plans = []
+    for workers in (1, 2):
+        planner = SimulatorPlanner(config, pixel_frame_cost, workers=workers)
+        try:
+            plans.append(planner.plan(envs, observations, starts, make_generator(0)))
+        finally:
+            planner.close()
+    assert np.array_equal(plans[0][0], plans[1][0]) and np.array_equal(plans[0][1], plans[1][1])
+    assert np.array_equal(envs[0].render(), observations[0]["observation"])  # state restored
 
 
 def test_latent_planner_plans_a_batch_inside_the_box(smoke_reproduction):

@@ -16,6 +16,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("gap.training.train_cli", "train a latent dynamics model (GAP or a baseline)"),
     "eval": ("gap.experiments.evaluate", "success rate of latent MPC or the oracle on a task"),
     "model-error": ("gap.experiments.model_error", "Experiment 1: model error by true-cost group"),
+    "diagnose": (
+        "gap.experiments.diagnose",
+        "which link of a model's planning loop is weakest: its cost or its dynamics",
+    ),
     "reproduce": (
         "gap.experiments.reproduce",
         "the whole pipeline, resumable, ending in report.md",

@@ -20,7 +20,7 @@ from gap.errors import GapError
 from gap.experiments.stats import wilson_interval
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes
-from gap.planning.latent_mpc import PRECISIONS
+from gap.planning.latent_mpc import COSTS, PRECISIONS
 from gap.viz.files import temporary_twin
 
 TASKS = (1, 2, 3, 4)
@@ -33,6 +33,7 @@ class EvalConfig:
     seed: int = 0
     batch: int = 50  # episodes planned together
     videos: int = 3
+    cost: str = "latent"  # the latent planner's cost (gap.planning.latent_mpc.COSTS)
     cem: CEMConfig = CEMConfig()
     mpc: MPCConfig = MPCConfig()
 
@@ -144,10 +145,15 @@ def _write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path)
 
 
 def build_planner(
-    run: str | None, oracle: bool, device: str, cem_config: CEMConfig, precision: str = "fp32"
+    run: str | None,
+    oracle: bool,
+    device: str,
+    cem_config: CEMConfig,
+    precision: str = "fp32",
+    cost: str = "latent",
 ):
     """The oracle, or latent MPC with the model trained in ``run`` (rolled out at
-    ``precision``, see `gap.planning.latent_mpc`); and its name."""
+    ``precision``, scored by ``cost``, see `gap.planning.latent_mpc`); and its name."""
     from gap.planning.latent_mpc import LatentPlanner
     from gap.planning.oracle import OraclePlanner
 
@@ -160,7 +166,7 @@ def build_planner(
 
     torch_device = resolve_device(device)
     model = load_model(run, torch_device)
-    return LatentPlanner(model, cem_config, torch_device, precision), model.name
+    return LatentPlanner(model, cem_config, torch_device, precision, cost), model.name
 
 
 def check_run_scene(run: str, task: int) -> None:
@@ -199,6 +205,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="latent rollout precision: bf16 runs a compiled bfloat16 copy of the dynamics "
         "(about 3x faster planning on a CPU with AMX; needs a C++ compiler)",
     )
+    parser.add_argument(
+        "--cost",
+        default="latent",
+        choices=COSTS,
+        help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
+        " image-final (decoded last frame to the goal image)",
+    )
     parser.add_argument("--videos", type=int, default=3, help="episodes in the GIF")
     parser.add_argument("--out", help="output folder (default RUN_DIR/eval/taskN)")
 
@@ -207,7 +220,9 @@ def run(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise GapError(f"--batch must be at least 1, got {args.batch}")
     cem_config = CEMConfig(samples=args.samples, elites=min(CEMConfig.elites, args.samples))
-    planner, name = build_planner(args.run, args.oracle, args.device, cem_config, args.precision)
+    planner, name = build_planner(
+        args.run, args.oracle, args.device, cem_config, args.precision, args.cost
+    )
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
     out = Path(args.out) if args.out else default_output(args.run, args.oracle, args.task)
@@ -217,6 +232,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         batch=args.batch,
         videos=args.videos,
+        cost=args.cost,
         cem=cem_config,
     )
     summary = evaluate(planner, name, config, out)

@@ -78,7 +78,64 @@ def _verdicts(results: dict, models: list[str], tasks: list[int]) -> list[str]:
     return lines
 
 
-def write_report(out: Path, preset, results: dict, timings: dict[str, float]) -> Path:
+def _diagnose_rows(out: Path, task: int) -> list[str]:
+    """The planning rows of `gap diagnose` on ``task`` as a table, and its probe figures."""
+    summary_file = out / "diagnose" / f"task{task}" / "summary.json"
+    if not summary_file.is_file():
+        return []
+    import json
+
+    summary = json.loads(summary_file.read_text())
+    lines = ["| planner: dynamics + cost | success |", "|---|---|"]
+    lines += [f"| {name} | {rate:.0%} |" for name, rate in summary["planning"].items()]
+    lines += ["", "| model | latent rollout / copy MSE, step 1 | step 15 | shuffled-action gap |"]
+    lines += ["| --- | --- | --- | --- |"]
+    for label, probe in summary["probes"].items():
+        rollout, copy = probe["latent_rollout"], probe["latent_copy"]
+        true, shuffled = probe["true_actions"], probe["shuffled_actions"]
+        gap = (sum(shuffled) - sum(true)) / max(sum(true), 1e-12)
+        lines.append(
+            f"| {label} | {rollout[0]:.4f} / {copy[0]:.4f} | {rollout[-1]:.4f} / {copy[-1]:.4f}"
+            f" | {gap:+.1%} |"
+        )
+    config = summary["config"]
+    return [
+        f"Task {task}, {config['trials']} trials per row, CEM with {config['samples']} samples"
+        f" in every row; probes on {config['sequences']} random sequences from"
+        f" {config['starts']} starts. The verdict of `gap diagnose`:",
+        "",
+        *[f"    {line}" for line in summary["verdict"]],
+        "",
+        *lines,
+        "",
+        f"![diagnose task {task}](diagnose/task{task}/diagnose.png)",
+        "",
+    ]
+
+
+def _objective(out: Path, model: str) -> str:
+    """What a model's training objective was, from the config of its first run."""
+    import json
+
+    configs = sorted((out / "runs").glob(f"*-{model}/config.json"))
+    if not configs:
+        return "-"
+    model_config = json.loads(configs[0].read_text())["config"]["model_config"]
+    parts = ["paper's"]
+    if model_config.get("consistency_weight", 0) > 0:
+        parts = [f"+ latent consistency {model_config['consistency_weight']:g}"]
+    if model_config.get("residual_dynamics"):
+        parts.append("residual dynamics")
+    return ", ".join(parts)
+
+
+def write_report(
+    out: Path,
+    preset,
+    results: dict,
+    timings: dict[str, float],
+    diagnoses: dict[int, list[str]] | None = None,
+) -> Path:
     """Write ``out/report.md`` (atomically) and return its path."""
     models = [m for m in preset.models if any((m, t) in results for t in preset.tasks)]
     planners = models + (["oracle"] if preset.oracle_trials else [])
@@ -93,14 +150,16 @@ def write_report(out: Path, preset, results: dict, timings: dict[str, float]) ->
         "",
         "## Experiment 2: task success (paper §5.3, Figs. 6-7)",
         "",
-        "Success rate with its 95 % Wilson interval.",
+        f"Success rate with its 95 % Wilson interval. Planning cost: `{preset.cost}`"
+        " (see `gap eval --cost`).",
         "",
-        "| model | " + " | ".join(f"Task {TASK_NAMES[t]}" for t in tasks) + " |",
-        "|---" * (len(tasks) + 1) + "|",
+        "| model | objective | " + " | ".join(f"Task {TASK_NAMES[t]}" for t in tasks) + " |",
+        "|---" * (len(tasks) + 2) + "|",
     ]
     for planner in planners:
         cells = [_rate(results[planner, t]) if (planner, t) in results else "-" for t in tasks]
-        lines.append(f"| {planner} | " + " | ".join(cells) + " |")
+        objective = "simulator" if planner == "oracle" else _objective(out, planner)
+        lines.append(f"| {planner} | {objective} | " + " | ".join(cells) + " |")
     loose = {m: _loose_task1(out, m) for m in planners if 1 in tasks}
     if any(loose.values()):
         lines += [
@@ -120,6 +179,10 @@ def write_report(out: Path, preset, results: dict, timings: dict[str, float]) ->
             if (m, t) in results
         ),
     ]
+    for task in diagnoses or {}:
+        rows = _diagnose_rows(out, task)
+        if rows:
+            lines += ["", f"## `gap diagnose`: Task {task}", "", *rows]
     error_rows = _model_error_rows(out)
     if error_rows:
         lines += [

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from gap.errors import GapError
+from gap.experiments.diagnose import DiagnoseConfig
 from gap.planning.cem import CEMConfig
 
 SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
@@ -38,6 +39,10 @@ class ReproducePreset:
     tasks: tuple[int, ...] = (1, 2, 3, 4)
     workers: int = 2
     cem: CEMConfig = CEMConfig()  # the planner's settings in Experiment 2
+    cost: str = "latent"  # the planning cost (gap.planning.latent_mpc.COSTS); paper: latent
+    # `gap diagnose` of every model, on these tasks (one per scene), with these settings
+    diagnose_tasks: tuple[int, ...] = ()
+    diagnose: DiagnoseConfig = DiagnoseConfig()
 
 
 PRESETS = {
@@ -81,6 +86,8 @@ PRESETS = {
         error_starts=1,
         theorem_trials=20,
         cem=CEMConfig(samples=40, elites=4),
+        diagnose_tasks=(1,),
+        diagnose=DiagnoseConfig(trials=2, samples=20, sequences=6, starts=1, workers=1),
     ),
 }
 
@@ -91,6 +98,8 @@ def _stage(name: str) -> None:
 
 def reproduce(preset: ReproducePreset, out: Path, device: str = "auto") -> Path:
     """Run (or resume) every stage into ``out``; returns the report's path."""
+    from gap.models.registry import MODELS
+
     out.mkdir(parents=True, exist_ok=True)
     (out / "preset.json").write_text(json.dumps(asdict(preset), indent=2))
     timings: dict[str, float] = {}
@@ -130,6 +139,14 @@ def reproduce(preset: ReproducePreset, out: Path, device: str = "auto") -> Path:
                 f"oracle on task {task}",
                 lambda t=task: _evaluate(preset, out, None, "oracle", t, device),
             )
+    diagnoses = {}
+    for task in preset.diagnose_tasks:
+        scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
+        scene_runs = [runs[scene, m] for m in preset.models if MODELS[m].has_dynamics]
+        diagnoses[task] = timed(
+            f"diagnose task {task}",
+            lambda t=task, r=scene_runs: _diagnose(preset, out, r, t, device),
+        )
     _stage("report")
     from gap.experiments.report import write_report
 
@@ -137,7 +154,7 @@ def reproduce(preset: ReproducePreset, out: Path, device: str = "auto") -> Path:
     previous = json.loads(log.read_text()) if log.exists() else {}
     previous.update({k: v for k, v in timings.items() if v > 1.0 or k not in previous})
     log.write_text(json.dumps(previous, indent=2))
-    return write_report(out, preset, results, previous)
+    return write_report(out, preset, results, previous, diagnoses)
 
 
 def _collect(preset: ReproducePreset, out: Path, scene: str) -> Path:
@@ -145,6 +162,17 @@ def _collect(preset: ReproducePreset, out: Path, scene: str) -> Path:
 
     path = out / "data" / scene
     if (path / "metadata.json").is_file():
+        stored = json.loads((path / "metadata.json").read_text())
+        expected = preset.episodes * preset.steps
+        if (stored.get("total_episodes"), stored.get("total_steps")) != (
+            preset.episodes,
+            expected,
+        ):
+            raise GapError(
+                f"{path} holds {stored.get('total_episodes')} episodes"
+                f" ({stored.get('total_steps')} steps), the {preset.name!r} preset"
+                f" {preset.episodes} x {preset.steps}; use another --out"
+            )
         print(f"{path} exists")
         return path
     config = CollectConfig(
@@ -238,6 +266,22 @@ def _table_models(table: Path) -> set[str]:
         return {row["model"] for row in csv.DictReader(file)}
 
 
+def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> list[str]:
+    """`gap diagnose` of the scene's models on ``task``; reuses the verdict when done."""
+    from gap.experiments.diagnose import diagnose
+
+    target = out / "diagnose" / f"task{task}"
+    summary = target / "summary.json"
+    names = sorted(run.name for run in runs)
+    if summary.is_file():
+        stored = json.loads(summary.read_text())
+        if sorted(stored["probes"]) == names:
+            print(f"{target} exists")
+            return stored["verdict"]
+    config = replace(preset.diagnose, task=task, cost=preset.cost)
+    return diagnose([str(r) for r in runs], config, target, device)
+
+
 def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> dict:
     from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
 
@@ -248,10 +292,19 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> 
         return json.loads(summary_file.read_text())
     trials = preset.oracle_trials if name == "oracle" else preset.eval_trials
     planner, _ = build_planner(
-        None if run_dir is None else str(run_dir), name == "oracle", device, preset.cem
+        None if run_dir is None else str(run_dir),
+        name == "oracle",
+        device,
+        preset.cem,
+        cost=preset.cost,
     )
     config = EvalConfig(
-        task=task, trials=trials, seed=0, cem=preset.cem, batch=10 if name == "oracle" else 50
+        task=task,
+        trials=trials,
+        seed=0,
+        cost=preset.cost,
+        cem=preset.cem,
+        batch=10 if name == "oracle" else 50,
     )
     evaluate(planner, name, config, target)
     return json.loads(summary_file.read_text())

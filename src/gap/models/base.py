@@ -56,6 +56,14 @@ def images_to_tensor(
     return tensor.permute(*dims, n + 2, n, n + 1).float().div_(255.0)
 
 
+def repeat_rows(image: torch.Tensor | None, times: int) -> torch.Tensor | None:
+    """Each row of ``image`` (B, ...) repeated ``times`` times in place: (B * times, ...).
+
+    Pairs per-sample conditioning images with the frames of that sample flattened to rows.
+    """
+    return None if image is None else image.repeat_interleave(times, dim=0)
+
+
 class LatentModel(nn.Module):
     """Encoder + latent dynamics (+ decoder): the planner-facing interface.
 
@@ -107,12 +115,13 @@ class LatentModel(nn.Module):
         return self.dynamics(z, action)
 
     def rollout_cost(
-        self, z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
+        self, z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor, final: bool = False
     ) -> torch.Tensor:
-        """The planning cost: mean over steps and dims of (z_{t+h} - target)^2, shape (B,)."""
+        """The planning cost: mean over steps (``final``: the last step only) and dims of
+        (z_{t+h} - target)^2, shape (B,)."""
         if self.dynamics is None:
             raise GapError(f"model {self.name!r} has no latent dynamics")
-        return self.dynamics.rollout_cost(z, actions, target)
+        return self.dynamics.rollout_cost(z, actions, target, final)
 
     def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Apply `step` along actions (B, H, A): latents z_{t+1..t+H}, shape (B, H, L)."""

@@ -161,9 +161,10 @@ class Dynamics(nn.Module):
         return z + out if self.residual else out
 
     def rollout_cost(
-        self, z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor
+        self, z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor, final: bool = False
     ) -> torch.Tensor:
-        """Mean over steps and dimensions of (z_{t+h} - target)^2 along actions (R, H, A).
+        """Mean over steps and dimensions of (z_{t+h} - target)^2 along actions (R, H, A);
+        with ``final``, of the last step's latent only.
 
         The same numbers as stepping `forward` H times, faster: the first layer's action part
         is applied to all H steps in one matmul, so no step concatenates (z, a), and the
@@ -185,8 +186,9 @@ class Dynamics(nn.Module):
                 if i < len(rest) - 1:
                     x.relu_()
             z = z + x if self.residual else x
-            total += (z - target).square_().mean(dim=-1, dtype=torch.float32)
-        return total / horizon
+            if not final or h == horizon - 1:
+                total += (z - target).square_().mean(dim=-1, dtype=torch.float32)
+        return total if final else total / horizon
 
 
 def _encoder_spatial(size: int) -> int:

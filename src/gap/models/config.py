@@ -36,6 +36,15 @@ class ModelConfig:
     # Last decoder layer where the target is a residual in [-1, 1]: "linear" (authors' code)
     # or "tanh" (bounded). Image targets always use a sigmoid.
     residual_activation: str = "linear"
+    # Latent consistency (not in the paper; 0 = the paper's objective): the weight of
+    # mean_h sum_d (z_{t+h} - sg(mu(s_{t+h})))^2, which ties each rolled-out latent to the
+    # encoder's posterior mean of the frame it stands for (a stop-gradient target, as in
+    # SPR and TD-MPC2). Models with dynamics and an image decoder only.
+    consistency_weight: float = 0.0
+    # Weight w of the decoded predictions h = 1..H against the reconstruction h = 0:
+    # loss = (SSE_0 + w sum_h SSE_h) / (1 + w H). 1 = the paper's mean over h = 0..H; 0 decodes
+    # only h = 0 and leaves the rollout to the consistency term (faster: one decoded frame).
+    prediction_weight: float = 1.0
     # Inverse model only: weights of its three terms (action SSE + latent dynamics + KL).
     inverse_dynamics_weight: float = 1.0
     inverse_beta: float = 0.001
@@ -44,7 +53,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.latent_dim < 1 or self.action_dim < 1:
             raise GapError("latent_dim and action_dim must be positive")
-        if self.beta < 0 or self.inverse_beta < 0 or self.inverse_dynamics_weight < 0:
+        weights = (self.beta, self.inverse_beta, self.inverse_dynamics_weight)
+        if min(weights) < 0 or min(self.consistency_weight, self.prediction_weight) < 0:
             raise GapError("loss weights must be non-negative")
         if self.residual_activation not in ("linear", "tanh"):
             raise GapError(

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from gap.models.base import LatentModel, LossOutput
+from gap.models.base import LatentModel, LossOutput, repeat_rows
 from gap.models.blocks import Decoder, Encoder
 from gap.models.config import ModelConfig
 
@@ -87,16 +87,47 @@ class ImageModel(LatentModel):
             latents = torch.cat([z.unsqueeze(1), self.rollout(z, actions[:, :horizon])], dim=1)
         else:
             latents = z.unsqueeze(1)
-        decoded = self.decode(latents.reshape(batch * steps, -1)).float()
-        decoded = decoded.reshape(batch, steps, *decoded.shape[1:])
-        targets = self.target(frames[:, :steps], goal, start)
+        weight = self.config.prediction_weight
+        decoded_steps = steps if weight > 0 else 1
+        decoded = self.decode(latents[:, :decoded_steps].reshape(batch * decoded_steps, -1))
+        decoded = decoded.float().reshape(batch, decoded_steps, *decoded.shape[1:])
+        targets = self.target(frames[:, :decoded_steps], goal, start)
         sse = (decoded - targets).square().sum(dim=(2, 3, 4))
         kl = posterior.kl_to_standard_normal().mean()
-        total = sse.mean() + kl_scale * self.config.beta * kl
+        if weight == 1.0:
+            image_loss = sse.mean()  # the paper's: the mean over h = 0..H
+        else:
+            image_loss = (sse[:, 0] + weight * sse[:, 1:].sum(1)).mean() / (1 + weight * horizon)
+        total = image_loss + kl_scale * self.config.beta * kl
         terms = {"recon": sse[:, 0].mean().detach(), "kl": kl.detach()}
-        if horizon > 0:
+        if horizon > 0 and decoded_steps > 1:
             terms["pred"] = sse[:, 1:].mean().detach()
+        if horizon > 0 and self.config.consistency_weight > 0:
+            consistency = self.consistency(latents[:, 1:], frames[:, 1:steps], goal, start)
+            total = total + self.config.consistency_weight * consistency
+            terms["consistency"] = consistency.detach()
         return LossOutput(total, terms)
+
+    def consistency(
+        self,
+        rolled: torch.Tensor,
+        frames: torch.Tensor,
+        goal: torch.Tensor | None,
+        start: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """Latent consistency: mean over samples and steps of sum_d (z_h - sg(mu_h))^2.
+
+        ``rolled`` (B, H, L) are rolled-out latents and ``frames`` (B, H, 3, 64, 64) the true
+        frames they stand for; mu_h is the encoder's posterior mean of frame h with the same
+        conditioning image, computed without gradient (the target does not move toward the
+        rollout, so the encoder cannot collapse to make the term small).
+        """
+        batch, steps = frames.shape[:2]
+        with torch.no_grad():
+            target = self.encode(
+                frames.flatten(0, 1), repeat_rows(goal, steps), repeat_rows(start, steps)
+            ).mean.reshape(batch, steps, -1)
+        return (rolled.float() - target).square().sum(-1).mean()
 
 
 def align(reference: torch.Tensor, image: torch.Tensor | None) -> torch.Tensor:

@@ -2,8 +2,10 @@
 
 Works with every model through the common interface (`encode`, `goal_latent`, `step`, and
 for predictions `decode` / `prediction_to_image`), so it never branches on a model's name.
-The cost of a candidate is the mean over steps and latent dimensions of
-``(z_{t+h} - z_g)^2`` (the authors' code; the same ranking as the paper's sum).
+The cost of a candidate (``cost="latent"``, the paper's) is the mean over steps and latent
+dimensions of ``(z_{t+h} - z_g)^2`` (the authors' code; the same ranking as the paper's
+sum). Two documented alternatives (see `COSTS`): the last step's latent distance only, and
+the pixel distance of the decoded last frame to the goal image.
 
 Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
 out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
@@ -15,6 +17,7 @@ on success rates.
 from __future__ import annotations
 
 import copy
+import functools
 import os
 import shutil
 
@@ -26,6 +29,10 @@ from gap.models.base import LatentModel, images_to_tensor
 from gap.planning.cem import CEMConfig, cem
 
 PRECISIONS = ("fp32", "bf16")
+# Planning costs: "latent" (the paper's: mean over the H steps of the latent distance to the
+# goal latent), "latent-final" (the last step's latent distance) and "image-final" (the
+# predicted last frame's pixel distance to the goal image; models with a decoder).
+COSTS = ("latent", "latent-final", "image-final")
 
 
 def latent_cost_fn(
@@ -63,14 +70,43 @@ def latent_cost_fn(
     return cost
 
 
-def planning_rollout_cost(model: LatentModel, precision: str = "fp32"):
-    """The model's `rollout_cost` at a planning precision (see the module's docstring)."""
+def image_cost_fn(
+    model: LatentModel,
+    z: torch.Tensor,
+    goal: torch.Tensor,
+    start: torch.Tensor,
+    chunk_rows: int = 512,
+):
+    """The ``image-final`` cost over candidates (B, N, H, A): the mean squared distance of
+    the predicted last frame (decoded, turned back into an image) to the goal image.
+
+    For GAP this is the norm of the predicted goal residual. ``z`` (B, L) are the current
+    latents, ``goal`` and ``start`` (B, 3, 64, 64) the images the predictions are undone with.
+    """
+    batch = z.shape[0]
+
+    def cost(actions: torch.Tensor) -> torch.Tensor:
+        _, samples, horizon, action_dim = actions.shape
+        flat = actions.reshape(-1, horizon, action_dim)
+        total = torch.empty(flat.shape[0], device=z.device, dtype=torch.float32)
+        for first in range(0, flat.shape[0], chunk_rows):
+            rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
+            problem = rows // samples
+            final = model.rollout(z[problem], flat[rows])[:, -1]
+            image = model.prediction_to_image(model.decode(final), goal[problem], start[problem])
+            total[rows] = (image.float() - goal[problem]).square().mean(dim=(1, 2, 3))
+        return total.reshape(batch, samples)
+
+    return cost
+
+
+def planning_rollout_cost(model: LatentModel, precision: str = "fp32", final: bool = False):
+    """The model's `rollout_cost` at a planning precision (see the module's docstring);
+    ``final`` scores only the last step's latent."""
     if precision not in PRECISIONS:
         raise ValueError(f"unknown planning precision {precision!r}; use one of {PRECISIONS}")
-    if precision == "fp32":
-        return model.rollout_cost
-    if model.dynamics is None:
-        return model.rollout_cost  # raises the model's own error when called
+    if precision == "fp32" or model.dynamics is None:  # no dynamics: the model's own error
+        return functools.partial(model.rollout_cost, final=final)
     on_cpu = next(model.dynamics.parameters()).device.type == "cpu"
     if on_cpu and not any(shutil.which(c) for c in (os.environ.get("CXX", "g++"), "clang++")):
         raise GapError(
@@ -80,7 +116,7 @@ def planning_rollout_cost(model: LatentModel, precision: str = "fp32"):
     dynamics = copy.deepcopy(model.dynamics).eval().to(torch.bfloat16)
     for parameter in dynamics.parameters():
         parameter.requires_grad_(False)
-    compiled = torch.compile(dynamics.rollout_cost, dynamic=False)
+    compiled = torch.compile(functools.partial(dynamics.rollout_cost, final=final), dynamic=False)
 
     def rollout_cost(z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor):
         # Freezing folds the weights into the graph: the oneDNN linear+ReLU fusion needs it.
@@ -100,14 +136,22 @@ class LatentPlanner:
         config: CEMConfig,
         device: torch.device | str = "cpu",
         precision: str = "fp32",
+        cost: str = "latent",
     ):
         if not model.has_dynamics:
             raise ValueError(f"model {model.name!r} has no latent dynamics to plan with")
+        if cost not in COSTS:
+            raise GapError(f"unknown planning cost {cost!r}; choose one of {', '.join(COSTS)}")
+        if cost == "image-final" and not model.has_decoder:
+            raise GapError(f"the image-final cost needs a decoder, which {model.name!r} lacks")
         self.model = model.eval()
         self.config = config
         self.device = torch.device(device)
         self.precision = precision
-        self.rollout_cost = planning_rollout_cost(self.model, precision)
+        self.cost = cost
+        self.rollout_cost = planning_rollout_cost(
+            self.model, precision, final=cost == "latent-final"
+        )
 
     @torch.no_grad()
     def latents(self, images: np.ndarray, goals: np.ndarray, starts: np.ndarray):
@@ -117,14 +161,23 @@ class LatentPlanner:
         return z, self.model.goal_latent(goal, start)
 
     @torch.no_grad()
+    def cost_function(self, images: np.ndarray, goals: np.ndarray, starts: np.ndarray):
+        """What CEM minimises: the planning cost over candidates (B, N, H, A), from the
+        current images, goals and episode-start images (B, 64, 64, 3) uint8."""
+        z, z_goal = self.latents(images, goals, starts)
+        if self.cost == "image-final":
+            goal, start = (images_to_tensor(x, self.device) for x in (goals, starts))
+            return image_cost_fn(self.model, z, goal, start)
+        return latent_cost_fn(self.rollout_cost, z, z_goal, pad_chunks=self.precision != "fp32")
+
+    @torch.no_grad()
     def plan(self, envs, observations, starts: np.ndarray, generator: torch.Generator):
         """The best action sequence (B, H, 4) per environment, and its predicted cost."""
         images = np.stack([o["observation"] for o in observations])
         goals = np.stack([o["desired_goal"] for o in observations])
-        z, z_goal = self.latents(images, goals, starts)
-        cost = latent_cost_fn(self.rollout_cost, z, z_goal, pad_chunks=self.precision != "fp32")
+        cost = self.cost_function(images, goals, starts)
         low = torch.full((4,), -1.0, device=self.device)
-        result = cem(cost, low, -low, self.config, batch=z.shape[0], generator=generator)
+        result = cem(cost, low, -low, self.config, batch=len(images), generator=generator)
         return result.actions.cpu().numpy(), result.cost.cpu().numpy()
 
     @torch.no_grad()

@@ -1,34 +1,118 @@
-"""The oracle: the same CEM, with candidates scored in the true simulator.
+"""Planners that score CEM candidates in the true simulator.
 
-Each candidate sequence is replayed from a snapshot of the episode's simulator (no
-rendering) and scored by the true task distance at its end. It bounds what any learned
+Each candidate sequence is replayed from a snapshot of the episode's simulator. The oracle
+scores it by the true task distance at its end (no rendering): it bounds what any learned
 model can reach with this planner, and checks that each task is solvable in 30 steps.
+`SimulatorPlanner` with a ``frame_cost`` renders each candidate's final frame and scores the
+frames with it instead (a pixel distance to the goal image, or a model's latent distance):
+`gap diagnose` uses it to tell a weak cost from weak dynamics.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import torch
 
 from gap.planning.cem import CEMConfig, cem
 
+FrameCost = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+"""Maps final frames (B, N, 64, 64, 3), goal and start images (B, 64, 64, 3), all uint8, to
+costs (B, N)."""
 
-class OraclePlanner:
-    """Plans B problems at once with CEM, scoring candidates by simulation."""
 
-    def __init__(self, config: CEMConfig):
+def pixel_frame_cost(frames: np.ndarray, goals: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Squared pixel distance (images in [0, 1]) of each final frame to its goal image."""
+    difference = (frames.astype(np.float32) - goals[:, None].astype(np.float32)) / 255.0
+    return np.square(difference).sum(axis=(-3, -2, -1))
+
+
+def replay(env, snapshot, sequences: np.ndarray, render: bool):
+    """Replay action sequences (N, H, 4) from ``snapshot``: final task costs (N,) and, with
+    ``render``, final frames (N, 64, 64, 3) uint8 (else None)."""
+    costs = np.empty(len(sequences))
+    frames = np.empty((len(sequences), 64, 64, 3), np.uint8) if render else None
+    for n, sequence in enumerate(sequences):
+        env.set_sim_state(snapshot)
+        costs[n] = env.simulate(sequence)
+        if frames is not None:
+            frames[n] = env.render()
+    return costs, frames
+
+
+_WORKER_ENV = None
+
+
+def _start_worker(task: int) -> None:
+    global _WORKER_ENV
+    import torch as worker_torch
+
+    from gap.envs import make_task_env
+
+    worker_torch.set_num_threads(1)
+    _WORKER_ENV = make_task_env(task)
+
+
+def _replay_in_worker(job):
+    snapshot, sequences, render = job
+    return replay(_WORKER_ENV, snapshot, sequences, render)
+
+
+class SimulatorPlanner:
+    """Plans B problems at once with CEM, scoring candidates by simulation.
+
+    Without ``frame_cost`` (the oracle) a candidate's cost is the true task distance at its
+    end; with it, ``frame_cost`` of the rendered final frames. With ``workers`` > 1 the
+    candidates are replayed in that many processes, each with its own copy of the task's
+    environment (the results are the same as with one); call `close` when done.
+    """
+
+    def __init__(self, config: CEMConfig, frame_cost: FrameCost | None = None, workers: int = 1):
         self.config = config
+        self.frame_cost = frame_cost
+        self.workers = workers
+        self._pool = None
+
+    def _replay(self, envs, snapshots, candidates: np.ndarray, render: bool):
+        if self.workers <= 1:
+            results = [
+                replay(env, snapshot, candidates[b], render)
+                for b, (env, snapshot) in enumerate(zip(envs, snapshots, strict=True))
+            ]
+        else:
+            if self._pool is None:
+                import multiprocessing as mp
+
+                context = mp.get_context("spawn")  # no OpenGL state crosses a fork
+                self._pool = context.Pool(self.workers, _start_worker, (envs[0].task,))
+            pieces = np.array_split(np.arange(candidates.shape[1]), self.workers)
+            jobs = [(s, candidates[b, p], render) for b, s in enumerate(snapshots) for p in pieces]
+            done = self._pool.map(_replay_in_worker, jobs)
+            results = []
+            for b in range(len(snapshots)):
+                parts = done[b * len(pieces) : (b + 1) * len(pieces)]
+                frames = np.concatenate([f for _, f in parts]) if render else None
+                results.append((np.concatenate([c for c, _ in parts]), frames))
+        costs = np.stack([c for c, _ in results])
+        return costs, np.stack([f for _, f in results]) if render else None
+
+    def close(self) -> None:
+        """Stop the worker processes (if any)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool.join()
+            self._pool = None
 
     def plan(self, envs, observations, starts: np.ndarray, generator: torch.Generator):
         snapshots = [env.get_sim_state() for env in envs]
+        goals = np.stack([o["desired_goal"] for o in observations])
 
         def cost(actions: torch.Tensor) -> torch.Tensor:
-            candidates = actions.cpu().numpy()
-            costs = np.empty(candidates.shape[:2])
-            for b, (env, snapshot) in enumerate(zip(envs, snapshots, strict=True)):
-                for n, sequence in enumerate(candidates[b]):
-                    env.set_sim_state(snapshot)
-                    costs[b, n] = env.simulate(sequence)
+            render = self.frame_cost is not None
+            costs, frames = self._replay(envs, snapshots, actions.cpu().numpy(), render)
+            if render:
+                costs = self.frame_cost(frames, goals, starts)
             return torch.as_tensor(costs, dtype=actions.dtype)
 
         low = torch.full((4,), -1.0, dtype=torch.float64)
@@ -41,3 +125,10 @@ class OraclePlanner:
 
     def predict_images(self, observation, start, actions) -> np.ndarray:
         return np.zeros((0, 64, 64, 3), np.uint8)
+
+
+class OraclePlanner(SimulatorPlanner):
+    """CEM scored by the true task distance in the simulator."""
+
+    def __init__(self, config: CEMConfig, workers: int = 1):
+        super().__init__(config, workers=workers)

@@ -17,6 +17,7 @@ import torch
 
 from gap.data.dataset import Dataset
 from gap.models.base import LatentModel
+from gap.models.diagnostics import latent_rollout_errors, shuffled_action_errors
 from gap.models.image_model import ImageModel
 from gap.models.inverse import Inverse
 from gap.training.batches import SubTrajectorySampler, TensorBatch, to_device
@@ -70,6 +71,37 @@ class HeldOutEvaluator:
             for h in REPORT_STEPS:
                 if h <= self.horizon:
                     metrics[f"heldout/image_mse_h{h}"] = float(per_step[h])
+            metrics.update(self._dynamics_probes(model))
+        return metrics
+
+    def _dynamics_probes(self, model: LatentModel) -> dict[str, float]:
+        """Whether the rollout stays on the encoder's latents and uses its actions (over
+        steps 1..H): the latent error against copying z_t, and the error with shuffled
+        actions against the true ones (`gap.models.diagnostics`)."""
+        b = self.batch
+        latent, action = [], []
+        for chunk in _chunks(b.frames.shape[0], 32):
+            args = (
+                b.frames[chunk, : self.horizon + 1],
+                b.actions[chunk, : self.horizon],
+                b.goal[chunk],
+                b.start[chunk],
+            )
+            latent.append(latent_rollout_errors(model, *args))
+            action.append(shuffled_action_errors(model, *args))
+        rollout = torch.stack([e.rollout for e in latent]).mean(0)
+        copy = torch.stack([e.copy for e in latent]).mean(0)
+        true = torch.stack([e.true for e in action]).mean(0)
+        shuffled = torch.stack([e.shuffled for e in action]).mean(0)
+        metrics = {
+            "heldout/latent_mse": float(rollout.mean()),
+            "heldout/latent_copy_mse": float(copy.mean()),
+            f"heldout/shuffled_actions_{action[0].space}_mse": float(shuffled.mean()),
+            "heldout/shuffled_actions_gap": float((shuffled.mean() - true.mean()) / true.mean()),
+        }
+        for h in REPORT_STEPS:
+            if h <= self.horizon:
+                metrics[f"heldout/latent_mse_h{h}"] = float(rollout[h - 1])
         return metrics
 
     def _baselines(self) -> dict[str, float]:

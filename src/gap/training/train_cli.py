@@ -35,6 +35,22 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, help="train on the first N episodes only")
     parser.add_argument("--beta", type=float, help="KL weight (see docs/models.md)")
     parser.add_argument(
+        "--consistency",
+        type=float,
+        help="weight of the latent consistency term (0: the paper's objective; docs/models.md)",
+    )
+    parser.add_argument(
+        "--prediction-weight",
+        type=float,
+        help="weight of decoded predictions h >= 1 against the reconstruction (1: the paper's;"
+        " 0: decode h = 0 only)",
+    )
+    parser.add_argument(
+        "--residual-dynamics",
+        choices=("on", "off"),
+        help="z_{t+1} = z_t + f(z_t, a_t) (on) or f(z_t, a_t) (off, the paper's)",
+    )
+    parser.add_argument(
         "--env",
         help="refuse data from any other env (blocks, door, or a full id like gap/Blocks-v0)",
     )
@@ -57,9 +73,17 @@ def build_config(args: argparse.Namespace):
         horizon_cap=args.horizon_cap,
         episodes=args.episodes,
     )
-    if args.beta is not None:
-        model_config = replace(config.model_config, beta=args.beta)
-        config = replace(config, model_config=model_config)
+    model_overrides = {
+        "beta": args.beta,
+        "consistency_weight": args.consistency,
+        "prediction_weight": args.prediction_weight,
+        "residual_dynamics": None
+        if args.residual_dynamics is None
+        else args.residual_dynamics == "on",
+    }
+    model_overrides = {k: v for k, v in model_overrides.items() if v is not None}
+    if model_overrides:
+        config = replace(config, model_config=replace(config.model_config, **model_overrides))
     return config
 
 

@@ -1,0 +1,439 @@
+"""`gap diagnose`: which link of a trained model's planning loop is the weakest?
+
+Latent MPC needs two things of a model: a cost that ranks final states like the task does,
+and dynamics that predict where a plan leads. This command separates them on one task,
+with the same trial seeds and the same CEM settings in every planning row:
+
+- ``oracle``: the true simulator scored by the true task distance (what the planner can do);
+- ``sim + pixel``: the true simulator scored by the pixel distance of the final frame to
+  the goal image (what an image-space cost can do);
+- ``sim + <model> cost``: the true simulator scored by the model's encoder on the rendered
+  final frame (``|mu(s_H) - z_g|^2``): the model's cost with perfect dynamics;
+- ``<model>``: the model's own dynamics and planning cost (what `gap eval` does).
+
+Beside the rows it probes the dynamics on random action sequences from the task's start
+states: per-step latent error of rollouts against the encoder's posterior means of the true
+frames (and against copying z_t), the prediction error with true against shuffled actions,
+and the rank correlation of the predicted planning cost with the true final task distance
+(and of the encoder's cost on the true final frames). Writes ``diagnose.csv``,
+``summary.json``, ``diagnose.png`` and ``verdict.txt``: a few lines on the weakest link.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gap.errors import GapError
+from gap.viz.files import save_figure, temporary_twin
+
+
+@dataclass(frozen=True)
+class DiagnoseConfig:
+    task: int = 1
+    trials: int = 20
+    samples: int = 300  # CEM samples in every planning row
+    seed: int = 0
+    sequences: int = 300  # random action sequences per start for the probes
+    starts: int = 5
+    cost: str = "latent"  # the learned row's planning cost (gap.planning.latent_mpc.COSTS)
+    precision: str = "fp32"
+    workers: int = 2  # processes that replay candidates in the simulator rows
+
+    def validate(self) -> None:
+        if self.task not in (1, 2, 3, 4):
+            raise GapError(f"unknown task {self.task!r}; tasks are 1, 2, 3 and 4")
+        for name in ("trials", "samples", "sequences", "starts", "workers"):
+            if getattr(self, name) < 1:
+                raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
+        if self.sequences < 2:
+            raise GapError("--sequences must be at least 2 (the probes shuffle actions)")
+
+
+@dataclass(frozen=True)
+class Probes:
+    """The dynamics probes of one model, over steps 1..H (per-step arrays of shape (H,))."""
+
+    latent_rollout: np.ndarray
+    latent_copy: np.ndarray
+    true_actions: np.ndarray
+    shuffled_actions: np.ndarray
+    action_space: str  # "image" or "latent"
+    cost_spearman: float  # predicted planning cost vs true final task distance
+    encoder_spearman: float  # the encoder's cost on the true final frame vs the same
+
+
+# ---- planning rows ------------------------------------------------------------------------
+
+
+def _latent_frame_cost(model, device):
+    """A `FrameCost`: the model's latent distance of each final frame to its goal latent."""
+    from gap.models.base import images_to_tensor, repeat_rows
+
+    @torch.no_grad()
+    def cost(frames: np.ndarray, goals: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        batch, samples = frames.shape[:2]
+        goal, start = (images_to_tensor(x, device) for x in (goals, starts))
+        z_goal = model.goal_latent(goal, start)
+        image = images_to_tensor(frames.reshape(-1, *frames.shape[2:]), device)
+        z = model.encode(image, repeat_rows(goal, samples), repeat_rows(start, samples)).mean
+        distance = (z.reshape(batch, samples, -1) - z_goal[:, None]).square().mean(-1)
+        return distance.cpu().numpy()
+
+    return cost
+
+
+def _run_row(
+    planner, name: str, config: DiagnoseConfig, out: Path, batch: int, cost: str = "latent"
+) -> dict:
+    """Success of one planning row; reuses a finished row with the same settings. ``cost``
+    is recorded for the learned rows (the simulator rows ignore it)."""
+    from gap.experiments.evaluate import EvalConfig, evaluate
+    from gap.planning.cem import CEMConfig
+
+    cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
+    eval_config = EvalConfig(
+        task=config.task,
+        trials=config.trials,
+        seed=config.seed,
+        batch=batch,
+        videos=0,
+        cost=cost,
+        cem=cem_config,
+    )
+    summary_file = out / "summary.json"
+    if summary_file.is_file():
+        stored = json.loads(summary_file.read_text())
+        if stored.get("config") == json.loads(json.dumps(asdict(eval_config))):
+            return stored
+    evaluate(planner, name, eval_config, out)
+    return json.loads(summary_file.read_text())
+
+
+def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> dict[str, dict]:
+    """Row name -> eval summary: the oracle, sim + pixel, and per model its two rows."""
+    from gap.planning.cem import CEMConfig
+    from gap.planning.latent_mpc import LatentPlanner
+    from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
+
+    cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
+    simulated = {
+        ("oracle", "oracle"): None,
+        ("sim + pixel", "sim-pixel"): pixel_frame_cost,
+        **{
+            (f"sim + {label} cost", f"sim-{label}"): _latent_frame_cost(model, device)
+            for label, model in models.items()
+        },
+    }
+    rows = {}
+    for (name, folder), frame_cost in simulated.items():
+        planner = SimulatorPlanner(cem_config, frame_cost, workers=config.workers)
+        try:
+            rows[name] = _run_row(planner, name, config, out / folder, 10)
+        finally:
+            planner.close()
+    for label, model in models.items():
+        learned = LatentPlanner(model, cem_config, device, config.precision, config.cost)
+        rows[label] = _run_row(learned, label, config, out / f"learned-{label}", 50, config.cost)
+    return rows
+
+
+# ---- dynamics probes ----------------------------------------------------------------------
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    from scipy.stats import spearmanr
+
+    value = spearmanr(a, b).statistic
+    return float(value) if np.isfinite(value) else 0.0
+
+
+@torch.no_grad()
+def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Probes]:
+    """Run the dynamics probes of every model on the same random sequences and starts."""
+    from gap.envs import make_task_env
+    from gap.experiments.evaluate import trial_seed
+    from gap.experiments.model_error import true_rollouts
+    from gap.models.base import images_to_tensor
+    from gap.models.diagnostics import (
+        latent_rollout_errors,
+        posterior_means,
+        shuffled_action_errors,
+    )
+    from gap.planning.cem import CEMConfig
+    from gap.planning.latent_mpc import LatentPlanner
+
+    env = make_task_env(config.task)
+    rng = np.random.default_rng(config.seed)
+    horizon = CEMConfig.horizon
+    sums: dict[str, dict[str, list]] = {label: {} for label in models}
+    planners = {
+        label: LatentPlanner(model, CEMConfig(), device, config.precision, config.cost)
+        for label, model in models.items()
+    }
+    try:
+        for start_index in tqdm(range(config.starts), desc="diagnose probes", unit="start"):
+            observation, _ = env.reset(seed=trial_seed(config.seed, start_index))
+            snapshot = env.get_sim_state()
+            actions = rng.uniform(-1, 1, (config.sequences, horizon, 4)).astype(np.float32)
+            frames, true_costs = true_rollouts(env, snapshot, actions)
+            start = observation["observation"]
+            goal = observation["desired_goal"]
+            all_frames = np.concatenate(
+                [np.broadcast_to(start, (len(actions), 1, *start.shape)), frames], axis=1
+            )
+            for label, model in models.items():
+                cost = planners[label].cost_function(start[None], goal[None], start[None])
+                predicted = cost(torch.as_tensor(actions, device=device)[None])[0].cpu().numpy()
+                latent, action, encoder_costs = [], [], []
+                for first in range(0, len(actions), 50):
+                    block = slice(first, min(first + 50, len(actions)))
+                    images = images_to_tensor(all_frames[block], device)
+                    count = images.shape[0]
+                    goals = images_to_tensor(goal[None], device).expand(count, -1, -1, -1)
+                    starts = images_to_tensor(start[None], device).expand(count, -1, -1, -1)
+                    moves = torch.as_tensor(actions[block], device=device)
+                    latent.append(latent_rollout_errors(model, images, moves, goals, starts))
+                    if count > 1:
+                        action.append(shuffled_action_errors(model, images, moves, goals, starts))
+                    means = posterior_means(model, images[:, -1:], goals, starts)[:, 0]
+                    z_goal = model.goal_latent(goals[:1], starts[:1])
+                    encoder_costs.append((means - z_goal).square().mean(-1).cpu().numpy())
+                record = sums[label]
+                record.setdefault("rollout", []).append(
+                    torch.stack([e.rollout for e in latent]).mean(0).numpy()
+                )
+                record.setdefault("copy", []).append(
+                    torch.stack([e.copy for e in latent]).mean(0).numpy()
+                )
+                record.setdefault("true", []).append(
+                    torch.stack([e.true for e in action]).mean(0).numpy()
+                )
+                record.setdefault("shuffled", []).append(
+                    torch.stack([e.shuffled for e in action]).mean(0).numpy()
+                )
+                record.setdefault("space", [action[0].space])
+                record.setdefault("cost_rho", []).append(_spearman(predicted, true_costs))
+                record.setdefault("encoder_rho", []).append(
+                    _spearman(np.concatenate(encoder_costs), true_costs)
+                )
+    finally:
+        env.close()
+    return {
+        label: Probes(
+            latent_rollout=np.mean(r["rollout"], axis=0),
+            latent_copy=np.mean(r["copy"], axis=0),
+            true_actions=np.mean(r["true"], axis=0),
+            shuffled_actions=np.mean(r["shuffled"], axis=0),
+            action_space=r["space"][0],
+            cost_spearman=float(np.mean(r["cost_rho"])),
+            encoder_spearman=float(np.mean(r["encoder_rho"])),
+        )
+        for label, r in sums.items()
+    }
+
+
+# ---- verdict and outputs ------------------------------------------------------------------
+
+
+def verdict(rows: dict[str, dict], probes: dict[str, Probes]) -> list[str]:
+    """A few plain lines per model on which link of its planning loop is weakest."""
+    oracle = rows["oracle"]["rate"]
+    pixel = rows["sim + pixel"]["rate"]
+    lines = [f"oracle {oracle:.0%}, true simulator with the pixel cost {pixel:.0%}"]
+    for label, probe in probes.items():
+        simulated = rows[f"sim + {label} cost"]["rate"]
+        learned = rows[label]["rate"]
+        on_manifold = probe.latent_rollout < probe.latent_copy
+        gap = (probe.shuffled_actions.mean() - probe.true_actions.mean()) / max(
+            probe.true_actions.mean(), 1e-12
+        )
+        lines.append(
+            f"{label}: {learned:.0%} with its dynamics, {simulated:.0%} with its cost on the"
+            f" true simulator"
+        )
+        if oracle - simulated > 0.2:
+            lines.append(
+                f"  weak cost: its latent distance on true frames loses {oracle - simulated:.0%}"
+                f" against the oracle (rank correlation with the task distance"
+                f" {probe.encoder_spearman:+.2f})"
+            )
+        if simulated - learned > 0.2:
+            lines.append(
+                f"  weak dynamics: planning through it loses {simulated - learned:.0%} against"
+                " the true simulator with the same cost"
+            )
+        lines.append(
+            f"  rollout latents closer to the encoder than copying z_t at"
+            f" {int(on_manifold.sum())}/{len(on_manifold)} steps"
+            f" (step 1: {probe.latent_rollout[0]:.4f} vs {probe.latent_copy[0]:.4f};"
+            f" step {len(on_manifold)}: {probe.latent_rollout[-1]:.4f} vs"
+            f" {probe.latent_copy[-1]:.4f})"
+        )
+        lines.append(
+            f"  shuffled actions raise its {probe.action_space} error by {gap:+.1%}"
+            + (" (action-blind)" if gap < 0.02 else "")
+        )
+        lines.append(
+            f"  predicted cost vs true task distance: rank correlation {probe.cost_spearman:+.2f}"
+            f" (its encoder on the true final frames: {probe.encoder_spearman:+.2f})"
+        )
+    return lines
+
+
+def write_outputs(rows, probes: dict[str, Probes], config: DiagnoseConfig, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    table = out / "diagnose.csv"
+    temporary = temporary_twin(table)
+    with open(temporary, "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["section", "name", "metric", "step", "value"])
+        for name, summary in rows.items():
+            for metric in ("rate", "low", "high", "successes", "trials", "mean_final_distance"):
+                writer.writerow(["planning", name, metric, "", summary[metric]])
+        for label, probe in probes.items():
+            for metric, values in (
+                ("latent_rollout_mse", probe.latent_rollout),
+                ("latent_copy_mse", probe.latent_copy),
+                (f"{probe.action_space}_mse_true_actions", probe.true_actions),
+                (f"{probe.action_space}_mse_shuffled_actions", probe.shuffled_actions),
+            ):
+                for step, value in enumerate(values, start=1):
+                    writer.writerow(["probe", label, metric, step, f"{value:.6g}"])
+            writer.writerow(["probe", label, "cost_spearman", "", f"{probe.cost_spearman:.4f}"])
+            writer.writerow(
+                ["probe", label, "encoder_spearman", "", f"{probe.encoder_spearman:.4f}"]
+            )
+    os.replace(temporary, table)
+    lines = verdict(rows, probes)
+    for name, text in (
+        ("verdict.txt", "\n".join(lines) + "\n"),
+        (
+            "summary.json",
+            json.dumps(
+                {
+                    "config": asdict(config),
+                    "planning": {name: summary["rate"] for name, summary in rows.items()},
+                    "probes": {
+                        label: {
+                            k: v.tolist() if isinstance(v, np.ndarray) else v
+                            for k, v in asdict(p).items()
+                        }
+                        for label, p in probes.items()
+                    },
+                    "verdict": lines,
+                },
+                indent=2,
+            ),
+        ),
+    ):
+        temporary = temporary_twin(out / name)
+        temporary.write_text(text)
+        os.replace(temporary, out / name)
+    _plot(rows, probes, config, out / "diagnose.png")
+
+
+def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, (bars, latent, action) = plt.subplots(1, 3, figsize=(15, 4.2))
+    names = list(rows)
+    rates = [rows[n]["rate"] for n in names]
+    errors = [[r - rows[n]["low"] for n, r in zip(names, rates, strict=True)]]
+    errors.append([rows[n]["high"] - r for n, r in zip(names, rates, strict=True)])
+    bars.barh(np.arange(len(names)), rates, xerr=errors, capsize=3, color="tab:blue")
+    bars.set_yticks(np.arange(len(names)), names, fontsize=8)
+    bars.invert_yaxis()
+    bars.set_xlim(0, 1)
+    bars.set_xlabel(f"success, {config.trials} trials [95 % Wilson]")
+    bars.set_title(f"Task {config.task}: planner = dynamics + cost")
+    for label, probe in probes.items():
+        steps = np.arange(1, len(probe.latent_rollout) + 1)
+        (line,) = latent.plot(steps, probe.latent_rollout, label=f"{label} rollout")
+        latent.plot(steps, probe.latent_copy, "--", color=line.get_color(), label=f"{label} copy")
+        (line,) = action.plot(steps, probe.true_actions, label=f"{label} true actions")
+        action.plot(steps, probe.shuffled_actions, ":", color=line.get_color(), label="shuffled")
+    latent.set_yscale("log")
+    latent.set_xlabel("step")
+    latent.set_ylabel("MSE to the encoder's mean of the true frame")
+    latent.set_title("rollout vs copying z_t")
+    latent.legend(fontsize=7)
+    action.set_xlabel("step")
+    action.set_ylabel("prediction MSE")
+    action.set_title("true vs shuffled actions")
+    action.legend(fontsize=7)
+    figure.tight_layout()
+    save_figure(figure, path, dpi=110)
+    plt.close(figure)
+
+
+def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "auto") -> list:
+    """Every row and probe for the models in ``runs``; returns the verdict lines."""
+    from gap.experiments.evaluate import check_run_scene
+    from gap.models.registry import load_model
+    from gap.training.runtime import resolve_device
+
+    config.validate()
+    torch_device = resolve_device(device)
+    models = {}
+    for run in runs:
+        check_run_scene(run, config.task)
+        model = load_model(run, torch_device)
+        if not model.has_dynamics:
+            raise GapError(f"{run}: model {model.name!r} has no latent dynamics to diagnose")
+        label = Path(run).name
+        if label in models:
+            raise GapError(f"two runs are named {label!r}; give runs distinct folder names")
+        models[label] = model
+    rows = planning_rows(models, config, out / "planning", torch_device)
+    probes = probe_models(models, config, torch_device)
+    write_outputs(rows, probes, config, out)
+    return verdict(rows, probes)
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    from gap.planning.latent_mpc import COSTS, PRECISIONS
+
+    defaults = DiagnoseConfig()
+    parser.add_argument("--run", nargs="+", required=True, help="run directories of models")
+    parser.add_argument("--task", type=int, required=True, choices=(1, 2, 3, 4))
+    parser.add_argument("--trials", type=int, default=defaults.trials)
+    parser.add_argument("--samples", type=int, default=defaults.samples, help="CEM samples")
+    parser.add_argument("--sequences", type=int, default=defaults.sequences)
+    parser.add_argument("--starts", type=int, default=defaults.starts)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--cost", default=defaults.cost, choices=COSTS)
+    parser.add_argument("--precision", default=defaults.precision, choices=PRECISIONS)
+    parser.add_argument("--workers", type=int, default=defaults.workers, help="simulator processes")
+    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    parser.add_argument("--out", help="output folder (default: RUN/diagnose/taskN)")
+
+
+def run(args: argparse.Namespace) -> int:
+    config = DiagnoseConfig(
+        task=args.task,
+        trials=args.trials,
+        samples=args.samples,
+        seed=args.seed,
+        sequences=args.sequences,
+        starts=args.starts,
+        cost=args.cost,
+        precision=args.precision,
+        workers=args.workers,
+    )
+    out = Path(args.out) if args.out else Path(args.run[0]) / "diagnose" / f"task{args.task}"
+    for line in diagnose(args.run, config, out, args.device):
+        print(line)
+    print(f"wrote {out}/diagnose.csv, diagnose.png and verdict.txt")
+    return 0

@@ -1,0 +1,91 @@
+"""Probes of a latent dynamics model that say whether a planner can use it.
+
+Both take true sub-trajectories: frames (B, H + 1, 3, 64, 64) in [0, 1] holding s_t..s_{t+H},
+actions (B, H, A) holding a_t..a_{t+H-1}, and the goal and start images (B, 3, 64, 64).
+
+- `latent_rollout_errors`: is the rolled-out latent z_{t+h} where the encoder puts the true
+  frame s_{t+h}? Compared with copying z_t, the error of a dynamics that does nothing.
+- `shuffled_action_errors`: does the model use its actions? The same predictions with each
+  sample's action sequence replaced by another sample's; a model that ignores its actions
+  scores the same both ways.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from gap.models.base import LatentModel, repeat_rows
+
+
+@dataclass(frozen=True)
+class LatentErrors:
+    """Per-step mean squared latent errors (per dimension), shape (H,) each."""
+
+    rollout: torch.Tensor  # |z_{t+h} - mu(s_{t+h})|^2: the dynamics' rollout from mu(s_t)
+    copy: torch.Tensor  # |mu(s_t) - mu(s_{t+h})|^2: a dynamics that stays put
+
+
+@dataclass(frozen=True)
+class ActionErrors:
+    """Per-step prediction errors with the true and with shuffled actions, shape (H,) each.
+
+    ``space`` says what is compared: "image" (predicted frames against the true frames, MSE
+    per pixel) for models with a decoder, else "latent" (against the encoder's means).
+    """
+
+    true: torch.Tensor
+    shuffled: torch.Tensor
+    space: str
+
+    @property
+    def gap(self) -> float:
+        """Relative increase of the mean error when the actions are shuffled (0: ignored)."""
+        true = float(self.true.mean())
+        return (float(self.shuffled.mean()) - true) / max(true, 1e-12)
+
+
+def posterior_means(model: LatentModel, frames, goal, start) -> torch.Tensor:
+    """The encoder's means of every frame (B, S, 3, 64, 64) -> (B, S, L), same conditioning."""
+    batch, steps = frames.shape[:2]
+    posterior = model.encode(
+        frames.flatten(0, 1), repeat_rows(goal, steps), repeat_rows(start, steps)
+    )
+    return posterior.mean.reshape(batch, steps, -1)
+
+
+@torch.no_grad()
+def latent_rollout_errors(model: LatentModel, frames, actions, goal, start) -> LatentErrors:
+    """Rolled-out latents against the encoder's posterior means of the true frames."""
+    means = posterior_means(model, frames, goal, start).float()
+    rolled = model.rollout(means[:, 0], actions).float()
+    target = means[:, 1:]
+    return LatentErrors(
+        rollout=(rolled - target).square().mean(dim=(0, 2)).cpu(),
+        copy=(means[:, :1] - target).square().mean(dim=(0, 2)).cpu(),
+    )
+
+
+def shuffle_actions(actions: torch.Tensor) -> torch.Tensor:
+    """Each sample's action sequence replaced by the next sample's (no sample keeps its own)."""
+    return torch.roll(actions, shifts=1, dims=0)
+
+
+@torch.no_grad()
+def shuffled_action_errors(model: LatentModel, frames, actions, goal, start) -> ActionErrors:
+    """Prediction errors over h = 1..H with the true actions and with `shuffle_actions`."""
+    means = posterior_means(model, frames, goal, start).float()
+    errors = []
+    for sequence in (actions, shuffle_actions(actions)):
+        rolled = model.rollout(means[:, 0], sequence)
+        if model.has_decoder:
+            batch, steps = rolled.shape[:2]
+            decoded = model.decode(rolled.flatten(0, 1)).float()
+            images = model.prediction_to_image(
+                decoded, repeat_rows(goal, steps), repeat_rows(start, steps)
+            ).reshape(batch, steps, *decoded.shape[1:])
+            errors.append((images - frames[:, 1:]).square().mean(dim=(0, 2, 3, 4)).cpu())
+        else:
+            errors.append((rolled.float() - means[:, 1:]).square().mean(dim=(0, 2)).cpu())
+    return ActionErrors(errors[0], errors[1], "image" if model.has_decoder else "latent")

@@ -1,0 +1,131 @@
+"""The latent consistency term, the dynamics probes and the alternative planning costs."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gap.models import ModelConfig, build_model
+from gap.models.diagnostics import (
+    latent_rollout_errors,
+    posterior_means,
+    shuffle_actions,
+    shuffled_action_errors,
+)
+
+B, H = 4, 3
+
+
+@pytest.fixture(scope="module")
+def batch():
+    g = torch.Generator().manual_seed(1)
+    frames = torch.rand(B, H + 1, 3, 64, 64, generator=g)
+    actions = torch.rand(B, H, 4, generator=g) * 2 - 1
+    goal, start = torch.rand(B, 3, 64, 64, generator=g), torch.rand(B, 3, 64, 64, generator=g)
+    return frames, actions, goal, start
+
+
+def _model(name: str, weight: float = 1.0):
+    torch.manual_seed(0)
+    return build_model(name, ModelConfig(consistency_weight=weight))
+
+
+@pytest.mark.parametrize("name", ["gap", "standard"])
+def test_consistency_is_zero_on_the_posterior_and_positive_elsewhere(batch, name):
+    frames, _, goal, start = batch
+    model = _model(name)
+    with torch.no_grad():
+        means = posterior_means(model, frames[:, 1:], goal, start)
+    assert float(model.consistency(means, frames[:, 1:], goal, start)) == 0.0
+    shifted = means + 0.1
+    expected = 0.01 * means.shape[-1]  # sum over dims of 0.1^2
+    value = float(model.consistency(shifted, frames[:, 1:], goal, start))
+    assert value == pytest.approx(expected, rel=1e-4)
+
+
+def test_consistency_enters_the_loss_and_its_gradient_reaches_the_dynamics(batch):
+    frames, actions, goal, start = batch
+    with_term, without = _model("gap", 1.0), _model("gap", 0.0)
+    out = with_term.loss(frames, actions, goal, start, H, sample=False)
+    base = without.loss(frames, actions, goal, start, H, sample=False)
+    assert "consistency" in out.terms and "consistency" not in base.terms
+    difference = float((out.total - base.total).detach())
+    assert difference == pytest.approx(float(out.terms["consistency"]), rel=1e-4)
+    with_term.zero_grad()
+    with_term.consistency(
+        with_term.rollout(with_term.encode(frames[:, 0], goal).mean, actions),
+        frames[:, 1:],
+        goal,
+        start,
+    ).backward()
+    grads = [p.grad for p in with_term.dynamics.parameters()]
+    assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
+    # the target is stop-gradient: the encoder gets gradient only through the rollout's start
+    assert with_term.decoder.fc[0][0].weight.grad is None
+
+
+def test_shuffled_actions_do_not_matter_to_a_model_that_ignores_them(batch):
+    frames, actions, goal, start = batch
+    model = _model("gap").eval()
+    first = model.dynamics.net[0]
+    with torch.no_grad():
+        first.weight[:, model.latent_dim :] = 0.0  # the action columns: ignored by construction
+    errors = shuffled_action_errors(model, frames, actions, goal, start)
+    assert errors.gap == 0.0 and torch.equal(errors.true, errors.shuffled)
+    with torch.no_grad():
+        first.weight[:, model.latent_dim :] = 5.0  # actions now drive the latent
+    assert shuffled_action_errors(model, frames, actions, goal, start).gap != 0.0
+
+
+def test_shuffle_gives_no_sample_its_own_actions(batch):
+    _, actions, _, _ = batch
+    shuffled = shuffle_actions(actions)
+    assert not any(torch.equal(shuffled[i], actions[i]) for i in range(B))
+    assert sorted(map(tuple, shuffled[:, 0].tolist())) == sorted(map(tuple, actions[:, 0].tolist()))
+
+
+def test_latent_errors_against_copying(batch):
+    frames, actions, goal, start = batch
+    model = _model("standard").eval()
+    still = frames[:, :1].expand_as(frames)  # a scene that does not move
+    errors = latent_rollout_errors(model, still, actions, goal, start)
+    assert torch.equal(errors.copy, torch.zeros(H))  # copying z_t is exact here
+    assert bool((errors.rollout > 0).all())  # an untrained rollout is not
+    moving = latent_rollout_errors(model, frames, actions, goal, start)
+    assert bool((moving.copy > 0).all())
+
+
+def test_prediction_weight_zero_decodes_only_the_first_frame(batch):
+    frames, actions, goal, start = batch
+    paper, latent_only = _model("gap", 0.0), build_model("gap", ModelConfig(prediction_weight=0))
+    latent_only.load_state_dict(paper.state_dict())
+    out = latent_only.loss(frames, actions, goal, start, H, sample=False)
+    assert "pred" not in out.terms
+    residual = goal - frames[:, 0]
+    with torch.no_grad():
+        z = latent_only.encode(frames[:, 0], goal).mean
+        sse = (latent_only.decode(z) - residual).square().sum(dim=(1, 2, 3)).mean()
+    assert float(out.terms["recon"]) == pytest.approx(float(sse), rel=1e-5)
+    # weight 1 is the paper's mean over h = 0..H
+    with torch.no_grad():
+        full = paper.loss(frames, actions, goal, start, H, sample=False)
+    assert float(full.total) == pytest.approx(
+        float((full.terms["recon"] + H * full.terms["pred"]) / (H + 1) + 1e-3 * full.terms["kl"]),
+        rel=1e-5,
+    )
+
+
+def test_paper_preset_keeps_the_papers_objective_and_planner():
+    from gap.experiments.reproduce import PRESETS as REPRODUCE
+    from gap.training.presets import paper
+
+    for name in ("gap", "standard", "gap-no-goal", "gap-no-residual"):
+        config = paper(name)
+        assert config.model_config == ModelConfig()
+        assert config.model_config.consistency_weight == 0.0
+        assert config.model_config.prediction_weight == 1.0
+        assert not config.model_config.residual_dynamics
+        assert (config.iterations, config.batch_size, config.lr) == (300_000, 32, 1e-4)
+        assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
+    preset = REPRODUCE["paper"]
+    assert preset.cost == "latent" and preset.cem.samples == 1000 and preset.cem.elites == 10
