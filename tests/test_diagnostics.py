@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -129,3 +130,60 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
     preset = REPRODUCE["paper"]
     assert preset.cost == "latent" and preset.cem.samples == 1000 and preset.cem.elites == 10
+
+
+# ---- the action history option -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("residual", [False, True])
+def test_action_history_rollout_cost_equals_stepping_with_windows(residual):
+    from gap.models.blocks import Dynamics
+
+    torch.manual_seed(0)
+    dynamics = Dynamics(256, 4, residual=residual, history=3).eval()
+    g = torch.Generator().manual_seed(2)
+    z, target = torch.randn(5, 256, generator=g), torch.randn(5, 256, generator=g)
+    actions = torch.rand(5, 6, 4, generator=g) * 2 - 1
+    history = torch.rand(5, 3, 4, generator=g) * 2 - 1
+    full = torch.cat([history, actions], dim=1)
+    state, expected = z, torch.zeros(5)
+    with torch.no_grad():
+        for h in range(6):  # the window a_{h-3..h}, oldest first
+            state = dynamics(state, full[:, h : h + 4].reshape(5, -1))
+            expected += (state - target).square().mean(-1) / 6
+        fast = dynamics.rollout_cost(z, actions, target, history=history)
+        at_rest = dynamics.rollout_cost(z, actions, target)
+        zeros = dynamics.rollout_cost(z, actions, target, history=torch.zeros(5, 3, 4))
+    torch.testing.assert_close(fast, expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(at_rest, zeros)
+    assert not torch.allclose(fast, at_rest)  # the history is used
+
+
+def test_history_batches_hold_the_actions_before_the_window():
+    from gap.data.dataset import Dataset
+    from gap.training.batches import SubTrajectorySampler
+
+    steps = 34
+    actions = np.zeros((2, steps, 4), np.float32)
+    actions[..., 0] = np.arange(1, steps + 1)  # action j is worth j + 1 (0 marks padding)
+    frames = np.zeros((2, steps + 1, 64, 64, 3), np.uint8)
+    sampler = SubTrajectorySampler(Dataset("gap/Blocks-v0", frames, actions), 30, history=4)
+    batch = sampler.sample(64, 3, np.random.default_rng(0))
+    first = batch.chunk_start + batch.offset
+    for row, start in enumerate(first):
+        expected = [j + 1 if j >= 0 else 0 for j in range(start - 4, start)]
+        assert batch.history[row, :, 0].tolist() == expected
+    assert (first < 4).any()  # some windows start before 4 actions have been taken
+
+
+def test_planner_pads_a_short_history_with_rest():
+    from gap.planning.cem import CEMConfig
+    from gap.planning.latent_mpc import LatentPlanner
+
+    model = build_model("gap", ModelConfig(action_history=3))
+    planner = LatentPlanner(model, CEMConfig(samples=4, elites=2))
+    executed = np.ones((2, 1, 4), np.float32)
+    past = planner._history(executed)
+    assert past.shape == (2, 3, 4)
+    assert past[:, :2].abs().sum() == 0 and bool((past[:, 2] == 1).all())
+    assert planner._history(np.zeros((2, 0, 4), np.float32)).abs().sum() == 0

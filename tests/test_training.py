@@ -244,6 +244,8 @@ def test_cli_train_writes_a_complete_run_dir_and_resumes(tmp_path, tiny_blocks_p
         tags["scalars"]
     )
     assert "heldout/image_mse" in tags["scalars"] and "predictions" in tags["images"]
+    probes = {"heldout/latent_mse", "heldout/latent_copy_mse", "heldout/shuffled_actions_gap"}
+    assert probes <= set(tags["scalars"])
 
     # the same command again resumes: nothing left to do, same checkpoint iteration
     assert main([*args, "--iterations", "4"]) == 0
@@ -251,6 +253,18 @@ def test_cli_train_writes_a_complete_run_dir_and_resumes(tmp_path, tiny_blocks_p
     # more iterations extend the run
     assert main([*args, "--iterations", "6"]) == 0
     assert torch.load(run_dir / "checkpoint.pt", weights_only=False)["iteration"] == 6
+
+
+def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_blocks_path):
+    run_dir = tmp_path / "run"
+    args = ["train", "--data", str(tiny_blocks_path), "--model", "standard", "--preset", "smoke"]
+    args += ["--out", str(run_dir), "--no-progress", "--iterations", "3", "--consistency", "2.5"]
+    args += ["--prediction-weight", "0", "--residual-dynamics", "on"]
+    assert main(args) == 0
+    stored = json.loads((run_dir / "config.json").read_text())["config"]["model_config"]
+    assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0
+    assert stored["residual_dynamics"] is True
+    assert load_model(run_dir).config.consistency_weight == 2.5
 
 
 def test_cli_refuses_wrong_env_with_exit_code_2(tmp_path, tiny_blocks_path, capsys):

@@ -83,7 +83,12 @@ class LatentModel(nn.Module):
         self.config = config
         self.dynamics: Dynamics | None = None
         if self.has_dynamics:
-            self.dynamics = Dynamics(config.latent_dim, config.action_dim, config.residual_dynamics)
+            self.dynamics = Dynamics(
+                config.latent_dim,
+                config.action_dim,
+                config.residual_dynamics,
+                config.action_history,
+            )
 
     # ---- the interface --------------------------------------------------------------------
 
@@ -108,26 +113,42 @@ class LatentModel(nn.Module):
         """The latent a planner drives toward (mean of the encoding), shape (B, L)."""
         raise NotImplementedError
 
-    def step(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """One latent dynamics step on a batch: (B, L), (B, A) -> (B, L)."""
-        if self.dynamics is None:
-            raise GapError(f"model {self.name!r} has no latent dynamics")
-        return self.dynamics(z, action)
+    def step(
+        self, z: torch.Tensor, action: torch.Tensor, history: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """One latent dynamics step on a batch: (B, L), (B, A) -> (B, L). ``history``
+        (B, K, A): the K actions before ``action`` where the model takes them (None: zeros,
+        the arm at rest)."""
+        return self.rollout(z, action.unsqueeze(1), history)[:, 0]
 
     def rollout_cost(
-        self, z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor, final: bool = False
+        self,
+        z: torch.Tensor,
+        actions: torch.Tensor,
+        target: torch.Tensor,
+        final: bool = False,
+        history: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The planning cost: mean over steps (``final``: the last step only) and dims of
-        (z_{t+h} - target)^2, shape (B,)."""
+        (z_{t+h} - target)^2, shape (B,); ``history`` as for `rollout`."""
         if self.dynamics is None:
             raise GapError(f"model {self.name!r} has no latent dynamics")
-        return self.dynamics.rollout_cost(z, actions, target, final)
+        return self.dynamics.rollout_cost(z, actions, target, final, history)
 
-    def rollout(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Apply `step` along actions (B, H, A): latents z_{t+1..t+H}, shape (B, H, L)."""
+    def rollout(
+        self, z: torch.Tensor, actions: torch.Tensor, history: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Step the dynamics along actions (B, H, A): latents z_{t+1..t+H}, shape (B, H, L).
+
+        ``history`` (B, K, A) holds the K actions before ``actions`` for a model with
+        ``action_history`` K > 0 (None: zeros, as at an episode's start); others ignore it.
+        """
+        if self.dynamics is None:
+            raise GapError(f"model {self.name!r} has no latent dynamics")
+        windows = self.dynamics.action_windows(actions, history)
         latents = []
         for h in range(actions.shape[1]):
-            z = self.step(z, actions[:, h])
+            z = self.dynamics(z, windows[:, h])
             latents.append(z)
         if not latents:
             return z.new_zeros((z.shape[0], 0, z.shape[1]))
@@ -169,6 +190,7 @@ class LatentModel(nn.Module):
         generator: torch.Generator | None = None,
         sample: bool = True,
         kl_scale: float = 1.0,
+        history: torch.Tensor | None = None,
     ) -> LossOutput:
         """Training loss on a batch of sub-trajectories.
 
@@ -176,7 +198,8 @@ class LatentModel(nn.Module):
         actions (B, W, A) hold a_t..a_{t+W-1}; goal and start are the chunk's last and first
         frames, (B, 3, 64, 64). The latent is a reparameterised sample drawn with
         ``generator`` (``sample=False``: the posterior mean, for noise-free comparisons);
-        ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up).
+        ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up); ``history``
+        (B, K, A) holds the K actions before a_t (see `rollout`).
         """
         raise NotImplementedError
 

@@ -148,23 +148,54 @@ class Decoder(nn.Module):
 
 
 class Dynamics(nn.Module):
-    """Deterministic latent forward model: FC 128, 128, 128, L on concat(z_t, a_t)."""
+    """Deterministic latent forward model: FC 128, 128, 128, L on concat(z_t, a_t).
 
-    def __init__(self, latent_dim: int, action_dim: int, residual: bool = False) -> None:
+    With ``history`` K > 0 (not in the paper) the input also holds the K previous actions,
+    concat(z_t, a_{t-K}, ..., a_t): where the observed frame lags the commands (the Sawyer's
+    hand trails its mocap target by several steps), the recent actions carry the motion that
+    one frame cannot show. Missing history (the start of an episode, the arm at rest) is
+    zeros.
+    """
+
+    def __init__(
+        self, latent_dim: int, action_dim: int, residual: bool = False, history: int = 0
+    ) -> None:
         super().__init__()
         self.residual = residual
-        self.net = mlp((latent_dim + action_dim, *DYNAMICS_FC, latent_dim))
+        self.history = history
+        self.action_dim = action_dim
+        self.net = mlp((latent_dim + action_dim * (history + 1), *DYNAMICS_FC, latent_dim))
         he_init(self)
 
-    def forward(self, z: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        out = self.net(torch.cat([z, action.to(z.dtype)], dim=-1)).to(z.dtype)
+    def action_windows(self, actions: torch.Tensor, history: torch.Tensor | None) -> torch.Tensor:
+        """Per step h, the flattened actions a_{h-K..h}: (B, H, (K + 1) A) from actions
+        (B, H, A) and the K actions before them, ``history`` (B, K, A) (None: zeros)."""
+        if self.history == 0:
+            return actions
+        rows, steps, action_dim = actions.shape
+        if steps == 0:
+            return actions.new_zeros(rows, 0, action_dim * (self.history + 1))
+        if history is None:
+            history = actions.new_zeros(rows, self.history, action_dim)
+        full = torch.cat([history.to(actions.dtype), actions], dim=1)  # (B, K + H, A)
+        windows = full.unfold(1, self.history + 1, 1)  # (B, H, A, K + 1)
+        return windows.transpose(2, 3).reshape(rows, steps, -1)
+
+    def forward(self, z: torch.Tensor, window: torch.Tensor) -> torch.Tensor:
+        """One step: z (B, L) and the action window (B, (K + 1) A), oldest action first."""
+        out = self.net(torch.cat([z, window.to(z.dtype)], dim=-1)).to(z.dtype)
         return z + out if self.residual else out
 
     def rollout_cost(
-        self, z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor, final: bool = False
+        self,
+        z: torch.Tensor,
+        actions: torch.Tensor,
+        target: torch.Tensor,
+        final: bool = False,
+        history: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Mean over steps and dimensions of (z_{t+h} - target)^2 along actions (R, H, A);
-        with ``final``, of the last step's latent only.
+        with ``final``, of the last step's latent only. ``history``: see `action_windows`.
 
         The same numbers as stepping `forward` H times, faster: the first layer's action part
         is applied to all H steps in one matmul, so no step concatenates (z, a), and the
@@ -174,9 +205,10 @@ class Dynamics(nn.Module):
         first, *rest = [m for m in self.net if isinstance(m, nn.Linear)]
         latent = z.shape[-1]
         weight_z = first.weight[:, :latent].t()
-        rows, horizon, action_dim = actions.shape
+        rows, horizon, _ = actions.shape
+        windows = self.action_windows(actions.to(z.dtype), history)
         projected = torch.addmm(
-            first.bias, actions.reshape(-1, action_dim).to(z.dtype), first.weight[:, latent:].t()
+            first.bias, windows.reshape(rows * horizon, -1), first.weight[:, latent:].t()
         ).reshape(rows, horizon, -1)
         total = torch.zeros(rows, device=z.device, dtype=torch.float32)
         for h in range(horizon):

@@ -33,6 +33,10 @@ class ModelConfig:
     init_log_var: float = -6.0
     # Dynamics form: False = z_{t+1} = f(z_t, a_t) (the paper's), True = z_t + f(z_t, a_t).
     residual_dynamics: bool = False
+    # Actions before a_t that the dynamics also sees (not in the paper; 0 = the paper's):
+    # z_{t+1} = f(z_t, a_{t-K..t}). The hand lags its commands, so one frame and one action
+    # leave most of the next motion unexplained (docs/models.md).
+    action_history: int = 0
     # Last decoder layer where the target is a residual in [-1, 1]: "linear" (authors' code)
     # or "tanh" (bounded). Image targets always use a sigmoid.
     residual_activation: str = "linear"
@@ -51,6 +55,8 @@ class ModelConfig:
     inverse_sample: bool = False  # the action head sees posterior samples (True) or means
 
     def __post_init__(self) -> None:
+        if self.action_history < 0:
+            raise GapError(f"action_history must be non-negative, got {self.action_history}")
         if self.latent_dim < 1 or self.action_dim < 1:
             raise GapError("latent_dim and action_dim must be positive")
         weights = (self.beta, self.inverse_beta, self.inverse_dynamics_weight)

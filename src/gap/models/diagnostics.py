@@ -56,10 +56,13 @@ def posterior_means(model: LatentModel, frames, goal, start) -> torch.Tensor:
 
 
 @torch.no_grad()
-def latent_rollout_errors(model: LatentModel, frames, actions, goal, start) -> LatentErrors:
-    """Rolled-out latents against the encoder's posterior means of the true frames."""
+def latent_rollout_errors(
+    model: LatentModel, frames, actions, goal, start, history=None
+) -> LatentErrors:
+    """Rolled-out latents against the encoder's posterior means of the true frames;
+    ``history`` (B, K, A): the actions before the window (see `LatentModel.rollout`)."""
     means = posterior_means(model, frames, goal, start).float()
-    rolled = model.rollout(means[:, 0], actions).float()
+    rolled = model.rollout(means[:, 0], actions, history).float()
     target = means[:, 1:]
     return LatentErrors(
         rollout=(rolled - target).square().mean(dim=(0, 2)).cpu(),
@@ -73,12 +76,15 @@ def shuffle_actions(actions: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def shuffled_action_errors(model: LatentModel, frames, actions, goal, start) -> ActionErrors:
-    """Prediction errors over h = 1..H with the true actions and with `shuffle_actions`."""
+def shuffled_action_errors(
+    model: LatentModel, frames, actions, goal, start, history=None
+) -> ActionErrors:
+    """Prediction errors over h = 1..H with the true actions and with `shuffle_actions`
+    (the window's actions only: the ``history`` before it is the past, and stays)."""
     means = posterior_means(model, frames, goal, start).float()
     errors = []
     for sequence in (actions, shuffle_actions(actions)):
-        rolled = model.rollout(means[:, 0], sequence)
+        rolled = model.rollout(means[:, 0], sequence, history)
         if model.has_decoder:
             batch, steps = rolled.shape[:2]
             decoded = model.decode(rolled.flatten(0, 1)).float()

@@ -58,10 +58,11 @@ class ImageModel(LatentModel):
         actions: torch.Tensor,
         goal: torch.Tensor | None = None,
         start: torch.Tensor | None = None,
+        history: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Decoded predictions for h = 0..H from the mean latent: (B, H + 1, 3, 64, 64)."""
         z = self.encode(image, goal, start).mean
-        latents = torch.cat([z.unsqueeze(1), self.rollout(z, actions)], dim=1)
+        latents = torch.cat([z.unsqueeze(1), self.rollout(z, actions, history)], dim=1)
         batch, steps = latents.shape[:2]
         decoded = self.decode(latents.reshape(batch * steps, -1))
         return decoded.reshape(batch, steps, *decoded.shape[1:])
@@ -76,6 +77,7 @@ class ImageModel(LatentModel):
         generator: torch.Generator | None = None,
         sample: bool = True,
         kl_scale: float = 1.0,
+        history: torch.Tensor | None = None,
     ) -> LossOutput:
         batch = frames.shape[0]
         if not self.has_dynamics:
@@ -84,7 +86,8 @@ class ImageModel(LatentModel):
         posterior = self.encode(frames[:, 0], goal, start)
         z = posterior.rsample(generator) if sample else posterior.mean
         if horizon > 0:
-            latents = torch.cat([z.unsqueeze(1), self.rollout(z, actions[:, :horizon])], dim=1)
+            rolled = self.rollout(z, actions[:, :horizon], history)
+            latents = torch.cat([z.unsqueeze(1), rolled], dim=1)
         else:
             latents = z.unsqueeze(1)
         weight = self.config.prediction_weight

@@ -59,6 +59,7 @@ class Inverse(LatentModel):
         generator: torch.Generator | None = None,
         sample: bool = True,
         kl_scale: float = 1.0,
+        history: torch.Tensor | None = None,
     ) -> LossOutput:
         batch = frames.shape[0]
         transitions = horizon + 1
@@ -72,7 +73,7 @@ class Inverse(LatentModel):
         taken = actions[:, :transitions]
         predicted = self.predict_action(z[:, :-1], z[:, 1:])
         action_sse = (predicted - taken).square().sum(-1).mean()
-        rolled = self.rollout(mean[:, 0], taken)
+        rolled = self.rollout(mean[:, 0], taken, history)
         dyn_sse = (rolled - mean[:, 1:]).square().sum(-1)
         kl = posterior.kl_to_standard_normal().mean()
         config = self.config

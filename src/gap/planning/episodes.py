@@ -55,14 +55,17 @@ def run_episodes(
     starts = np.stack([o["observation"] for o in observations])
     planning = 0.0
     frames: list[list[np.ndarray]] = [[] for _ in range(min(record, len(envs)))]
+    executed = np.zeros((len(envs), 0, 4), np.float32)  # actions taken so far
     for _ in range(config.episode_steps // config.plan_horizon):
         began = time.perf_counter()
-        actions, _ = planner.plan(envs, observations, starts, generator)
+        actions, _ = planner.plan(envs, observations, starts, generator, history=executed)
         planning += time.perf_counter() - began
+        step = actions[:, : config.plan_horizon]
         predictions = [
-            planner.predict_images(observations[b], starts[b], actions[b, : config.plan_horizon])
+            planner.predict_images(observations[b], starts[b], step[b], executed[b])
             for b in range(len(frames))
         ]
+        executed = np.concatenate([executed, step.astype(np.float32)], axis=1)
         for h in range(config.plan_horizon):
             for b, env in enumerate(envs):
                 observations[b], _, _, _, infos[b] = env.step(actions[b, h])

@@ -17,7 +17,6 @@ on success rates.
 from __future__ import annotations
 
 import copy
-import functools
 import os
 import shutil
 
@@ -41,11 +40,14 @@ def latent_cost_fn(
     z_goal: torch.Tensor,
     chunk_rows: int = 4096,
     pad_chunks: bool = False,
+    history: torch.Tensor | None = None,
 ):
-    """The planning cost over candidates (B, N, H, A) from latents z, z_goal (B, L).
+    """The planning cost over candidates (B, N, H, A) from latents z, z_goal (B, L) and,
+    for a model that takes them, the actions executed before, ``history`` (B, K, A).
 
-    ``rollout_cost(z, actions, target)`` is a model's `rollout_cost`. Candidates are scored in
-    chunks of ``chunk_rows`` so that a chunk's latents stay in cache, whatever B and N are.
+    ``rollout_cost(z, actions, target, history)`` is a model's `rollout_cost`. Candidates
+    are scored in chunks of ``chunk_rows`` so that a chunk's latents stay in cache, whatever
+    B and N are.
     With ``pad_chunks`` every chunk has the same number of rows (the last one is padded), so a
     compiled ``rollout_cost`` sees one shape.
     """
@@ -63,7 +65,8 @@ def latent_cost_fn(
             if not pad_chunks:
                 rows = rows[:size]
             problem = rows // samples  # each chunk gathers only its own rows' latents
-            costs = rollout_cost(z[problem], flat[rows], z_goal[problem])
+            past = None if history is None else history[problem]
+            costs = rollout_cost(z[problem], flat[rows], z_goal[problem], past)
             total[first : first + size] = costs[:size]
         return total.reshape(batch, samples)
 
@@ -76,6 +79,7 @@ def image_cost_fn(
     goal: torch.Tensor,
     start: torch.Tensor,
     chunk_rows: int = 512,
+    history: torch.Tensor | None = None,
 ):
     """The ``image-final`` cost over candidates (B, N, H, A): the mean squared distance of
     the predicted last frame (decoded, turned back into an image) to the goal image.
@@ -92,7 +96,8 @@ def image_cost_fn(
         for first in range(0, flat.shape[0], chunk_rows):
             rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
             problem = rows // samples
-            final = model.rollout(z[problem], flat[rows])[:, -1]
+            past = None if history is None else history[problem]
+            final = model.rollout(z[problem], flat[rows], past)[:, -1]
             image = model.prediction_to_image(model.decode(final), goal[problem], start[problem])
             total[rows] = (image.float() - goal[problem]).square().mean(dim=(1, 2, 3))
         return total.reshape(batch, samples)
@@ -106,7 +111,11 @@ def planning_rollout_cost(model: LatentModel, precision: str = "fp32", final: bo
     if precision not in PRECISIONS:
         raise ValueError(f"unknown planning precision {precision!r}; use one of {PRECISIONS}")
     if precision == "fp32" or model.dynamics is None:  # no dynamics: the model's own error
-        return functools.partial(model.rollout_cost, final=final)
+
+        def exact(z, actions, target, history=None):
+            return model.rollout_cost(z, actions, target, final=final, history=history)
+
+        return exact
     on_cpu = next(model.dynamics.parameters()).device.type == "cpu"
     if on_cpu and not any(shutil.which(c) for c in (os.environ.get("CXX", "g++"), "clang++")):
         raise GapError(
@@ -116,12 +125,21 @@ def planning_rollout_cost(model: LatentModel, precision: str = "fp32", final: bo
     dynamics = copy.deepcopy(model.dynamics).eval().to(torch.bfloat16)
     for parameter in dynamics.parameters():
         parameter.requires_grad_(False)
-    compiled = torch.compile(functools.partial(dynamics.rollout_cost, final=final), dynamic=False)
 
-    def rollout_cost(z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor):
+    def rolled(z, actions, target, history=None):
+        return dynamics.rollout_cost(z, actions, target, final, history)
+
+    compiled = torch.compile(rolled, dynamic=False)
+
+    def rollout_cost(z: torch.Tensor, actions: torch.Tensor, target: torch.Tensor, history=None):
+        inputs = [z.bfloat16(), actions.bfloat16(), target.bfloat16()]
+        if dynamics.history:  # one compiled graph: missing history is passed as zeros
+            if history is None:
+                history = actions.new_zeros(actions.shape[0], dynamics.history, actions.shape[2])
+            inputs.append(history.bfloat16())
         # Freezing folds the weights into the graph: the oneDNN linear+ReLU fusion needs it.
         with torch._inductor.config.patch(freezing=True), torch.no_grad():
-            cost = compiled(z.bfloat16(), actions.bfloat16(), target.bfloat16())
+            cost = compiled(*inputs)
         return cost.float()
 
     return rollout_cost
@@ -161,28 +179,64 @@ class LatentPlanner:
         return z, self.model.goal_latent(goal, start)
 
     @torch.no_grad()
-    def cost_function(self, images: np.ndarray, goals: np.ndarray, starts: np.ndarray):
+    def cost_function(
+        self,
+        images: np.ndarray,
+        goals: np.ndarray,
+        starts: np.ndarray,
+        history: np.ndarray | None = None,
+    ):
         """What CEM minimises: the planning cost over candidates (B, N, H, A), from the
-        current images, goals and episode-start images (B, 64, 64, 3) uint8."""
+        current images, goals and episode-start images (B, 64, 64, 3) uint8, and the actions
+        executed before (B, K, 4) for a model with an action history (None: at rest)."""
         z, z_goal = self.latents(images, goals, starts)
+        past = self._history(history)
         if self.cost == "image-final":
             goal, start = (images_to_tensor(x, self.device) for x in (goals, starts))
-            return image_cost_fn(self.model, z, goal, start)
-        return latent_cost_fn(self.rollout_cost, z, z_goal, pad_chunks=self.precision != "fp32")
+            return image_cost_fn(self.model, z, goal, start, history=past)
+        return latent_cost_fn(
+            self.rollout_cost, z, z_goal, pad_chunks=self.precision != "fp32", history=past
+        )
+
+    def _history(self, history: np.ndarray | None) -> torch.Tensor | None:
+        """The last K executed actions as a tensor (only for a model that takes them)."""
+        length = self.model.config.action_history
+        if history is None or length == 0:
+            return None
+        past = torch.as_tensor(history, dtype=torch.float32, device=self.device)
+        if past.shape[1] < length:  # before the episode: zeros, the arm at rest
+            padding = past.new_zeros(past.shape[0], length - past.shape[1], past.shape[2])
+            past = torch.cat([padding, past], dim=1)
+        return past[:, past.shape[1] - length :]
 
     @torch.no_grad()
-    def plan(self, envs, observations, starts: np.ndarray, generator: torch.Generator):
-        """The best action sequence (B, H, 4) per environment, and its predicted cost."""
+    def plan(
+        self,
+        envs,
+        observations,
+        starts: np.ndarray,
+        generator: torch.Generator,
+        history: np.ndarray | None = None,
+    ):
+        """The best action sequence (B, H, 4) per environment, and its predicted cost;
+        ``history`` (B, T, 4): the actions each episode has executed so far."""
         images = np.stack([o["observation"] for o in observations])
         goals = np.stack([o["desired_goal"] for o in observations])
-        cost = self.cost_function(images, goals, starts)
+        cost = self.cost_function(images, goals, starts, history)
         low = torch.full((4,), -1.0, device=self.device)
         result = cem(cost, low, -low, self.config, batch=len(images), generator=generator)
         return result.actions.cpu().numpy(), result.cost.cpu().numpy()
 
     @torch.no_grad()
-    def predict_images(self, observation, start: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """The model's predicted frames (H, 64, 64, 3) uint8 along a plan from one state.
+    def predict_images(
+        self,
+        observation,
+        start: np.ndarray,
+        actions: np.ndarray,
+        history: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The model's predicted frames (H, 64, 64, 3) uint8 along a plan from one state
+        (``history`` (T, 4): the actions executed before it).
 
         Decoders that predict a residual are turned back into images with the goal (and
         start) image; a model without a decoder returns an empty array.
@@ -195,7 +249,8 @@ class LatentPlanner:
         )
         z = self.model.encode(image, goal, first).mean
         actions_t = torch.as_tensor(actions[None], dtype=torch.float32, device=self.device)
-        latents = self.model.rollout(z, actions_t)[0]
+        past = None if history is None else self._history(history[None])
+        latents = self.model.rollout(z, actions_t, past)[0]
         decoded = self.model.decode(latents)
         pictures = self.model.prediction_to_image(
             decoded, goal.expand_as(decoded), first.expand_as(decoded)

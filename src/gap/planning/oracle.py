@@ -104,7 +104,10 @@ class SimulatorPlanner:
             self._pool.join()
             self._pool = None
 
-    def plan(self, envs, observations, starts: np.ndarray, generator: torch.Generator):
+    def plan(
+        self, envs, observations, starts: np.ndarray, generator: torch.Generator, history=None
+    ):
+        """CEM in the simulator (``history`` is not needed: the simulator has the state)."""
         snapshots = [env.get_sim_state() for env in envs]
         goals = np.stack([o["desired_goal"] for o in observations])
 
@@ -123,7 +126,7 @@ class SimulatorPlanner:
                 env.set_sim_state(snapshot)
         return result.actions.numpy(), result.cost.numpy()
 
-    def predict_images(self, observation, start, actions) -> np.ndarray:
+    def predict_images(self, observation, start, actions, history=None) -> np.ndarray:
         return np.zeros((0, 64, 64, 3), np.uint8)
 
 

@@ -33,6 +33,7 @@ class Batch:
     episode: np.ndarray  # (B,) int
     chunk_start: np.ndarray  # (B,) int: c
     offset: np.ndarray  # (B,) int: t
+    history: np.ndarray  # (B, K, 4) float32: a_{c+t-K .. c+t-1}, zeros before the episode
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,7 @@ class TensorBatch:
     actions: torch.Tensor  # (B, W, 4)
     goal: torch.Tensor  # (B, 3, 64, 64)
     start: torch.Tensor  # (B, 3, 64, 64)
+    history: torch.Tensor  # (B, K, 4)
 
 
 def validate_dataset(dataset: Dataset, chunk_length: int) -> None:
@@ -75,9 +77,10 @@ def validate_dataset(dataset: Dataset, chunk_length: int) -> None:
 class SubTrajectorySampler:
     """Draws relabelled sub-trajectory batches; all randomness comes from the given generator."""
 
-    def __init__(self, dataset: Dataset, chunk_length: int) -> None:
+    def __init__(self, dataset: Dataset, chunk_length: int, history: int = 0) -> None:
         validate_dataset(dataset, chunk_length)
         self.chunk_length = chunk_length
+        self.history = history  # actions before the window that each sample also carries
         self.episodes = dataset.num_episodes
         self.frames_per_episode = dataset.steps + 1
         # Flat views (no copy for contiguous arrays): frame index e * (steps + 1) + i.
@@ -107,6 +110,9 @@ class SubTrajectorySampler:
         frame_index = (episode * self.frames_per_episode + first)[:, None] + steps
         action_index = (episode * self._action_stride + first)[:, None] + steps[:-1]
         base = episode * self.frames_per_episode + chunk_start
+        before = first[:, None] + np.arange(-self.history, 0)  # episode-relative indices
+        history = self._actions[episode[:, None] * self._action_stride + np.maximum(before, 0)]
+        history = np.where((before >= 0)[..., None], history, 0.0).astype(np.float32)
         return Batch(
             frames=self._frames[frame_index],
             actions=self._actions[action_index].astype(np.float32, copy=False),
@@ -115,6 +121,7 @@ class SubTrajectorySampler:
             episode=episode,
             chunk_start=chunk_start,
             offset=offset,
+            history=history,
         )
 
 
@@ -125,4 +132,5 @@ def to_device(batch: Batch, device: torch.device) -> TensorBatch:
         actions=torch.from_numpy(batch.actions).to(device, non_blocking=True),
         goal=images_to_tensor(torch.from_numpy(batch.goal), device),
         start=images_to_tensor(torch.from_numpy(batch.start), device),
+        history=torch.from_numpy(batch.history).to(device, non_blocking=True),
     )

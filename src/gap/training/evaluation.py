@@ -42,7 +42,7 @@ class HeldOutEvaluator:
         autocast: Callable[[], contextlib.AbstractContextManager],
     ) -> None:
         self.horizon = min(horizon, model.max_horizon(chunk_length))
-        sampler = SubTrajectorySampler(held_out, chunk_length)
+        sampler = SubTrajectorySampler(held_out, chunk_length, model.config.action_history)
         window = model.actions_needed(self.horizon)
         batch = sampler.sample(samples, window, np.random.default_rng(EVAL_SEED))
         self.batch: TensorBatch = to_device(batch, device)
@@ -86,6 +86,7 @@ class HeldOutEvaluator:
                 b.actions[chunk, : self.horizon],
                 b.goal[chunk],
                 b.start[chunk],
+                b.history[chunk],
             )
             latent.append(latent_rollout_errors(model, *args))
             action.append(shuffled_action_errors(model, *args))
@@ -116,7 +117,11 @@ class HeldOutEvaluator:
         errors = []
         for chunk in _chunks(b.frames.shape[0], 32):
             decoded = model.predict(
-                b.frames[chunk, 0], b.actions[chunk, : self.horizon], b.goal[chunk], b.start[chunk]
+                b.frames[chunk, 0],
+                b.actions[chunk, : self.horizon],
+                b.goal[chunk],
+                b.start[chunk],
+                b.history[chunk],
             ).float()
             images = model.prediction_to_image(decoded, b.goal[chunk], b.start[chunk])
             truth = b.frames[chunk, : self.horizon + 1]
@@ -134,7 +139,7 @@ class HeldOutEvaluator:
         mean = torch.cat(means)
         actions = b.actions[:, :transitions]
         predicted = model.predict_action(mean[:, :-1], mean[:, 1:])
-        rolled = model.rollout(mean[:, 0], actions)
+        rolled = model.rollout(mean[:, 0], actions, b.history)
         spread = (mean - mean.mean(dim=(0, 1))).square().sum(-1).mean().clamp_min(1e-12)
         latent = (rolled - mean[:, 1:]).square().sum(-1).mean(0) / spread  # (H + 1,)
         metrics = {
@@ -160,7 +165,7 @@ class HeldOutEvaluator:
             steps = min(self.horizon, GRID_STEPS - 1)
             with self.autocast():
                 decoded = model.predict(
-                    b.frames[:n, 0], b.actions[:n, :steps], b.goal[:n], b.start[:n]
+                    b.frames[:n, 0], b.actions[:n, :steps], b.goal[:n], b.start[:n], b.history[:n]
                 ).float()
             truth = b.frames[:n, : steps + 1]
             rows = [truth, model.prediction_to_image(decoded, b.goal[:n], b.start[:n])]

@@ -46,6 +46,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " 0: decode h = 0 only)",
     )
     parser.add_argument(
+        "--action-history",
+        type=int,
+        help="previous actions the dynamics also sees (0: the paper's; docs/models.md)",
+    )
+    parser.add_argument(
         "--residual-dynamics",
         choices=("on", "off"),
         help="z_{t+1} = z_t + f(z_t, a_t) (on) or f(z_t, a_t) (off, the paper's)",
@@ -77,6 +82,7 @@ def build_config(args: argparse.Namespace):
         "beta": args.beta,
         "consistency_weight": args.consistency,
         "prediction_weight": args.prediction_weight,
+        "action_history": args.action_history,
         "residual_dynamics": None
         if args.residual_dynamics is None
         else args.residual_dynamics == "on",

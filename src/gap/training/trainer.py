@@ -127,7 +127,8 @@ class Trainer:
         self.rng = np.random.default_rng(config.seed)
         self.noise = torch.Generator(device=device)
         self.noise.manual_seed(config.seed)
-        self.sampler = SubTrajectorySampler(train, config.chunk_length)
+        history = config.model_config.action_history
+        self.sampler = SubTrajectorySampler(train, config.chunk_length, history)
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
             held_out,
@@ -285,6 +286,7 @@ class Trainer:
                 horizon,
                 self.noise,
                 kl_scale=config.kl_scale(self.iteration),
+                history=batch.history,
             )
         total = out.total.detach()
         if not bool(torch.isfinite(total)):
