@@ -187,3 +187,32 @@ def test_planner_pads_a_short_history_with_rest():
     assert past.shape == (2, 3, 4)
     assert past[:, :2].abs().sum() == 0 and bool((past[:, 2] == 1).all())
     assert planner._history(np.zeros((2, 0, 4), np.float32)).abs().sum() == 0
+
+
+def test_episodes_pass_the_executed_actions_to_a_history_model():
+    from gap.envs import make_task_env
+    from gap.planning.cem import CEMConfig, make_generator
+    from gap.planning.episodes import MPCConfig, run_episodes
+    from gap.planning.latent_mpc import LatentPlanner
+
+    torch.manual_seed(0)
+    planner = LatentPlanner(
+        build_model("standard", ModelConfig(action_history=3)), CEMConfig(samples=8, elites=2)
+    )
+    seen = []
+    plan = planner.plan
+
+    def recording_plan(envs, observations, starts, generator, history=None):
+        seen.append(history.copy())
+        return plan(envs, observations, starts, generator, history)
+
+    planner.plan = recording_plan
+    env = make_task_env(1)
+    try:
+        records = run_episodes(
+            [env], planner, [5], MPCConfig(plan_horizon=4, episode_steps=8), make_generator(0)
+        )
+    finally:
+        env.close()
+    assert len(records) == 1 and [h.shape for h in seen] == [(1, 0, 4), (1, 4, 4)]
+    assert np.abs(seen[1]).sum() > 0  # the first plan's actions, as executed

@@ -259,11 +259,11 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     run_dir = tmp_path / "run"
     args = ["train", "--data", str(tiny_blocks_path), "--model", "standard", "--preset", "smoke"]
     args += ["--out", str(run_dir), "--no-progress", "--iterations", "3", "--consistency", "2.5"]
-    args += ["--prediction-weight", "0", "--residual-dynamics", "on"]
+    args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
     assert main(args) == 0
     stored = json.loads((run_dir / "config.json").read_text())["config"]["model_config"]
     assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0
-    assert stored["residual_dynamics"] is True
+    assert stored["residual_dynamics"] is True and stored["action_history"] == 2
     assert load_model(run_dir).config.consistency_weight == 2.5
 
 

@@ -350,8 +350,9 @@ def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -
     figure, (bars, latent, action) = plt.subplots(1, 3, figsize=(15, 4.2))
     names = list(rows)
     rates = [rows[n]["rate"] for n in names]
-    errors = [[r - rows[n]["low"] for n, r in zip(names, rates, strict=True)]]
-    errors.append([rows[n]["high"] - r for n, r in zip(names, rates, strict=True)])
+    # Wilson bounds can sit a hair past the rate at 0 or N successes: clip to zero
+    errors = [[max(0.0, r - rows[n]["low"]) for n, r in zip(names, rates, strict=True)]]
+    errors.append([max(0.0, rows[n]["high"] - r) for n, r in zip(names, rates, strict=True)])
     bars.barh(np.arange(len(names)), rates, xerr=errors, capsize=3, color="tab:blue")
     bars.set_yticks(np.arange(len(names)), names, fontsize=8)
     bars.invert_yaxis()

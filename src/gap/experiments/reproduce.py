@@ -59,6 +59,8 @@ PRESETS = {
         error_sequences=1000,
         error_starts=1,
         theorem_trials=500,
+        diagnose_tasks=(1, 4),
+        diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
     ),
     "paper": ReproducePreset(
         name="paper",
@@ -72,6 +74,7 @@ PRESETS = {
         error_sequences=1000,
         error_starts=5,
         theorem_trials=500,
+        diagnose_tasks=(1, 2, 3, 4),
     ),
     "smoke": ReproducePreset(
         name="smoke",

@@ -36,29 +36,27 @@ def paper(model: str) -> TrainConfig:
     )
 
 
+# The objective of the quick preset, beyond the paper (docs/models.md, "Dynamics a planner
+# can use"): the rollout is tied to the encoder by the latent consistency term instead of
+# decoded predictions, the dynamics is residual and sees the last 8 actions.
+QUICK_MODEL = ModelConfig(
+    consistency_weight=1.0,
+    prediction_weight=0.0,
+    residual_dynamics=True,
+    action_history=8,
+)
+
+
 def quick(model: str) -> TrainConfig:
     """The quick reproduction's schedule: about 7 minutes per model on the 2-core CPU.
 
-    Chosen before planning existed, by the held-out image error of multi-step predictions
-    (mean over 15 predicted steps, 128 fixed held-out sub-trajectories) on 400 collected
-    block-scene episodes, batch 32, bf16 (single seeds; the CPU was shared, so the minutes
-    are provisional):
-
-    - GAP, K = 400, cap 6: 0.0150 at 500 iterations, 0.0106 at 1,500, 0.0088 at 2,500,
-      0.0087 at 3,000, 0.0086 at 3,500, 0.0088 at 4,000 (414 s); flat after 2,500.
-      Standard: 0.0197 at 1,000, 0.0109 at 2,500, 0.0102 at 4,000 (433 s), still falling a
-      little. 4,000 keeps a margin for the slower Standard and the door scene (unmeasured).
-    - A faster curriculum (K = 300, cap 8) was no better: 0.0087 at 3,000 and 3,376.
-    - lr 3e-4: the encoder leaves the "mean target" plateau after 300-400 iterations (see
-      docs/models.md); at 1e-3 most ReLUs of the encoder's middle layers died within a few
-      hundred iterations (measured before He init was in place); 1e-4 (the paper's) was
-      not run in the final setting.
-    - Data: the first 400 episodes (what `gap reproduce --preset quick` collects); the
-      effect of fewer or more episodes was not measured.
-
-    For scale: copying s_t to every future step scores 0.0078 and outputting the goal image
-    0.0106 on the same batch: at this budget the models are still far from converged (the
-    paper trains 300,000 iterations).
+    Every model alike: 4,000 iterations at batch 32, lr 3e-4, on the first 400 episodes, the
+    horizon growing by one every 150 iterations to 15 (the planning horizon), with the
+    objective `QUICK_MODEL`. Measured with `gap diagnose` on Task 1 (20 trials, CEM with 300
+    samples, the same seeds in every row) against the paper's objective at the old quick
+    schedule (K = 400, cap 6): docs/models.md has the table. Earlier choices, by the
+    held-out image error on 400 block episodes: lr 3e-4 leaves the "mean target" plateau
+    after 300-400 iterations; at 1e-3 the encoder's ReLUs died (before He init).
     """
     return TrainConfig(
         model=model,
@@ -67,15 +65,15 @@ def quick(model: str) -> TrainConfig:
         batch_size=32,
         lr=3e-4,
         adam_eps=1e-4,
-        horizon_every=400,
-        horizon_cap=6,
+        horizon_every=150,
+        horizon_cap=15,
         episodes=400,
         eval_every=500,
         eval_samples=128,
         checkpoint_every=500,
         log_every=25,
         image_every=1_000,
-        model_config=ModelConfig(),
+        model_config=QUICK_MODEL,
     )
 
 
