@@ -29,7 +29,7 @@ def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
     text = report.read_text()
     for heading in ("Experiment 2: task success", "Experiment 1", "Theorem 1 study"):
         assert heading in text
-    assert "| gap |" in text and "| standard |" in text
+    assert "| gap | paper's |" in text and "| standard | paper's |" in text  # the objective
     for model in ("gap", "standard"):
         for task in (1, 2, 3, 4):
             summary = json.loads(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 from pathlib import Path
 
@@ -83,8 +84,6 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
     summary_file = out / "diagnose" / f"task{task}" / "summary.json"
     if not summary_file.is_file():
         return []
-    import json
-
     summary = json.loads(summary_file.read_text())
     lines = ["| planner: dynamics + cost | success |", "|---|---|"]
     lines += [f"| {name} | {rate:.0%} |" for name, rate in summary["planning"].items()]
@@ -115,18 +114,20 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
 
 def _objective(out: Path, model: str) -> str:
     """What a model's training objective was, from the config of its first run."""
-    import json
-
     configs = sorted((out / "runs").glob(f"*-{model}/config.json"))
     if not configs:
         return "-"
     model_config = json.loads(configs[0].read_text())["config"]["model_config"]
-    parts = ["paper's"]
+    parts = []
     if model_config.get("consistency_weight", 0) > 0:
-        parts = [f"+ latent consistency {model_config['consistency_weight']:g}"]
+        parts.append(f"latent consistency {model_config['consistency_weight']:g}")
+    if model_config.get("prediction_weight", 1.0) != 1.0:
+        parts.append(f"prediction weight {model_config['prediction_weight']:g}")
     if model_config.get("residual_dynamics"):
         parts.append("residual dynamics")
-    return ", ".join(parts)
+    if model_config.get("action_history", 0) > 0:
+        parts.append(f"action history {model_config['action_history']}")
+    return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 
 def write_report(
