@@ -9,7 +9,6 @@ import torch
 from gap.models import ModelConfig, build_model
 from gap.models.diagnostics import (
     latent_rollout_errors,
-    posterior_means,
     shuffle_actions,
     shuffled_action_errors,
 )
@@ -36,7 +35,7 @@ def test_consistency_is_zero_on_the_posterior_and_positive_elsewhere(batch, name
     frames, _, goal, start = batch
     model = _model(name)
     with torch.no_grad():
-        means = posterior_means(model, frames[:, 1:], goal, start)
+        means = model.posterior_means(frames[:, 1:], goal, start)
     assert float(model.consistency(means, frames[:, 1:], goal, start)) == 0.0
     shifted = means + 0.1
     expected = 0.01 * means.shape[-1]  # sum over dims of 0.1^2

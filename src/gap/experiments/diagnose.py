@@ -76,16 +76,13 @@ class Probes:
 
 def _latent_frame_cost(model, device):
     """A `FrameCost`: the model's latent distance of each final frame to its goal latent."""
-    from gap.models.base import images_to_tensor, repeat_rows
+    from gap.models.base import images_to_tensor
 
     @torch.no_grad()
     def cost(frames: np.ndarray, goals: np.ndarray, starts: np.ndarray) -> np.ndarray:
-        batch, samples = frames.shape[:2]
         goal, start = (images_to_tensor(x, device) for x in (goals, starts))
-        z_goal = model.goal_latent(goal, start)
-        image = images_to_tensor(frames.reshape(-1, *frames.shape[2:]), device)
-        z = model.encode(image, repeat_rows(goal, samples), repeat_rows(start, samples)).mean
-        distance = (z.reshape(batch, samples, -1) - z_goal[:, None]).square().mean(-1)
+        z = model.posterior_means(images_to_tensor(frames, device), goal, start)
+        distance = (z - model.goal_latent(goal, start)[:, None]).square().mean(-1)
         return distance.cpu().numpy()
 
     return cost
@@ -165,7 +162,6 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
     from gap.models.base import images_to_tensor
     from gap.models.diagnostics import (
         latent_rollout_errors,
-        posterior_means,
         shuffled_action_errors,
     )
     from gap.planning.cem import CEMConfig
@@ -204,7 +200,7 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
                     latent.append(latent_rollout_errors(model, images, moves, goals, starts))
                     if count > 1:
                         action.append(shuffled_action_errors(model, images, moves, goals, starts))
-                    means = posterior_means(model, images[:, -1:], goals, starts)[:, 0]
+                    means = model.posterior_means(images[:, -1:], goals, starts)[:, 0]
                     z_goal = model.goal_latent(goals[:1], starts[:1])
                     encoder_costs.append((means - z_goal).square().mean(-1).cpu().numpy())
                 record = sums[label]

@@ -109,6 +109,17 @@ class LatentModel(nn.Module):
         """q(z | image, conditioning image): a diagonal Gaussian over the latent, float32."""
         return self.encoder(self._encoder_input(image, goal, start))
 
+    def posterior_means(
+        self, frames: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The encoder's means of frames (B, S, 3, 64, 64) -> (B, S, L), every frame with its
+        sample's conditioning images (B, 3, 64, 64)."""
+        batch, steps = frames.shape[:2]
+        posterior = self.encode(
+            frames.flatten(0, 1), repeat_rows(goal, steps), repeat_rows(start, steps)
+        )
+        return posterior.mean.reshape(batch, steps, -1)
+
     def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
         """The latent a planner drives toward (mean of the encoding), shape (B, L)."""
         raise NotImplementedError

@@ -46,22 +46,13 @@ class ActionErrors:
         return (float(self.shuffled.mean()) - true) / max(true, 1e-12)
 
 
-def posterior_means(model: LatentModel, frames, goal, start) -> torch.Tensor:
-    """The encoder's means of every frame (B, S, 3, 64, 64) -> (B, S, L), same conditioning."""
-    batch, steps = frames.shape[:2]
-    posterior = model.encode(
-        frames.flatten(0, 1), repeat_rows(goal, steps), repeat_rows(start, steps)
-    )
-    return posterior.mean.reshape(batch, steps, -1)
-
-
 @torch.no_grad()
 def latent_rollout_errors(
     model: LatentModel, frames, actions, goal, start, history=None
 ) -> LatentErrors:
     """Rolled-out latents against the encoder's posterior means of the true frames;
     ``history`` (B, K, A): the actions before the window (see `LatentModel.rollout`)."""
-    means = posterior_means(model, frames, goal, start).float()
+    means = model.posterior_means(frames, goal, start).float()
     rolled = model.rollout(means[:, 0], actions, history).float()
     target = means[:, 1:]
     return LatentErrors(
@@ -81,7 +72,7 @@ def shuffled_action_errors(
 ) -> ActionErrors:
     """Prediction errors over h = 1..H with the true actions and with `shuffle_actions`
     (the window's actions only: the ``history`` before it is the past, and stays)."""
-    means = posterior_means(model, frames, goal, start).float()
+    means = model.posterior_means(frames, goal, start).float()
     errors = []
     for sequence in (actions, shuffle_actions(actions)):
         rolled = model.rollout(means[:, 0], sequence, history)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from gap.models.base import LatentModel, LossOutput, repeat_rows
+from gap.models.base import LatentModel, LossOutput
 from gap.models.blocks import Decoder, Encoder
 from gap.models.config import ModelConfig
 
@@ -125,11 +125,8 @@ class ImageModel(LatentModel):
         conditioning image, computed without gradient (the target does not move toward the
         rollout, so the encoder cannot collapse to make the term small).
         """
-        batch, steps = frames.shape[:2]
         with torch.no_grad():
-            target = self.encode(
-                frames.flatten(0, 1), repeat_rows(goal, steps), repeat_rows(start, steps)
-            ).mean.reshape(batch, steps, -1)
+            target = self.posterior_means(frames, goal, start)
         return (rolled.float() - target).square().sum(-1).mean()
 
 
