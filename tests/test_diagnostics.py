@@ -12,6 +12,7 @@ from gap.models.diagnostics import (
     shuffle_actions,
     shuffled_action_errors,
 )
+from gap.models.image_model import pick_steps
 
 B, H = 4, 3
 
@@ -62,6 +63,34 @@ def test_consistency_enters_the_loss_and_its_gradient_reaches_the_dynamics(batch
     assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
     # the target is stop-gradient: the encoder gets gradient only through the rollout's start
     assert with_term.decoder.fc[0][0].weight.grad is None
+
+
+def test_pick_steps_takes_distinct_steps_of_each_sample_with_their_frames():
+    latents = torch.arange(5 * 6, dtype=torch.float32).reshape(5, 6, 1)
+    frames = latents[..., None, None].expand(5, 6, 3, 2, 2)
+    picked, picked_frames = pick_steps(latents, frames, 4, torch.Generator().manual_seed(0))
+    assert picked.shape == (5, 4, 1) and picked_frames.shape == (5, 4, 3, 2, 2)
+    for row in range(5):
+        steps = picked[row, :, 0] - 6 * row
+        assert len(set(steps.tolist())) == 4 and steps.min() >= 0 and steps.max() < 6
+    assert torch.equal(picked_frames[:, :, 0, 0, 0], picked[..., 0])
+
+
+def test_consistency_on_a_step_subset_scores_only_those_steps(batch):
+    frames, actions, goal, start = batch
+    torch.manual_seed(0)
+    model = build_model("gap", ModelConfig(consistency_weight=1.0, consistency_steps=1))
+    generator = torch.Generator().manual_seed(3)
+    out = model.loss(frames, actions, goal, start, H, generator, sample=False)
+    with torch.no_grad():
+        rolled = model.rollout(model.encode(frames[:, 0], goal).mean, actions)
+        targets = model.posterior_means(frames[:, 1:], goal, start)
+        per_step = (rolled - targets).square().sum(-1)  # (B, H)
+    generator = torch.Generator().manual_seed(3)
+    order = torch.rand(B, H, generator=generator).argsort(dim=1)[:, :1]
+    expected = per_step.gather(1, order).mean()
+    assert float(out.terms["consistency"]) == pytest.approx(float(expected), rel=1e-4)
+    assert float(out.terms["consistency"]) != pytest.approx(float(per_step.mean()), rel=1e-3)
 
 
 def test_shuffled_actions_do_not_matter_to_a_model_that_ignores_them(batch):

@@ -8,6 +8,8 @@ import pytest
 
 import gap.envs  # noqa: F401  (registers the environments)
 from gap.envs import ENV_IDS, make_task_env
+from gap.envs.door import goal_hand_position
+from gap.envs.scene import DOOR_HINGE
 
 
 def make(env: str, task=None):
@@ -146,6 +148,27 @@ def test_door_push_changes_the_angle():
     drive_hand(env, (0.1, 0.6), 6)
     info = drive_hand(env, (0.05, 1.0), 20)
     assert float(info["state"]["door_angle"]) < start_angle - 0.3
+    env.close()
+
+
+@pytest.mark.parametrize("task", [3, 4])
+def test_door_goal_image_shows_the_hand_against_the_door_at_the_goal_angle(task):
+    env = make_task_env(task)
+    observation, info = env.reset(seed=1)
+    start_state = env.get_sim_state()
+    goal = float(info["state"]["goal_angle"])
+    hand = goal_hand_position(goal, float(info["state"]["door_angle"]))
+    # Opening pushes from the arm's side of the panel (low y), closing from behind it.
+    assert hand[1] > DOOR_HINGE[1] if task == 3 else hand[0] > DOOR_HINGE[0]
+    blocks = env.block_pos
+    env._pose_goal()
+    assert np.allclose(env.hand_pos[:2], hand, atol=0.015)
+    assert env.door_angle == pytest.approx(goal) and np.allclose(env.block_pos, blocks)
+    assert env.model.opt.disableflags == 0  # contacts back on after posing the goal
+    env.set_sim_state(start_state)
+    again, _ = env.reset(seed=1)
+    assert np.array_equal(again["desired_goal"], observation["desired_goal"])
+    assert np.array_equal(again["observation"], observation["observation"])
     env.close()
 
 

@@ -190,7 +190,7 @@ def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path
         "--out",
         str(tmp_path / "e"),
     )
-    assert result.returncode == 2 and "trained on gap/Door-v0" in result.stderr
+    assert result.returncode == 2 and "trained on gap/Door-v1" in result.stderr
     assert not (tmp_path / "e").exists()
 
 

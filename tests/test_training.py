@@ -111,7 +111,7 @@ def test_refuses_bad_data(tmp_path):
         with pytest.raises(GapError, match=message):
             Trainer(smoke("gap"), data, tmp_path / "run", progress=False)
     with pytest.raises(GapError, match="asked for"):
-        Trainer(smoke("gap"), good, tmp_path / "run", expected_env="gap/Door-v0", progress=False)
+        Trainer(smoke("gap"), good, tmp_path / "run", expected_env="gap/Door-v1", progress=False)
     with pytest.raises(GapError, match="chunk"):
         validate_dataset(good, chunk_length=40)
 
@@ -271,7 +271,7 @@ def test_cli_refuses_wrong_env_with_exit_code_2(tmp_path, tiny_blocks_path, caps
     args = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
     args += ["--out", str(tmp_path / "run"), "--env", "door", "--no-progress"]
     assert main(args) == 2
-    assert "gap/Door-v0" in capsys.readouterr().err
+    assert "gap/Door-v1" in capsys.readouterr().err
 
 
 # ---- devices ----------------------------------------------------------------------------------

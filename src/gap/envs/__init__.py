@@ -1,6 +1,6 @@
 """Gymnasium environments of the four Sawyer tabletop tasks; registered on import.
 
-``gap/Blocks-v0`` (``task`` None, 1 or 2) and ``gap/Door-v0`` (``task`` None, 3 or 4).
+``gap/Blocks-v0`` (``task`` None, 1 or 2) and ``gap/Door-v1`` (``task`` None, 3 or 4).
 """
 
 from __future__ import annotations

@@ -2,12 +2,32 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
-from gap.envs.sawyer_env import SETTLE_STEPS, SawyerGoalEnv
-from gap.envs.scene import BLOCK_CENTRE
+from gap.envs.sawyer_env import FRAME_SKIP, HAND_QUAT, SETTLE_STEPS, SawyerGoalEnv
+from gap.envs.scene import BLOCK_CENTRE, DOOR_HALF_LENGTH, DOOR_HINGE
 
 SUCCESS_ANGLE = np.pi / 6
+GOAL_HAND_REACH = 0.8  # where along the panel the goal image's hand rests (0 hinge, 1 end)
+GOAL_HAND_OFFSET = 0.06  # the hand's distance from the panel's midplane in the goal image
+GOAL_HAND_STEPS = 60  # steps for the arm to reach the goal image's hand position
+
+
+def goal_hand_position(goal: float, start: float) -> np.ndarray:
+    """Where the goal image shows the hand: against the panel at the goal angle, on the side
+    it pushes from (world x, y).
+
+    The door turns by -angle about +z, so the panel points along (cos -a, sin -a); a hand
+    that opens the door (goal below start) pushes it from the side facing the arm, one that
+    closes it from behind.
+    """
+    turn = -goal
+    along = np.array([np.cos(turn), np.sin(turn)])
+    normal = np.array([-np.sin(turn), np.cos(turn)])
+    side = -1.0 if goal < start else 1.0
+    reach = GOAL_HAND_REACH * 2 * DOOR_HALF_LENGTH
+    return np.asarray(DOOR_HINGE) + reach * along + side * GOAL_HAND_OFFSET * normal
 
 
 class DoorEnv(SawyerGoalEnv):
@@ -16,9 +36,13 @@ class DoorEnv(SawyerGoalEnv):
     ``task=None``: goal angle U[-pi/2, 0], start -pi/3 (data collection). ``task=3`` (close):
     goal 0, start U[-pi/2, -pi/3]. ``task=4`` (open): goal -pi/2, start U[-pi/3, 0].
     Success: within pi/6 of the goal angle. The blocks start at offsets x U[-.2, .2],
-    y U[-.2, 0] and are settled 100 steps. The hand moves by action/20 per step with its
-    height fixed (fingertips at the tabletop), x in [-.3, .3], y in [.4, 1.0]; the door
-    opens away from the arm, so closing it means reaching round behind its free end.
+    y U[-.2, 0] and are settled 100 steps. The goal image shows the door at the goal angle
+    with the hand against it where pushing it there ends (`goal_hand_position`), as the last
+    frame of a successful episode would: with the hand left at its start pose, the arm
+    dominated the pixel distance to the goal and no image cost could open the door (Door-v0;
+    measured in docs/models.md). The hand moves by action/20 per step with its height fixed
+    (fingertips at the tabletop), x in [-.3, .3], y in [.4, 1.0]; the door opens away from
+    the arm, so closing it means reaching round behind its free end.
     """
 
     scene = "door"
@@ -49,10 +73,25 @@ class DoorEnv(SawyerGoalEnv):
         self._set_door_angle(start)
         self._settle(SETTLE_STEPS)
         self._set_door_angle(start)  # the settle must not have moved the door
-        self._goal = {"goal_angle": np.array(goal)}
+        self._goal = {"goal_angle": np.array(goal), "goal_hand": goal_hand_position(goal, start)}
 
     def _pose_goal(self) -> None:
-        self._set_door_angle(float(self._goal["goal_angle"]))
+        """Door at the goal angle, blocks where they are, the arm driven (contacts off) to
+        the goal image's hand position."""
+        goal = float(self._goal["goal_angle"])
+        hand = np.array([*self._goal["goal_hand"], self.hand_start[2]])
+        blocks = self.block_pos
+        contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        self.model.opt.disableflags |= contact
+        try:
+            for _ in range(GOAL_HAND_STEPS):
+                self.data.mocap_pos[0] = hand
+                self.data.mocap_quat[0] = HAND_QUAT
+                mujoco.mj_step(self.model, self.data, FRAME_SKIP)
+                self._set_door_angle(goal)
+                self.set_block_pos(blocks)
+        finally:
+            self.model.opt.disableflags &= ~contact
 
     def _scene_state(self) -> dict[str, np.ndarray]:
         return {"door_angle": np.array(self.door_angle)}

@@ -20,7 +20,7 @@ from gap.envs.scene import BLOCK_CENTRE, IMAGE_SIZE, Scene, build_model
 
 FRAME_SKIP = 5
 SETTLE_STEPS = 100
-_HAND_QUAT = np.array([1.0, 0.0, 1.0, 0.0])  # gripper pointing down (Meta-World's)
+HAND_QUAT = np.array([1.0, 0.0, 1.0, 0.0])  # gripper pointing down (Meta-World's)
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # physics, controls, mocap and warm start
 
 
@@ -71,7 +71,7 @@ class SawyerGoalEnv(gym.Env):
         mujoco.mj_resetData(self.model, self.data)
         for _ in range(SETTLE_STEPS):
             self.data.mocap_pos[0] = self.hand_start
-            self.data.mocap_quat[0] = _HAND_QUAT
+            self.data.mocap_quat[0] = HAND_QUAT
             self.data.ctrl[:] = (-1.0, 1.0)
             mujoco.mj_step(self.model, self.data, FRAME_SKIP)
         self.data.qvel[:] = 0.0
@@ -148,7 +148,7 @@ class SawyerGoalEnv(gym.Env):
         action = np.clip(action, -1.0, 1.0)
         target = self.data.mocap_pos[0] + action[:3] * self.action_scale
         self.data.mocap_pos[0] = np.clip(target, self.hand_low, self.hand_high)
-        self.data.mocap_quat[0] = _HAND_QUAT
+        self.data.mocap_quat[0] = HAND_QUAT
         self.data.ctrl[:] = (action[3], -action[3])
         mujoco.mj_step(self.model, self.data, FRAME_SKIP)
         self._steps += 1

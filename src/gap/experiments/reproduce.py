@@ -59,7 +59,7 @@ PRESETS = {
         error_sequences=1000,
         error_starts=1,
         theorem_trials=500,
-        diagnose_tasks=(1, 4),
+        diagnose_tasks=(1,),  # Task 4 too would take the demo past 60 minutes
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
     ),
     "paper": ReproducePreset(

@@ -45,6 +45,10 @@ class ModelConfig:
     # encoder's posterior mean of the frame it stands for (a stop-gradient target, as in
     # SPR and TD-MPC2). Models with dynamics and an image decoder only.
     consistency_weight: float = 0.0
+    # Steps of the rollout that the consistency term scores in each sample, drawn at random
+    # without replacement (0 = all H). The term's target encodings are most of an iteration's
+    # cost at H = 15; a random subset keeps the mean over steps unbiased at a fraction of it.
+    consistency_steps: int = 0
     # Weight w of the decoded predictions h = 1..H against the reconstruction h = 0:
     # loss = (SSE_0 + w sum_h SSE_h) / (1 + w H). 1 = the paper's mean over h = 0..H; 0 decodes
     # only h = 0 and leaves the rollout to the consistency term (faster: one decoded frame).
@@ -57,6 +61,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.action_history < 0:
             raise GapError(f"action_history must be non-negative, got {self.action_history}")
+        if self.consistency_steps < 0:
+            raise GapError(f"consistency_steps must be non-negative, got {self.consistency_steps}")
         if self.latent_dim < 1 or self.action_dim < 1:
             raise GapError("latent_dim and action_dim must be positive")
         weights = (self.beta, self.inverse_beta, self.inverse_dynamics_weight)

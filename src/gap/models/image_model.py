@@ -106,7 +106,11 @@ class ImageModel(LatentModel):
         if horizon > 0 and decoded_steps > 1:
             terms["pred"] = sse[:, 1:].mean().detach()
         if horizon > 0 and self.config.consistency_weight > 0:
-            consistency = self.consistency(latents[:, 1:], frames[:, 1:steps], goal, start)
+            rolled, future = latents[:, 1:], frames[:, 1:steps]
+            scored = self.config.consistency_steps
+            if 0 < scored < horizon:
+                rolled, future = pick_steps(rolled, future, scored, generator)
+            consistency = self.consistency(rolled, future, goal, start)
             total = total + self.config.consistency_weight * consistency
             terms["consistency"] = consistency.detach()
         return LossOutput(total, terms)
@@ -128,6 +132,18 @@ class ImageModel(LatentModel):
         with torch.no_grad():
             target = self.posterior_means(frames, goal, start)
         return (rolled.float() - target).square().sum(-1).mean()
+
+
+def pick_steps(
+    latents: torch.Tensor, frames: torch.Tensor, count: int, generator: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``count`` random steps of each sample, without replacement: latents (B, H, L) and
+    frames (B, H, 3, 64, 64) -> (B, count, L) and (B, count, 3, 64, 64)."""
+    batch, steps = latents.shape[:2]
+    order = torch.rand(batch, steps, generator=generator, device=latents.device).argsort(dim=1)
+    index = order[:, :count]
+    rows = torch.arange(batch, device=latents.device).unsqueeze(1)
+    return latents[rows, index], frames[rows, index]
 
 
 def align(reference: torch.Tensor, image: torch.Tensor | None) -> torch.Tensor:

@@ -38,9 +38,11 @@ def paper(model: str) -> TrainConfig:
 
 # The objective of the quick preset, beyond the paper (docs/models.md, "Dynamics a planner
 # can use"): the rollout is tied to the encoder by the latent consistency term instead of
-# decoded predictions, the dynamics is residual and sees the last 8 actions.
+# decoded predictions, scored on 3 random steps of each sample; the dynamics is residual and
+# sees the last 8 actions.
 QUICK_MODEL = ModelConfig(
     consistency_weight=1.0,
+    consistency_steps=3,
     prediction_weight=0.0,
     residual_dynamics=True,
     action_history=8,
@@ -50,18 +52,21 @@ QUICK_MODEL = ModelConfig(
 def quick(model: str) -> TrainConfig:
     """The quick reproduction's schedule: about 7 minutes per model on the 2-core CPU.
 
-    Every model alike: 4,000 iterations at batch 32, lr 3e-4, on the first 400 episodes, the
+    Every model alike: 5,000 iterations at batch 32, lr 3e-4, on the first 400 episodes, the
     horizon growing by one every 150 iterations to 15 (the planning horizon), with the
     objective `QUICK_MODEL`. Measured with `gap diagnose` on Task 1 (20 trials, CEM with 300
     samples, the same seeds in every row) against the paper's objective at the old quick
-    schedule (K = 400, cap 6): docs/models.md has the table. Earlier choices, by the
+    schedule (K = 400, cap 6): docs/models.md has the table. Scoring 3 random consistency
+    steps instead of all 15 runs an iteration at H = 15 about 1.6x faster with the same
+    held-out latent error at equal iterations, which pays for the 5,000 iterations (4,000 at
+    all steps: 17 % on Task 1; 5,000 at 3 steps: see the README). Earlier choices, by the
     held-out image error on 400 block episodes: lr 3e-4 leaves the "mean target" plateau
     after 300-400 iterations; at 1e-3 the encoder's ReLUs died (before He init).
     """
     return TrainConfig(
         model=model,
         preset="quick",
-        iterations=4_000,
+        iterations=5_000,
         batch_size=32,
         lr=3e-4,
         adam_eps=1e-4,

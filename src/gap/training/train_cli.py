@@ -40,6 +40,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="weight of the latent consistency term (0: the paper's objective; docs/models.md)",
     )
     parser.add_argument(
+        "--consistency-steps",
+        type=int,
+        help="rollout steps the consistency term scores per sample, drawn at random (0: all)",
+    )
+    parser.add_argument(
         "--prediction-weight",
         type=float,
         help="weight of decoded predictions h >= 1 against the reconstruction (1: the paper's;"
@@ -81,6 +86,7 @@ def build_config(args: argparse.Namespace):
     model_overrides = {
         "beta": args.beta,
         "consistency_weight": args.consistency,
+        "consistency_steps": args.consistency_steps,
         "prediction_weight": args.prediction_weight,
         "action_history": args.action_history,
         "residual_dynamics": None

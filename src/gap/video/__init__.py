@@ -1,0 +1,1 @@
+"""Real-data readers (BAIR pushing, RoboNet) for the action-conditioned video experiment."""
