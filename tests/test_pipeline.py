@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from gap.envs import make_task_env
-from gap.experiments.reproduce import PRESETS, reproduce
+from gap.experiments.reproduce import PRESETS, VideoData, reproduce
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import MPCConfig, run_episodes
 from gap.planning.oracle import OraclePlanner
@@ -21,7 +21,8 @@ from gap.planning.oracle import OraclePlanner
 @pytest.fixture(scope="module")
 def smoke_reproduction(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    return out, reproduce(PRESETS["smoke"], out, device="cpu")
+    video = VideoData(out / "data" / "blocks", "gap")
+    return out, reproduce(PRESETS["smoke"], out, device="cpu", video=video)
 
 
 def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
@@ -47,6 +48,20 @@ def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
     with open(out / "model-error" / "model_error.csv") as file:
         groups = {r["group"] for r in csv.DictReader(file)}
     assert groups == {"all", "best 10"}
+
+
+def test_smoke_reproduction_runs_experiment_3_on_the_block_video(smoke_reproduction):
+    out, report = smoke_reproduction
+    for variant in ("svg", "svg-gap", "svg-gap-no-residual"):
+        stored = json.loads((out / "video" / "runs" / variant / "config.json").read_text())
+        assert stored["config"]["svg"]["variant"] == variant
+        assert stored["data"]["format"] == "gap"
+    with open(out / "video" / "error" / "video_error.csv") as file:
+        variants = {r["variant"] for r in csv.DictReader(file)}
+    assert variants == {"svg", "svg-gap", "svg-gap-no-residual"}
+    text = report.read_text()
+    assert "## Experiment 3" in text
+    assert "| svg-gap | " in text and "video/error/video_error.png" in text
 
 
 def test_smoke_diagnosis_has_every_row_and_probe(smoke_reproduction):
@@ -85,7 +100,8 @@ def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"
     stamp = checkpoint.stat().st_mtime_ns
     summary = (out / "eval" / "gap" / "task3" / "summary.json").read_text()
-    again = reproduce(PRESETS["smoke"], out, device="cpu")
+    video = VideoData(out / "data" / "blocks", "gap")
+    again = reproduce(PRESETS["smoke"], out, device="cpu", video=video)
     assert again == report
     assert checkpoint.stat().st_mtime_ns == stamp
     assert (out / "eval" / "gap" / "task3" / "summary.json").read_text() == summary

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "gap.experiments.diagnose",
         "which link of a model's planning loop is weakest: its cost or its dynamics",
     ),
+    "video": ("gap.video.cli", "Experiment 3: train SVG-LP / GAP video models and score them"),
     "reproduce": (
         "gap.experiments.reproduce",
         "the whole pipeline, resumable, ending in report.md",

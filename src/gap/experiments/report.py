@@ -130,6 +130,37 @@ def _objective(out: Path, model: str) -> str:
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 
+PAPER_VIDEO = (
+    "SVG+GAP and SVG+GAP (-Residual) have a lower per-step error than SVG on held-out"
+    " goal-reaching trajectories (Fig. 8), GAP keeping the goal-relevant object sharp (Fig. 9)."
+)
+
+
+def _video_rows(out: Path) -> list[str]:
+    """Experiment 3's table from ``video/error/video_error.csv``: per variant the best-sample
+    MSE at the first, middle and last predicted step and PSNR / SSIM averaged over steps."""
+    path = out / "video" / "error" / "video_error.csv"
+    if not path.is_file():
+        return []
+    table: dict[str, dict[str, list[tuple[float, float]]]] = {}
+    with open(path, newline="") as file:
+        for row in csv.DictReader(file):
+            metrics = table.setdefault(row["variant"], {})
+            metrics.setdefault(row["metric"], []).append((float(row["mean"]), float(row["se"])))
+    steps = len(next(iter(table.values()))["mse_best"])
+    shown = sorted({1, (steps + 1) // 2, steps})
+    lines = [
+        "| variant | " + " | ".join(f"MSE, step {s}" for s in shown) + " | PSNR | SSIM |",
+        "|---" * (len(shown) + 3) + "|",
+    ]
+    for variant, metrics in table.items():
+        mse = [f"{m:.4f} ± {e:.4f}" for m, e in (metrics["mse_best"][s - 1] for s in shown)]
+        psnr = sum(m for m, _ in metrics["psnr_best"]) / steps
+        ssim = sum(m for m, _ in metrics["ssim_best"]) / steps
+        lines.append(f"| {variant} | " + " | ".join(mse) + f" | {psnr:.2f} | {ssim:.3f} |")
+    return lines
+
+
 def write_report(
     out: Path,
     preset,
@@ -198,6 +229,22 @@ def write_report(
             "![model error](model-error/model_error.png)",
             "",
             f"**Paper's expectation:** {PAPER_MODEL_ERROR}",
+        ]
+    video_rows = _video_rows(out)
+    if video_rows:
+        lines += [
+            "",
+            "## Experiment 3: GAP inside a video model (paper §5.4, Figs. 8-9)",
+            "",
+            "Held-out goal-reaching windows (the goal is each window's last frame), best of"
+            " the prior samples by MSE: per-step error, mean ± s.e. over windows.",
+            "",
+            *video_rows,
+            "",
+            "![per-step error](video/error/video_error.png)",
+            "![predictions](video/error/video_predictions.png)",
+            "",
+            f"**Paper's expectation:** {PAPER_VIDEO}",
         ]
     if (out / "theorem" / "theorem.png").is_file():
         lines += [

@@ -43,6 +43,18 @@ class ReproducePreset:
     # `gap diagnose` of every model, on these tasks (one per scene), with these settings
     diagnose_tasks: tuple[int, ...] = ()
     diagnose: DiagnoseConfig = DiagnoseConfig()
+    # Experiment 3 (`gap video train` preset of every SVG variant, and the prior samples per
+    # held-out window of `gap video error`); the stage runs with --video or --video-data
+    video: str = "quick"
+    video_samples: int = 10
+
+
+@dataclass(frozen=True)
+class VideoData:
+    """Where Experiment 3 takes its video from: a `gap collect` dataset, BAIR or RoboNet."""
+
+    path: Path
+    format: str
 
 
 PRESETS = {
@@ -75,6 +87,7 @@ PRESETS = {
         error_starts=5,
         theorem_trials=500,
         diagnose_tasks=(1, 2, 3, 4),
+        video="paper",
     ),
     "smoke": ReproducePreset(
         name="smoke",
@@ -91,6 +104,8 @@ PRESETS = {
         cem=CEMConfig(samples=40, elites=4),
         diagnose_tasks=(1,),
         diagnose=DiagnoseConfig(trials=2, samples=20, sequences=6, starts=1, workers=1),
+        video="smoke",
+        video_samples=2,
     ),
 }
 
@@ -99,8 +114,11 @@ def _stage(name: str) -> None:
     print(f"\n=== {time.strftime('%H:%M:%S')} {name}", flush=True)
 
 
-def reproduce(preset: ReproducePreset, out: Path, device: str = "auto") -> Path:
-    """Run (or resume) every stage into ``out``; returns the report's path."""
+def reproduce(
+    preset: ReproducePreset, out: Path, device: str = "auto", video: VideoData | None = None
+) -> Path:
+    """Run (or resume) every stage into ``out``; returns the report's path. ``video``: run
+    Experiment 3 on that data as well."""
     from gap.models.registry import MODELS
 
     out.mkdir(parents=True, exist_ok=True)
@@ -150,6 +168,8 @@ def reproduce(preset: ReproducePreset, out: Path, device: str = "auto") -> Path:
             f"diagnose task {task}",
             lambda t=task, r=scene_runs: _diagnose(preset, out, r, t, device),
         )
+    if video is not None:
+        timed("experiment 3: video models", lambda: _video(preset, out, video, device))
     _stage("report")
     from gap.experiments.report import write_report
 
@@ -158,6 +178,35 @@ def reproduce(preset: ReproducePreset, out: Path, device: str = "auto") -> Path:
     previous.update({k: v for k, v in timings.items() if v > 1.0 or k not in previous})
     log.write_text(json.dumps(previous, indent=2))
     return write_report(out, preset, results, previous, diagnoses)
+
+
+def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) -> None:
+    """Train the three SVG variants on the same windows, then score them side by side."""
+    from gap.video.error import per_step_errors
+    from gap.video.sources import FORMAT_WINDOWS, load_sequences
+    from gap.video.svg import VARIANTS
+    from gap.video.train import PRESETS as VIDEO_PRESETS
+    from gap.video.train import VideoTrainer, with_data
+
+    window = VIDEO_PRESETS[preset.video](next(iter(VARIANTS)), FORMAT_WINDOWS[video.format]).window
+    train, test = load_sequences(video.path, video.format, window)
+    runs = []
+    for variant in VARIANTS:
+        config = VIDEO_PRESETS[preset.video](variant, FORMAT_WINDOWS[video.format])
+        config = with_data(replace(config, device=device), train)
+        run_dir = out / "video" / "runs" / variant
+        VideoTrainer(
+            config,
+            train,
+            test,
+            run_dir,
+            data_path=str(video.path.resolve()),
+            data_format=video.format,
+        ).run()
+        runs.append(run_dir)
+    per_step_errors(
+        runs, test, out / "video" / "error", samples=preset.video_samples, progress=True
+    )
 
 
 def _collect(preset: ReproducePreset, out: Path, scene: str) -> Path:
@@ -324,6 +373,18 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "the same --out trains and evaluates only the new ones",
     )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    parser.add_argument(
+        "--video",
+        action="store_true",
+        help="also run Experiment 3 (SVG, SVG+GAP, SVG+GAP -Residual) on the block scene's"
+        " video (quick: about 30 minutes more; docs/video.md)",
+    )
+    parser.add_argument(
+        "--video-data", help="run Experiment 3 on this BAIR or RoboNet folder instead"
+    )
+    parser.add_argument(
+        "--video-format", choices=("bair", "robonet"), help="the format of --video-data"
+    )
 
 
 def _model_list(text: str) -> tuple[str, ...]:
@@ -349,6 +410,15 @@ def run(args: argparse.Namespace) -> int:
     preset = PRESETS[args.preset]
     if args.models:
         preset = replace(preset, models=args.models)
-    report = reproduce(preset, out, args.device)
+    video = None
+    if args.video_data or args.video_format:
+        if not (args.video_data and args.video_format):
+            raise GapError("--video-data and --video-format go together")
+        video = VideoData(Path(args.video_data), args.video_format)
+        if not video.path.exists():
+            raise GapError(f"video data {video.path} does not exist")
+    elif args.video:
+        video = VideoData(out / "data" / "blocks", "gap")
+    report = reproduce(preset, out, args.device, video)
     print(f"\nreport: {report}")
     return 0
