@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml scripts/setup.sh
 	touch $(STAMP)
 
 # The quick reproduction: data, GAP and Standard on both scenes, the theorem study,
-# Experiments 1 and 2, `gap diagnose` on Tasks 1 and 4, then reproduce/quick/report.md.
+# Experiments 1 and 2, `gap diagnose` on Task 1, then reproduce/quick/report.md.
 # Resumes where it stopped.
 demo: $(STAMP)
 	$(VENV)/bin/gap reproduce --preset quick --out reproduce/quick

@@ -176,10 +176,12 @@ def _parameters(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
 
-def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, tiny_blocks_dataset):
+@pytest.mark.parametrize("ema", [0.0, 0.5])
+def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, tiny_blocks_dataset, ema):
     # 6 iterations, checkpoints every 3, horizon 0 -> 2: the stop falls mid-curriculum and
-    # between checkpoints, so resuming depends on the exit checkpoint and every RNG state.
-    config = replace(smoke("gap"), iterations=6, horizon_every=2)
+    # between checkpoints, so resuming depends on the exit checkpoint and every RNG state
+    # (and, with a weight average, on the average's state).
+    config = replace(smoke("gap"), iterations=6, horizon_every=2, ema_decay=ema)
     straight = Trainer(config, tiny_blocks_dataset, tmp_path / "straight", progress=False)
     straight.run()
 
@@ -199,8 +201,31 @@ def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, tiny_blocks_data
     assert a.keys() == b.keys()
     for key in a:
         assert torch.equal(a[key], b[key]), key
+    a, b = _parameters(straight.evaluated_model), _parameters(resumed.evaluated_model)
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
     lines = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(line)["iteration"] for line in lines] == [3, 4, 6]
+
+
+def test_weight_average_is_an_ema_that_the_planners_load(tmp_path, tiny_blocks_dataset):
+    config = replace(smoke("gap"), iterations=2, ema_decay=0.25)
+    trainer = Trainer(config, tiny_blocks_dataset, tmp_path / "run", progress=False)
+    trainer.train_step(0)
+    first = _parameters(trainer.model)
+    assert all(torch.equal(v, _parameters(trainer.evaluated_model)[k]) for k, v in first.items())
+    trainer.train_step(0)
+    second, average = _parameters(trainer.model), _parameters(trainer.evaluated_model)
+    moved = 0
+    for key, value in average.items():
+        assert torch.allclose(value, 0.25 * first[key] + 0.75 * second[key], atol=1e-6), key
+        moved += not torch.equal(value, second[key])
+    assert moved > 0  # the average differs from the raw weights
+    trainer.save()
+    loaded = _parameters(load_model(tmp_path / "run"))
+    assert all(torch.equal(loaded[k], average[k].cpu()) for k in loaded)
+    with pytest.raises(GapError, match="ema_decay"):
+        replace(config, ema_decay=1.0)
 
 
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, tiny_blocks_dataset):

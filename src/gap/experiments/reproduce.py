@@ -377,7 +377,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--video",
         action="store_true",
         help="also run Experiment 3 (SVG, SVG+GAP, SVG+GAP -Residual) on the block scene's"
-        " video (quick: about 30 minutes more; docs/video.md)",
+        " video (quick: 42 minutes more, measured; docs/video.md)",
     )
     parser.add_argument(
         "--video-data", help="run Experiment 3 on this BAIR or RoboNet folder instead"

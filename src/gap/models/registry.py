@@ -32,7 +32,8 @@ def build_model(name: str, config: ModelConfig | None = None) -> LatentModel:
 
 
 def load_model(path: str | Path, device: torch.device | str = "cpu") -> LatentModel:
-    """A trained model in eval mode from a run directory (its checkpoint) or a checkpoint file."""
+    """A trained model in eval mode from a run directory (its checkpoint) or a checkpoint file;
+    the weight average where the run kept one."""
     path = Path(path)
     file = path / "checkpoint.pt" if path.is_dir() else path
     if not file.is_file():
@@ -40,7 +41,8 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> LatentMo
     try:
         payload = torch.load(file, map_location=device, weights_only=True)
         model = build_model(payload["model_name"], ModelConfig.from_dict(payload["model_config"]))
-        model.load_state_dict(payload["model"])
+        # a run that averages its weights plans with the average (TrainConfig.ema_decay)
+        model.load_state_dict(payload.get("planning_model", payload["model"]))
     except GapError:
         raise
     except Exception as error:  # a truncated or foreign file

@@ -41,6 +41,9 @@ class TrainConfig:
     checkpoint_every: int = 5_000
     log_every: int = 50
     image_every: int = 5_000
+    # Exponential moving average of the weights (not in the paper; 0 = off): the held-out
+    # metrics, the images and every planner use the average, training the raw weights.
+    ema_decay: float = 0.0
     model_config: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
@@ -58,6 +61,8 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise GapError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise GapError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.adam_eps <= 0:
             raise GapError("lr and adam_eps must be positive")
         if self.horizon_cap < 0 or self.eval_horizon < 0 or self.kl_warmup < 0:

@@ -35,6 +35,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, help="train on the first N episodes only")
     parser.add_argument("--beta", type=float, help="KL weight (see docs/models.md)")
     parser.add_argument(
+        "--ema",
+        type=float,
+        help="decay of a moving average of the weights that evaluation and planning use"
+        " (0: off, the paper's; e.g. 0.999)",
+    )
+    parser.add_argument(
         "--consistency",
         type=float,
         help="weight of the latent consistency term (0: the paper's objective; docs/models.md)",
@@ -82,6 +88,7 @@ def build_config(args: argparse.Namespace):
         horizon_every=args.horizon_every,
         horizon_cap=args.horizon_cap,
         episodes=args.episodes,
+        ema_decay=args.ema,
     )
     model_overrides = {
         "beta": args.beta,

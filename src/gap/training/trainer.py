@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from gap.data.dataset import Dataset
@@ -85,6 +86,14 @@ def check_env(dataset: Dataset, expected_env: str | None) -> None:
         )
 
 
+def weight_average(model: torch.nn.Module, decay: float) -> AveragedModel | None:
+    """An exponential moving average of ``model``'s weights and buffers (None when decay is
+    0), kept by torch's AveragedModel."""
+    if decay == 0.0:
+        return None
+    return AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+
+
 def make_adam(model: torch.nn.Module, lr: float, eps: float) -> torch.optim.Adam:
     """Adam with the fused kernel (one pass over all parameters; CPU and CUDA), else foreach."""
     try:
@@ -124,6 +133,7 @@ class Trainer:
         model = build_model(config.model, config.model_config)
         self.model: LatentModel = model.to(device, memory_format=torch.channels_last)
         self.optimizer = make_adam(self.model, config.lr, config.adam_eps)
+        self.average = weight_average(self.model, config.ema_decay)
         self.rng = np.random.default_rng(config.seed)
         self.noise = torch.Generator(device=device)
         self.noise.manual_seed(config.seed)
@@ -132,7 +142,7 @@ class Trainer:
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
             held_out,
-            self.model,
+            self.evaluated_model,
             config.chunk_length,
             config.eval_horizon,
             config.eval_samples,
@@ -217,12 +227,24 @@ class Trainer:
         ]
         path.write_text("".join(line + "\n" for line in kept))
 
+    @property
+    def evaluated_model(self) -> LatentModel:
+        """The weights the held-out metrics and the planners use: the average when on."""
+        return self.model if self.average is None else self.average.module
+
     def _state(self) -> dict[str, Any]:
+        average = {}
+        if self.average is not None:  # the planners load "planning_model" (registry.load_model)
+            average = {
+                "average": self.average.state_dict(),
+                "planning_model": self.average.module.state_dict(),
+            }
         return {
             "iteration": self.iteration,
             "model_name": self.config.model,
             "model_config": self.config.model_config.to_dict(),
             "model": self.model.state_dict(),
+            **average,
             "optimizer": self.optimizer.state_dict(),
             "rng": ckpt.rng_state(self.rng, self.noise),
             "metrics": self.metrics,
@@ -235,6 +257,8 @@ class Trainer:
     def _load(self, path: Path) -> None:
         state = ckpt.load_checkpoint(path, self.runtime.device)
         self.model.load_state_dict(state["model"])
+        if self.average is not None:
+            self.average.load_state_dict(state["average"])
         self.optimizer.load_state_dict(state["optimizer"])
         ckpt.restore_rng_state(state["rng"], self.rng, self.noise)
         self.iteration = int(state["iteration"])
@@ -298,6 +322,8 @@ class Trainer:
         self.optimizer.zero_grad(set_to_none=True)
         out.total.backward()
         self.optimizer.step()
+        if self.average is not None:
+            self.average.update_parameters(self.model)
         return {"total": total, **out.terms}
 
     def _last_saved_description(self) -> str:
@@ -388,7 +414,7 @@ class Trainer:
             self._saved_iteration = self.iteration
 
     def _evaluate(self, writer: Any) -> None:
-        metrics = self.evaluator.evaluate(self.model)
+        metrics = self.evaluator.evaluate(self.evaluated_model)
         for key, value in metrics.items():
             writer.add_scalar(key, value, self.iteration)
         writer.flush()
@@ -399,6 +425,6 @@ class Trainer:
         ckpt.write_json(self.run_dir / METRICS, self.metrics)
 
     def _images(self, writer: Any) -> None:
-        grid = self.evaluator.image_grid(self.model)
+        grid = self.evaluator.image_grid(self.evaluated_model)
         if grid is not None:
             writer.add_image("predictions", grid.clamp(0, 1), self.iteration)
