@@ -120,7 +120,9 @@ def _objective(out: Path, model: str) -> str:
     model_config = json.loads(configs[0].read_text())["config"]["model_config"]
     parts = []
     if model_config.get("consistency_weight", 0) > 0:
-        parts.append(f"latent consistency {model_config['consistency_weight']:g}")
+        scored = model_config.get("consistency_steps", 0)
+        on = f" on {scored} random steps" if scored else ""
+        parts.append(f"latent consistency {model_config['consistency_weight']:g}{on}")
     if model_config.get("prediction_weight", 1.0) != 1.0:
         parts.append(f"prediction weight {model_config['prediction_weight']:g}")
     if model_config.get("residual_dynamics"):

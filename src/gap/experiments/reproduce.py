@@ -188,11 +188,10 @@ def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) ->
     from gap.video.train import PRESETS as VIDEO_PRESETS
     from gap.video.train import VideoTrainer, with_data
 
-    window = VIDEO_PRESETS[preset.video](next(iter(VARIANTS)), FORMAT_WINDOWS[video.format]).window
-    train, test = load_sequences(video.path, video.format, window)
+    configs = {v: VIDEO_PRESETS[preset.video](v, FORMAT_WINDOWS[video.format]) for v in VARIANTS}
+    train, test = load_sequences(video.path, video.format, configs["svg"].window)
     runs = []
-    for variant in VARIANTS:
-        config = VIDEO_PRESETS[preset.video](variant, FORMAT_WINDOWS[video.format])
+    for variant, config in configs.items():
         config = with_data(replace(config, device=device), train)
         run_dir = out / "video" / "runs" / variant
         VideoTrainer(
