@@ -238,7 +238,7 @@ def test_episodes_pass_the_executed_actions_to_a_history_model():
     env = make_task_env(1)
     try:
         records = run_episodes(
-            [env], planner, [5], MPCConfig(plan_horizon=4, episode_steps=8), make_generator(0)
+            [env], planner, [5], MPCConfig(replan_every=4, episode_steps=8), make_generator(0)
         )
     finally:
         env.close()

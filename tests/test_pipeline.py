@@ -113,7 +113,7 @@ def test_oracle_moves_the_block_toward_its_goal():
     before = info["distances"]["block_distance"]
     planner = OraclePlanner(CEMConfig(samples=60, elites=6, iterations=2))
     records = run_episodes(
-        [env], planner, [3], MPCConfig(plan_horizon=15, episode_steps=30), make_generator(0)
+        [env], planner, [3], MPCConfig(replan_every=15, episode_steps=30), make_generator(0)
     )
     env.close()
     assert records[0].final_distance < before - 0.05

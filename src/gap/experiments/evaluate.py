@@ -212,6 +212,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
         " image-final (decoded last frame to the goal image)",
     )
+    parser.add_argument(
+        "--replan-every",
+        type=int,
+        default=MPCConfig.replan_every,
+        help="execute this many actions of each plan before replanning (the paper's 15: "
+        "replan once per 30-step episode; smaller is receding-horizon MPC)",
+    )
     parser.add_argument("--videos", type=int, default=3, help="episodes in the GIF")
     parser.add_argument("--out", help="output folder (default RUN_DIR/eval/taskN)")
 
@@ -219,6 +226,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise GapError(f"--batch must be at least 1, got {args.batch}")
+    if not 1 <= args.replan_every <= CEMConfig.horizon:
+        raise GapError(
+            f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"
+            f" got {args.replan_every}"
+        )
     cem_config = CEMConfig(samples=args.samples, elites=min(CEMConfig.elites, args.samples))
     planner, name = build_planner(
         args.run, args.oracle, args.device, cem_config, args.precision, args.cost
@@ -234,6 +246,7 @@ def run(args: argparse.Namespace) -> int:
         videos=args.videos,
         cost=args.cost,
         cem=cem_config,
+        mpc=MPCConfig(replan_every=args.replan_every),
     )
     summary = evaluate(planner, name, config, out)
     print(

@@ -1,8 +1,10 @@
 """Run MPC episodes: plan H actions for B environments together, execute, replan.
 
 The paper's protocol: plan 15 actions, execute them, replan once from the new image;
-30 steps per episode. Any planner with ``plan(envs, observations, starts, generator)``
-(latent or oracle) runs here.
+30 steps per episode. ``MPCConfig.replan_every`` < 15 executes only the first actions of
+each plan before replanning (receding-horizon MPC, an option beyond the paper). Any planner
+with ``plan(envs, observations, starts, generator, history)`` (latent, oracle, or a policy
+that returns one action) runs here.
 """
 
 from __future__ import annotations
@@ -16,10 +18,17 @@ import torch
 
 @dataclass(frozen=True)
 class MPCConfig:
-    """Episode protocol: ``episode_steps`` steps, replanning every ``plan_horizon``."""
+    """Episode protocol: ``episode_steps`` steps, replanning every ``replan_every`` (the
+    last plan of an episode is cut at its end)."""
 
-    plan_horizon: int = 15
+    replan_every: int = 15
     episode_steps: int = 30
+
+    def __post_init__(self) -> None:
+        for name in ("replan_every", "episode_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"MPCConfig.{name} must be a positive integer, got {value!r}")
 
 
 @dataclass
@@ -56,17 +65,22 @@ def run_episodes(
     planning = 0.0
     frames: list[list[np.ndarray]] = [[] for _ in range(min(record, len(envs)))]
     executed = np.zeros((len(envs), 0, 4), np.float32)  # actions taken so far
-    for _ in range(config.episode_steps // config.plan_horizon):
+    for done in range(0, config.episode_steps, config.replan_every):
         began = time.perf_counter()
         actions, _ = planner.plan(envs, observations, starts, generator, history=executed)
         planning += time.perf_counter() - began
-        step = actions[:, : config.plan_horizon]
+        step = actions[:, : min(config.replan_every, config.episode_steps - done)]
+        if step.shape[1] < min(config.replan_every, config.episode_steps - done):
+            raise ValueError(
+                f"the planner returned {actions.shape[1]} actions; replanning every "
+                f"{config.replan_every} steps needs that many"
+            )
         predictions = [
             planner.predict_images(observations[b], starts[b], step[b], executed[b])
             for b in range(len(frames))
         ]
         executed = np.concatenate([executed, step.astype(np.float32)], axis=1)
-        for h in range(config.plan_horizon):
+        for h in range(step.shape[1]):
             for b, env in enumerate(envs):
                 observations[b], _, _, _, infos[b] = env.step(actions[b, h])
             for b, episode_frames in enumerate(frames):
