@@ -14,10 +14,11 @@ $(STAMP): pyproject.toml scripts/setup.sh
 	touch $(STAMP)
 
 # The quick reproduction: data, GAP and Standard on both scenes, the theorem study,
-# Experiments 1 and 2, `gap diagnose` on Task 1, then reproduce/quick/report.md.
+# Experiments 1 and 2, `gap diagnose` on Task 1, then reproduce/quick/report.md (Experiment 3,
+# the video models, is left to `gap reproduce --preset quick`: it would take the demo past 60 min).
 # Resumes where it stopped.
 demo: $(STAMP)
-	$(VENV)/bin/gap reproduce --preset quick --out reproduce/quick
+	$(VENV)/bin/gap reproduce --preset quick --no-video --out reproduce/quick
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests bench

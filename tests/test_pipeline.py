@@ -236,6 +236,15 @@ def test_reproduce_with_an_extra_model_trains_and_evaluates_only_that_one(
     assert "| gap-no-goal (blocks-gap-no-goal) |" in text  # Experiment 1 was rerun
 
 
+def test_reproduce_refuses_no_video_with_video_data(tmp_path):
+    result = run_cli(
+        "reproduce", "--preset", "smoke", "--no-video", "--video-data", str(tmp_path),
+        "--video-format", "bair", "--out", str(tmp_path / "r"),
+    )  # fmt: skip
+    assert result.returncode == 2 and "contradict" in result.stderr
+    assert not (tmp_path / "r").exists()
+
+
 def test_reproduce_refuses_an_unknown_model(tmp_path):
     result = run_cli(
         "reproduce", "--preset", "smoke", "--models", "gap,rig", "--out", str(tmp_path)

@@ -44,9 +44,9 @@ class ReproducePreset:
     diagnose_tasks: tuple[int, ...] = ()
     diagnose: DiagnoseConfig = DiagnoseConfig()
     # Experiment 3 (`gap video train` preset of every SVG variant, and the prior samples per
-    # held-out window of `gap video error`); the stage runs with --video or --video-data
+    # held-out window of `gap video error`); `gap reproduce --no-video` skips the stage
     video: str = "quick"
-    video_samples: int = 10
+    video_samples: int = 5
 
 
 @dataclass(frozen=True)
@@ -373,10 +373,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument(
-        "--video",
+        "--no-video",
         action="store_true",
-        help="also run Experiment 3 (SVG, SVG+GAP, SVG+GAP -Residual) on the block scene's"
-        " video (quick: 42 minutes more, measured; docs/video.md)",
+        help="skip Experiment 3 (SVG, SVG+GAP, SVG+GAP -Residual on the block scene's video;"
+        " quick: about 27 minutes, measured; docs/video.md); `make demo` skips it",
     )
     parser.add_argument(
         "--video-data", help="run Experiment 3 on this BAIR or RoboNet folder instead"
@@ -413,10 +413,12 @@ def run(args: argparse.Namespace) -> int:
     if args.video_data or args.video_format:
         if not (args.video_data and args.video_format):
             raise GapError("--video-data and --video-format go together")
+        if args.no_video:
+            raise GapError("--no-video and --video-data contradict each other")
         video = VideoData(Path(args.video_data), args.video_format)
         if not video.path.exists():
             raise GapError(f"video data {video.path} does not exist")
-    elif args.video:
+    elif not args.no_video:
         video = VideoData(out / "data" / "blocks", "gap")
     report = reproduce(preset, out, args.device, video)
     print(f"\nreport: {report}")

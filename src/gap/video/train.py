@@ -109,7 +109,7 @@ def paper(variant: str, window: WindowSpec) -> VideoTrainConfig:
 
 def quick(variant: str, window: WindowSpec) -> VideoTrainConfig:
     """The CPU budget: the DCGAN pair with smaller latents, batch 8, the three variants in
-    about 30 minutes of the 2-core CPU together (10 minutes each)."""
+    about 30 minutes of the 2-core CPU together, training and scoring (9 minutes each)."""
     svg = SVGConfig(
         variant=variant,
         encoder="dcgan",
@@ -124,9 +124,10 @@ def quick(variant: str, window: WindowSpec) -> VideoTrainConfig:
         svg=svg,
         preset="quick",
         # Measured on the idle 2-core CPU (`seconds_per_iteration`, BAIR's 12-frame window):
-        # 0.63 s an iteration with this DCGAN pair, 3.0 s with the VGG pair at these sizes;
-        # 900 iterations are about 10 minutes a variant, 30 for the three.
-        iterations=900,
+        # 0.63 s an iteration with this DCGAN pair, 3.0 s with the VGG pair at these sizes.
+        # 900 iterations took 10-11 minutes a variant in `gap reproduce` and scoring 3.6 with
+        # 10 samples a window: 42 minutes for the three. 600 iterations and 5 samples fit 30.
+        iterations=600,
         eval_every=150,
         eval_windows=32,
         checkpoint_every=150,
