@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from gap.envs import ENV_IDS
 from gap.errors import GapError
+from gap.scaleout.threads import share_threads
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,12 @@ def _flat_state(state: dict) -> dict[str, np.ndarray]:
 
 def _collect_shard(job: tuple[str, int, int, int, int, str]) -> tuple[int, int]:
     env_name, seed, start, stop, steps, shard_dir = job
+    write_shard(Path(shard_dir), start, collect_shard(env_name, seed, start, stop, steps))
+    return start, (stop - start) * (steps + 1)
+
+
+def collect_shard(env_name: str, seed: int, start: int, stop: int, steps: int):
+    """Episodes ``start .. stop - 1`` of one run as the arrays of one shard file."""
     import gymnasium as gym
 
     import gap.envs  # noqa: F401  (registers the environments in this worker)
@@ -92,11 +99,15 @@ def _collect_shard(job: tuple[str, int, int, int, int, str]) -> tuple[int, int]:
     }
     for key in episodes[0]["states"]:
         arrays[f"state/{key}"] = np.stack([e["states"][key] for e in episodes])
-    final = Path(shard_dir) / f"shard_{start:07d}.npz"
+    return arrays
+
+
+def write_shard(shard_dir: Path, start: int, arrays: dict[str, np.ndarray]) -> None:
+    """Write one finished shard atomically (a temporary name, then a rename)."""
+    final = shard_dir / f"shard_{start:07d}.npz"
     temporary = final.with_suffix(".tmp.npz")
     np.savez(temporary, **arrays)
     os.replace(temporary, final)
-    return start, (stop - start) * (steps + 1)
 
 
 def _shard_episodes(path: Path):
@@ -111,8 +122,14 @@ def _shard_episodes(path: Path):
             }
 
 
-def collect(config: CollectConfig, out: str | Path, force: bool = False) -> Path:
-    """Collect a dataset into ``out`` (a Minari dataset folder) and return its path."""
+def collect(
+    config: CollectConfig, out: str | Path, force: bool = False, ray: str | None = None
+) -> Path:
+    """Collect a dataset into ``out`` (a Minari dataset folder) and return its path.
+
+    ``ray``: run the shards as tasks on the Ray cluster at this address (``auto``, ``local``
+    or host:port) instead of ``config.workers`` local processes; the shards they return are
+    written here as they arrive, so the dataset is the same byte for byte."""
     from gap.data.storage import write_dataset
 
     config.validate()
@@ -149,9 +166,16 @@ def collect(config: CollectConfig, out: str | Path, force: bool = False) -> Path
         desc=f"collect {config.env}",
         smoothing=0.1,
     ) as bar:
-        if jobs:
+        if jobs and ray is not None:
+            from gap.scaleout.ray_backend import collect_shards
+
+            for start, arrays in collect_shards(ray, [job[:5] for job in jobs]):
+                write_shard(partial, start, arrays)
+                bar.update(len(arrays["seed"]) * (config.steps + 1))
+        elif jobs:
             context = mp.get_context("spawn")  # no OpenGL state crosses a fork
-            with context.Pool(min(config.workers, len(jobs))) as pool:
+            workers = min(config.workers, len(jobs))
+            with context.Pool(workers, initializer=share_threads, initargs=(workers,)) as pool:
                 for _, frames in pool.imap_unordered(_collect_shard, jobs):
                     bar.update(frames)
 

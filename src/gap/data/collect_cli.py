@@ -16,6 +16,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--out", required=True, help="dataset folder to create")
     parser.add_argument("--force", action="store_true", help="replace an existing dataset")
+    parser.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="run the episodes on a Ray cluster: auto, local (an in-process cluster) or"
+        " host:port (instead of --workers processes)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,6 +32,6 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         seed=args.seed,
     )
-    path = collect(config, args.out, force=args.force)
+    path = collect(config, args.out, force=args.force, ray=args.ray)
     print(f"wrote {config.episodes} episodes x {config.steps} steps to {path}")
     return 0

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from gap.data.dataset import Dataset
-from gap.envs.scene import IMAGE_SIZE
+from gap.env_ids import IMAGE_SIZE
 from gap.errors import GapError
 
 IMAGE_SPACE = gym.spaces.Box(0, 255, (IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)

@@ -15,6 +15,8 @@ from typing import Literal
 import mujoco
 import numpy as np
 
+from gap.env_ids import IMAGE_SIZE
+
 Scene = Literal["blocks", "door"]
 
 BLOCK_NAMES = ("pink", "green", "blue")  # the documented order of `block_pos` rows
@@ -26,7 +28,6 @@ BLOCK_SLIDE_RANGE = 0.3
 DOOR_HINGE = (-0.15, 0.72)  # world x, y of the hinge axis
 DOOR_HALF_LENGTH = 0.15
 CAMERA_NAME = "gap_camera"
-IMAGE_SIZE = 64
 
 # Collision bits: blocks and the door collide with each other and with the arm
 # (contype 1) but not with the table or its retaining wall, so they slide without friction

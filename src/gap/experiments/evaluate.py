@@ -56,14 +56,19 @@ def trial_seed(seed: int, trial: int) -> int:
     return int(np.random.SeedSequence([seed, 7, trial]).generate_state(1)[0])
 
 
-def evaluate(planner, planner_name: str, config: EvalConfig, out: Path, progress: bool = True):
-    """Run ``config.trials`` episodes of ``config.task``; write CSV, JSON and GIF into ``out``."""
-    from gap.envs import make_task_env
-
+def validate(config: EvalConfig) -> None:
+    """Refuse an unknown task or no trials, with one clear line."""
     if config.task not in TASKS:
         raise GapError(f"unknown task {config.task!r}; tasks are 1, 2, 3 and 4")
     if config.trials < 1:
         raise GapError(f"--trials must be at least 1, got {config.trials}")
+
+
+def evaluate(planner, planner_name: str, config: EvalConfig, out: Path, progress: bool = True):
+    """Run ``config.trials`` episodes of ``config.task``; write CSV, JSON and GIF into ``out``."""
+    from gap.envs import make_task_env
+
+    validate(config)
     out.mkdir(parents=True, exist_ok=True)
     generator = make_generator(config.seed)
     batch = min(config.batch, config.trials)
@@ -91,7 +96,7 @@ def evaluate(planner, planner_name: str, config: EvalConfig, out: Path, progress
         for env in envs:
             env.close()
     summary = summarise(records, config.task, planner_name)
-    _write_outputs(records, summary, config, out)
+    write_outputs(records, summary, config, out)
     return summary
 
 
@@ -111,7 +116,7 @@ def summarise(records: list[EpisodeRecord], task: int, planner_name: str) -> Eva
     )
 
 
-def _write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path) -> None:
+def write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path) -> None:
     import imageio.v2 as imageio
 
     table = out / "trials.csv"
@@ -221,6 +226,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--videos", type=int, default=3, help="episodes in the GIF")
     parser.add_argument("--out", help="output folder (default RUN_DIR/eval/taskN)")
+    parser.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="plan the batches on a Ray cluster (auto, local or host:port): one planner per"
+        " CPU, the same trials and seeds",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -232,9 +243,10 @@ def run(args: argparse.Namespace) -> int:
             f" got {args.replan_every}"
         )
     cem_config = CEMConfig(samples=args.samples, elites=min(CEMConfig.elites, args.samples))
-    planner, name = build_planner(
-        args.run, args.oracle, args.device, cem_config, args.precision, args.cost
-    )
+    if args.ray is None:
+        planner, name = build_planner(
+            args.run, args.oracle, args.device, cem_config, args.precision, args.cost
+        )
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
     out = Path(args.out) if args.out else default_output(args.run, args.oracle, args.task)
@@ -248,7 +260,15 @@ def run(args: argparse.Namespace) -> int:
         cem=cem_config,
         mpc=MPCConfig(replan_every=args.replan_every),
     )
-    summary = evaluate(planner, name, config, out)
+    if args.ray is None:
+        summary = evaluate(planner, name, config, out)
+    else:
+        from gap.scaleout import ray_backend
+
+        spec = ray_backend.PlannerSpec(
+            args.run, args.oracle, args.device, args.precision, args.cost
+        )
+        summary = ray_backend.evaluate(args.ray, spec, config, out)
     print(
         f"task {summary.task} {summary.planner}: success {summary.successes}/{summary.trials}"
         f" = {summary.rate:.1%} (95% CI {summary.low:.1%}-{summary.high:.1%}),"

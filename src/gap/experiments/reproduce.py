@@ -3,7 +3,10 @@
 Stages, each skipped when its output exists (so a rerun resumes where it stopped):
 collect the two datasets, train every model of the preset on each scene, the Theorem 1
 study, Experiment 1 (model error on Task 1), Experiment 2 (success on Tasks 1-4; optionally
-the oracle), then ``report.md``.
+the oracle), then ``report.md``. With ``--ray ADDRESS`` the collections run on the cluster,
+every training is a task of its own, and then the theorem study, Experiment 1 and every
+evaluation run side by side (`gap.scaleout.ray_backend`); the diagnosis, Experiment 3 and
+the report run here.
 """
 
 from __future__ import annotations
@@ -115,10 +118,25 @@ def _stage(name: str) -> None:
 
 
 def reproduce(
-    preset: ReproducePreset, out: Path, device: str = "auto", video: VideoData | None = None
+    preset: ReproducePreset,
+    out: Path,
+    device: str = "auto",
+    video: VideoData | None = None,
+    ray: str | None = None,
 ) -> Path:
     """Run (or resume) every stage into ``out``; returns the report's path. ``video``: run
-    Experiment 3 on that data as well."""
+    Experiment 3 on that data as well; ``ray``: fan the stages out on that Ray cluster."""
+    if ray is None:
+        return _reproduce(preset, out, device, video, None)
+    from gap.scaleout.ray_backend import cluster
+
+    with cluster(ray):
+        return _reproduce(preset, out, device, video, ray)
+
+
+def _reproduce(
+    preset: ReproducePreset, out: Path, device: str, video: VideoData | None, ray: str | None
+) -> Path:
     from gap.models.registry import MODELS
 
     out.mkdir(parents=True, exist_ok=True)
@@ -133,10 +151,36 @@ def reproduce(
         return result
 
     datasets = {
-        scene: timed(f"collect {scene}", lambda s=scene: _collect(preset, out, s))
+        scene: timed(f"collect {scene}", lambda s=scene: _collect(preset, out, s, ray))
         for scene in SCENE_TASKS
         if any(t in preset.tasks for t in SCENE_TASKS[scene])
     }
+    if ray is None:
+        runs, results = _train_and_evaluate(preset, out, datasets, device, timed)
+    else:
+        runs, results = _fan_out(preset, out, datasets, device, ray, timings)
+    diagnoses = {}
+    for task in preset.diagnose_tasks:
+        scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
+        scene_runs = [runs[scene, m] for m in preset.models if MODELS[m].has_dynamics]
+        diagnoses[task] = timed(
+            f"diagnose task {task}",
+            lambda t=task, r=scene_runs: _diagnose(preset, out, r, t, device),
+        )
+    if video is not None:
+        timed("experiment 3: video models", lambda: _video(preset, out, video, device))
+    _stage("report")
+    from gap.experiments.report import write_report
+
+    log = out / "timings.json"
+    previous = json.loads(log.read_text()) if log.exists() else {}
+    previous.update({k: v for k, v in timings.items() if v > 1.0 or k not in previous})
+    log.write_text(json.dumps(previous, indent=2))
+    return write_report(out, preset, results, previous, diagnoses)
+
+
+def _train_and_evaluate(preset, out: Path, datasets: dict, device: str, timed):
+    """Training, the theorem study and Experiments 1 and 2, one after another here."""
     runs = {}
     for scene, data_path in datasets.items():
         for model in preset.models:
@@ -160,24 +204,46 @@ def reproduce(
                 f"oracle on task {task}",
                 lambda t=task: _evaluate(preset, out, None, "oracle", t, device),
             )
-    diagnoses = {}
-    for task in preset.diagnose_tasks:
-        scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
-        scene_runs = [runs[scene, m] for m in preset.models if MODELS[m].has_dynamics]
-        diagnoses[task] = timed(
-            f"diagnose task {task}",
-            lambda t=task, r=scene_runs: _diagnose(preset, out, r, t, device),
-        )
-    if video is not None:
-        timed("experiment 3: video models", lambda: _video(preset, out, video, device))
-    _stage("report")
-    from gap.experiments.report import write_report
+    return runs, results
 
-    log = out / "timings.json"
-    previous = json.loads(log.read_text()) if log.exists() else {}
-    previous.update({k: v for k, v in timings.items() if v > 1.0 or k not in previous})
-    log.write_text(json.dumps(previous, indent=2))
-    return write_report(out, preset, results, previous, diagnoses)
+
+def _fan_out(preset, out: Path, datasets: dict, device: str, ray: str, timings: dict):
+    """Every training as a Ray task (a GPU each where the cluster has them), then the
+    theorem study, Experiment 1 and every evaluation side by side; the runs and the results
+    as the local stages give them, and each stage's time into ``timings``."""
+    from gap.scaleout.ray_backend import Job, fan_out
+
+    trainings = {
+        f"train {model} on {scene}": (scene, model, data_path)
+        for scene, data_path in datasets.items()
+        for model in preset.models
+    }
+    _stage(f"{len(trainings)} trainings on the Ray cluster")
+    jobs = [
+        Job(name, _train, (preset, out, s, m, d, device, False), gpu=True)
+        for name, (s, m, d) in trainings.items()
+    ]
+    done = fan_out(ray, jobs, "train")
+    runs = {trainings[name][:2]: run for name, (run, _) in done.items()}
+    jobs = [Job("theorem study", _theorem, (preset, out))]
+    if "blocks" in datasets:
+        jobs.append(Job("experiment 1: model error", _model_error, (preset, out, runs, device)))
+    evaluations = {}
+    for task in preset.tasks:
+        scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
+        for model in preset.models:
+            evaluations[f"experiment 2: {model} on task {task}"] = (model, task, runs[scene, model])
+        if preset.oracle_trials:
+            evaluations[f"oracle on task {task}"] = ("oracle", task, None)
+    jobs += [
+        Job(name, _evaluate, (preset, out, run, model, task, device))
+        for name, (model, task, run) in evaluations.items()
+    ]
+    _stage(f"{len(jobs)} studies and evaluations on the Ray cluster")
+    done.update(fan_out(ray, jobs, "evaluate"))
+    timings.update({name: seconds for name, (_, seconds) in done.items()})
+    results = {evaluations[n][:2]: done[n][0] for n in evaluations}
+    return runs, results
 
 
 def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) -> None:
@@ -208,7 +274,7 @@ def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) ->
     )
 
 
-def _collect(preset: ReproducePreset, out: Path, scene: str) -> Path:
+def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = None) -> Path:
     from gap.data.collect import CollectConfig, collect
 
     path = out / "data" / scene
@@ -233,10 +299,12 @@ def _collect(preset: ReproducePreset, out: Path, scene: str) -> Path:
         workers=preset.workers,
         seed={"blocks": 0, "door": 1}[scene],
     )
-    return collect(config, path)
+    return collect(config, path, ray=ray)
 
 
-def _train(preset, out: Path, scene: str, model: str, data_path: Path, device: str) -> Path:
+def _train(
+    preset, out: Path, scene: str, model: str, data_path: Path, device: str, progress: bool = True
+) -> Path:
     from gap.data import load
     from gap.env_ids import ENV_IDS
     from gap.training.presets import PRESETS as TRAIN_PRESETS
@@ -252,7 +320,12 @@ def _train(preset, out: Path, scene: str, model: str, data_path: Path, device: s
         print(f"{run_dir} is trained")
         return run_dir
     trainer = Trainer(
-        config, load(data_path), run_dir, data_path=str(data_path), expected_env=ENV_IDS[scene]
+        config,
+        load(data_path),
+        run_dir,
+        data_path=str(data_path),
+        expected_env=ENV_IDS[scene],
+        progress=progress,
     )
     trainer.run()
     return run_dir
@@ -373,6 +446,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="run the collections, trainings, Experiment 1 and the evaluations on a Ray"
+        " cluster (auto, local or host:port); --out must be on a filesystem every node sees",
+    )
+    parser.add_argument(
         "--video",
         action="store_true",
         help="also run Experiment 3 (SVG, SVG+GAP, SVG+GAP -Residual) on the block scene's"
@@ -418,6 +497,6 @@ def run(args: argparse.Namespace) -> int:
             raise GapError(f"video data {video.path} does not exist")
     elif args.video:
         video = VideoData(out / "data" / "blocks", "gap")
-    report = reproduce(preset, out, args.device, video)
+    report = reproduce(preset, out, args.device, video, args.ray)
     print(f"\nreport: {report}")
     return 0

@@ -71,6 +71,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="refuse data from any other env (blocks, door, or a full id like gap/Blocks-v0)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--nproc",
+        type=int,
+        default=1,
+        help="data-parallel processes (torch.distributed: one GPU each on CUDA, Gloo on CPU);"
+        " the global --batch-size is split among them",
+    )
 
 
 def build_config(args: argparse.Namespace):
@@ -106,7 +113,8 @@ def build_config(args: argparse.Namespace):
     return config
 
 
-def run(args: argparse.Namespace) -> int:
+def train(context, config, data_path: str, out: str, expected_env: str | None, progress: bool):
+    """Train one run: in this process (``context`` None) or as one rank of `--nproc`."""
     from gap import data  # the lead's loader; imported here so this module always imports
 
     load = getattr(data, "load", None)
@@ -114,20 +122,32 @@ def run(args: argparse.Namespace) -> int:
         raise GapError("this build has no dataset loader (gap.data.load)")
     from gap.training.trainer import Trainer
 
-    config = build_config(args)
-    expected_env = ENV_IDS.get(args.env, args.env) if args.env else None
-    dataset = load(args.data)
     trainer = Trainer(
         config,
-        dataset,
-        args.out,
-        data_path=str(args.data),
+        load(data_path),
+        out,
+        data_path=data_path,
         expected_env=expected_env,
-        progress=not args.no_progress,
+        progress=progress,
+        distributed=context,
     )
-    if trainer.resumed_from:
-        print(f"resuming {args.out} from iteration {trainer.resumed_from}", file=sys.stderr)
-    result = trainer.run()
+    if trainer.resumed_from and trainer.is_main:
+        print(f"resuming {out} from iteration {trainer.resumed_from}", file=sys.stderr)
+    return trainer.run()
+
+
+def run(args: argparse.Namespace) -> int:
+    from gap.training.distributed import check_nproc, spawn
+
+    config = build_config(args)
+    check_nproc(args.nproc, config.device)
+    if config.batch_size % args.nproc:
+        raise GapError(
+            f"the batch of {config.batch_size} does not split evenly over --nproc {args.nproc}"
+        )
+    expected_env = ENV_IDS.get(args.env, args.env) if args.env else None
+    job = (config, str(args.data), args.out, expected_env, not args.no_progress)
+    result = train(None, *job) if args.nproc == 1 else spawn(args.nproc, config.device, train, *job)
     summary = ", ".join(f"{k}={v:.4g}" for k, v in result.metrics.items() if k != "iteration")
     print(f"trained {config.model} to iteration {result.iteration} in {args.out}: {summary}")
     return 0

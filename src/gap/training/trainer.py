@@ -43,6 +43,7 @@ from gap.models.registry import build_model
 from gap.training import checkpoint as ckpt
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
 from gap.training.config import TrainConfig, config_differences
+from gap.training.distributed import DistributedContext, NullWriter
 from gap.training.evaluation import HeldOutEvaluator
 from gap.training.runtime import Runtime, resolve_runtime
 
@@ -114,8 +115,11 @@ class Trainer:
         data_path: str | None = None,
         expected_env: str | None = None,
         progress: bool = True,
+        distributed: DistributedContext | None = None,
     ) -> None:
         self.config = config
+        self.distributed = distributed  # None: one process; else this rank of `gap train --nproc`
+        self.is_main = distributed is None or distributed.is_main
         self.run_dir = Path(run_dir)
         self.progress = progress
         check_env(dataset, expected_env)
@@ -132,6 +136,9 @@ class Trainer:
         torch.manual_seed(config.seed)
         model = build_model(config.model, config.model_config)
         self.model: LatentModel = model.to(device, memory_format=torch.channels_last)
+        self.loss_fn = (
+            self.model.loss if distributed is None else distributed.data_parallel(self.model)
+        )
         self.optimizer = make_adam(self.model, config.lr, config.adam_eps)
         self.average = weight_average(self.model, config.ema_decay)
         self.rng = np.random.default_rng(config.seed)
@@ -162,7 +169,12 @@ class Trainer:
             "held_out_episodes": held_out.num_episodes,
             "fingerprint": dataset_fingerprint(dataset),
         }
-        self.resumed_from = self._prepare_run_dir()
+        if distributed is None:
+            self.resumed_from = self._prepare_run_dir()
+        else:
+            with distributed.main_first():
+                self.resumed_from = self._prepare_run_dir()
+            distributed.reseed(self.noise, config.seed, self.iteration)
 
     # ---- run directory -----------------------------------------------------------------------
 
@@ -193,6 +205,8 @@ class Trainer:
         if config_path.exists() and checkpoint_path.exists():
             self._load(checkpoint_path)
             resumed_from = self.iteration
+        if not self.is_main:  # rank 0 writes the run directory
+            return resumed_from
         history.append(
             {
                 "started": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -298,11 +312,12 @@ class Trainer:
         """One optimiser step at the given horizon; returns the detached loss terms."""
         config = self.config
         window = self.model.actions_needed(horizon)
-        batch = to_device(
-            self.sampler.sample(config.batch_size, window, self.rng), self.runtime.device
-        )
+        batch = self.sampler.sample(config.batch_size, window, self.rng)
+        if self.distributed is not None:  # every rank drew the global batch: take a share
+            batch = self.distributed.shard(batch)
+        batch = to_device(batch, self.runtime.device)
         with self.runtime.autocast():
-            out = self.model.loss(
+            out = self.loss_fn(
                 batch.frames,
                 batch.actions,
                 batch.goal,
@@ -338,14 +353,18 @@ class Trainer:
         from torch.utils.tensorboard import SummaryWriter  # slow import, only when training
 
         self._saved_iteration = self.iteration if self.resumed_from else 0
-        writer = SummaryWriter(
-            str(self.run_dir / "tb"), purge_step=self.iteration if self.resumed_from else None
+        writer = (
+            SummaryWriter(
+                str(self.run_dir / "tb"), purge_step=self.iteration if self.resumed_from else None
+            )
+            if self.is_main
+            else NullWriter()
         )
         bar = tqdm(
             total=config.iterations,
             initial=self.iteration,
             desc=f"train {config.model}",
-            disable=not self.progress,
+            disable=not (self.progress and self.is_main),
             dynamic_ncols=True,
             unit="it",
         )
@@ -355,7 +374,7 @@ class Trainer:
         try:
             with self._stop_signals():
                 while self.iteration < config.iterations:
-                    if self._stop_requested:
+                    if self._stop_now():
                         self._finish(writer)
                         bar.close()
                         print(
@@ -394,8 +413,15 @@ class Trainer:
             writer.close()
         return TrainResult(self.run_dir, self.iteration, dict(self.metrics), self.resumed_from)
 
+    def _stop_now(self) -> bool:
+        if self.distributed is None:
+            return self._stop_requested
+        return self.distributed.any_stop(self._stop_requested, self.runtime.device)
+
     def _periodic(self, writer: Any) -> None:
         config, it = self.config, self.iteration
+        if not self.is_main:
+            return
         if it % config.eval_every == 0:
             self._evaluate(writer)
         if it % config.image_every == 0:
@@ -406,6 +432,8 @@ class Trainer:
 
     def _finish(self, writer: Any) -> None:
         """Final evaluation, images and checkpoint at the current iteration."""
+        if not self.is_main:
+            return
         if self.metrics.get("iteration") != self.iteration:
             self._evaluate(writer)
             self._images(writer)

@@ -1,0 +1,249 @@
+"""Scale-out: Ray for collection, evaluation and the reproduction's runs; `gap train --nproc`.
+
+Real clusters on this machine: one started with `ray start --head` and joined by address,
+and one inside this process (`ray.init`, 2 CPUs, no dashboard); real 2-process Gloo training.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from gap.data.collect import CollectConfig, collect
+from gap.errors import GapError
+from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
+from gap.experiments.reproduce import PRESETS, _train
+from gap.planning.cem import CEMConfig
+from gap.scaleout import ray_backend
+from gap.training.distributed import spawn
+from gap.training.presets import smoke
+from gap.training.train_cli import train
+
+GAP = [sys.executable, "-m", "gap.cli"]
+SMALL = CollectConfig("blocks", episodes=4, steps=3, workers=1, shard_episodes=1)
+CEM = CEMConfig(samples=20, elites=4)
+
+
+def files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def trials(folder: Path) -> list[dict]:
+    """The per-trial table without the planning times (wall clock)."""
+    with open(folder / "trials.csv") as file:
+        return [
+            {k: v for k, v in row.items() if k != "planning_seconds"}
+            for row in csv.DictReader(file)
+        ]
+
+
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def local_dataset(tmp_path_factory):
+    return collect(SMALL, tmp_path_factory.mktemp("local") / "blocks")
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory, tiny_blocks_path):
+    run_dir = tmp_path_factory.mktemp("run") / "gap"
+    train(None, smoke("gap"), str(tiny_blocks_path), str(run_dir), None, False)
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": ray_backend.WORKER_ENV})
+    yield ray
+    ray.shutdown()
+
+
+# Runs first, before the in-process cluster exists: `ray stop` ends every Ray process here.
+def test_cluster_started_by_address_collects_the_same_bytes(local_dataset, tmp_path):
+    port = free_port()
+    ray_cli = Path(sys.executable).with_name("ray")
+    start = [str(ray_cli), "start", "--head", "--node-ip-address", "127.0.0.1"]
+    start += ["--port", str(port), "--num-cpus", "2", "--include-dashboard", "false"]
+    subprocess.run([*start, "--disable-usage-stats"], check=True, capture_output=True, timeout=120)
+    try:
+        args = ["collect", "blocks", "--episodes", "4", "--steps", "3", "--seed", "0"]
+        args += ["--ray", f"127.0.0.1:{port}", "--out", str(tmp_path / "blocks")]
+        result = subprocess.run([*GAP, *args], capture_output=True, text=True, timeout=180)
+        assert result.returncode == 0, result.stderr
+    finally:
+        subprocess.run([str(ray_cli), "stop", "--force"], capture_output=True, timeout=120)
+    # shard_episodes differ (10 by default here, 1 locally): the dataset may not depend on it
+    assert files(tmp_path / "blocks") == files(local_dataset) | {
+        "collect_config.json": (tmp_path / "blocks" / "collect_config.json").read_bytes()
+    }
+    stored = json.loads((tmp_path / "blocks" / "collect_config.json").read_text())
+    assert stored == json.loads((local_dataset / "collect_config.json").read_text()) | {
+        "workers": 2,
+        "shard_episodes": 10,
+    }
+
+
+def test_ray_collection_is_byte_identical(ray_cluster, local_dataset, tmp_path):
+    path = collect(SMALL, tmp_path / "blocks", ray="local")
+    assert files(path) == files(local_dataset)
+    assert not (tmp_path / "blocks.partial").exists()
+
+
+def test_ray_evaluation_matches_local(ray_cluster, smoke_run, tmp_path):
+    config = EvalConfig(task=1, trials=3, batch=2, videos=1, cem=CEM)  # two batches
+    planner, name = build_planner(str(smoke_run), False, "cpu", CEM)
+    local = evaluate(planner, name, config, tmp_path / "local", progress=False)
+    spec = ray_backend.PlannerSpec(str(smoke_run), oracle=False, device="cpu")
+    remote = ray_backend.evaluate("local", spec, config, tmp_path / "ray", progress=False)
+    assert trials(tmp_path / "ray") == trials(tmp_path / "local")
+    assert (remote.successes, remote.mean_final_distance) == (
+        local.successes,
+        local.mean_final_distance,
+    )
+    assert (tmp_path / "ray" / "episodes.gif").stat().st_size > 0
+
+
+def _ray_worker_pids(name: str) -> list[int]:
+    """Ray workers titled ``ray::<name>`` while they run that task."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                title = (entry / "cmdline").read_bytes().split(b"\0")[0].decode()
+            except OSError:
+                continue
+            if title.startswith(f"ray::{name}"):
+                pids.append(int(entry.name))
+    return pids
+
+
+def test_killed_training_task_is_retried_and_resumes(ray_cluster, tiny_blocks_path, tmp_path):
+    preset = replace(PRESETS["smoke"], iterations=300)
+    job = ray_backend.Job(
+        "train gap", _train, (preset, tmp_path, "blocks", "gap", tiny_blocks_path, "cpu", False)
+    )
+    done: dict = {}
+    runner = threading.Thread(
+        target=lambda: done.update(ray_backend.fan_out("local", [job], "train"))
+    )
+    runner.start()
+    checkpoint = tmp_path / "runs" / "blocks-gap" / "checkpoint.pt"
+    deadline = time.time() + 60
+    while time.time() < deadline and not checkpoint.exists():
+        time.sleep(0.05)
+    pids = _ray_worker_pids("_run_job")
+    assert checkpoint.exists() and len(pids) == 1
+    os.kill(pids[0], signal.SIGKILL)
+    runner.join(timeout=120)
+    assert not runner.is_alive()
+    run_dir, _ = done["train gap"]
+    history = json.loads((run_dir / "config.json").read_text())["history"]
+    assert len(history) == 2 and 0 < history[1]["from_iteration"] < 300
+    assert torch.load(checkpoint, weights_only=False)["iteration"] == 300
+
+
+def _parameters(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path / "checkpoint.pt", weights_only=False)["model"]
+
+
+def test_two_gloo_processes_match_one_on_the_same_global_batch(tiny_blocks_path, tmp_path):
+    """Each rank draws its own posterior noise for its half of the batch, so the runs agree
+    to a tolerance, not bit for bit: after 4 Adam steps the parameters differ by less than
+    a fifth of how far they moved from the initialisation."""
+    config = replace(smoke("gap"), iterations=4, batch_size=8)
+    one = train(None, config, str(tiny_blocks_path), str(tmp_path / "one"), None, False)
+    two = spawn(2, "cpu", train, config, str(tiny_blocks_path), str(tmp_path / "two"), None, False)
+    assert one.iteration == two.iteration == 4
+    torch.manual_seed(config.seed)
+    from gap.models.registry import build_model
+
+    initial = build_model("gap", config.model_config).state_dict()
+    a, b = _parameters(tmp_path / "one"), _parameters(tmp_path / "two")
+    moved = sum(float((a[k] - initial[k]).square().sum()) for k in a) ** 0.5
+    apart = sum(float((a[k] - b[k]).square().sum()) for k in a) ** 0.5
+    assert 0 < apart < 0.2 * moved
+    assert (tmp_path / "two" / "metrics.json").is_file() and list(
+        (tmp_path / "two" / "tb").iterdir()
+    )
+    # the 2-process run resumes from its checkpoint, as a 1-process run would
+    more = replace(config, iterations=6)
+    resumed = spawn(
+        2, "cpu", train, more, str(tiny_blocks_path), str(tmp_path / "two"), None, False
+    )
+    assert (resumed.resumed_from, resumed.iteration) == (4, 6)
+    assert torch.load(tmp_path / "two" / "checkpoint.pt", weights_only=False)["iteration"] == 6
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*GAP, *args], capture_output=True, text=True, timeout=120)
+
+
+def test_bad_inputs_give_one_clear_line(tiny_blocks_path, tmp_path):
+    unreachable = run_cli(
+        "collect",
+        "blocks",
+        "--episodes",
+        "1",
+        "--ray",
+        f"127.0.0.1:{free_port()}",
+        "--out",
+        str(tmp_path / "x"),
+    )
+    assert unreachable.returncode == 2
+    assert (
+        unreachable.stderr.strip().splitlines() == [unreachable.stderr.strip().splitlines()[0]]
+        and "gap collect: error: cannot reach a Ray cluster at 127.0.0.1:" in unreachable.stderr
+    )
+    base = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
+    zero = run_cli(*base, "--out", str(tmp_path / "r0"), "--nproc", "0")
+    assert zero.returncode == 2
+    assert zero.stderr.strip().splitlines() == [
+        "gap train: error: --nproc must be at least 1, got 0"
+    ]
+    gpus = torch.cuda.device_count()
+    many = run_cli(
+        *base, "--out", str(tmp_path / "r1"), "--nproc", str(gpus + 1), "--device", "cuda"
+    )
+    assert many.returncode == 2
+    assert many.stderr.strip().splitlines() == [
+        f"gap train: error: --nproc {gpus + 1} needs {gpus + 1} GPUs, but this machine has {gpus}"
+    ]
+    uneven = run_cli(*base, "--out", str(tmp_path / "r2"), "--nproc", "3")
+    assert uneven.returncode == 2 and "does not split evenly over --nproc 3" in uneven.stderr
+    assert not any((tmp_path / name).exists() for name in ("x", "r0", "r1", "r2"))
+
+
+def test_missing_ray_is_one_clear_line(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with (
+        pytest.raises(GapError, match=r"--ray needs the ray package: pip install"),
+        ray_backend.cluster("auto"),
+    ):
+        pass
+
+
+def test_training_imports_no_mujoco():
+    code = "import sys, gap.training.trainer, gap.training.train_cli, gap.data; "
+    code += "print('mujoco' in sys.modules)"
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120
+    )
+    assert result.stdout.strip() == "False"
