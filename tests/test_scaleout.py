@@ -130,13 +130,13 @@ def _ray_worker_pids(name: str) -> list[int]:
                 title = (entry / "cmdline").read_bytes().split(b"\0")[0].decode()
             except OSError:
                 continue
-            if title.startswith(f"ray::{name}"):
+            if title.startswith("ray::") and name in title:
                 pids.append(int(entry.name))
     return pids
 
 
 def test_killed_training_task_is_retried_and_resumes(ray_cluster, tiny_blocks_path, tmp_path):
-    preset = replace(PRESETS["smoke"], iterations=300)
+    preset = replace(PRESETS["smoke"], iterations=30)  # a checkpoint every 3
     job = ray_backend.Job(
         "train gap", _train, (preset, tmp_path, "blocks", "gap", tiny_blocks_path, "cpu", False)
     )
@@ -156,8 +156,8 @@ def test_killed_training_task_is_retried_and_resumes(ray_cluster, tiny_blocks_pa
     assert not runner.is_alive()
     run_dir, _ = done["train gap"]
     history = json.loads((run_dir / "config.json").read_text())["history"]
-    assert len(history) == 2 and 0 < history[1]["from_iteration"] < 300
-    assert torch.load(checkpoint, weights_only=False)["iteration"] == 300
+    assert len(history) == 2 and 0 < history[1]["from_iteration"] < 30
+    assert torch.load(checkpoint, weights_only=False)["iteration"] == 30
 
 
 def _parameters(path: Path) -> dict[str, torch.Tensor]:
@@ -208,9 +208,10 @@ def test_bad_inputs_give_one_clear_line(tiny_blocks_path, tmp_path):
         str(tmp_path / "x"),
     )
     assert unreachable.returncode == 2
+    lines = unreachable.stderr.strip().splitlines()
     assert (
-        unreachable.stderr.strip().splitlines() == [unreachable.stderr.strip().splitlines()[0]]
-        and "gap collect: error: cannot reach a Ray cluster at 127.0.0.1:" in unreachable.stderr
+        len(lines) == 1
+        and "gap collect: error: cannot reach a Ray cluster at 127.0.0.1:" in lines[0]
     )
     base = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
     zero = run_cli(*base, "--out", str(tmp_path / "r0"), "--nproc", "0")

@@ -10,6 +10,7 @@ the data do not depend on the number of workers.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -158,17 +159,23 @@ def collect(
     ]
     total_frames = config.episodes * (config.steps + 1)
     done_frames = total_frames - sum((b - a) * (config.steps + 1) for _, _, a, b, _, _ in jobs)
-    with tqdm(
-        total=total_frames,
-        initial=done_frames,
-        unit="frame",
-        unit_scale=True,
-        desc=f"collect {config.env}",
-        smoothing=0.1,
-    ) as bar:
-        if jobs and ray is not None:
-            from gap.scaleout.ray_backend import collect_shards
+    connection = contextlib.nullcontext()
+    if jobs and ray is not None:  # connect first: an unreachable cluster fails before the bar
+        from gap.scaleout.ray_backend import cluster, collect_shards
 
+        connection = cluster(ray)
+    with (
+        connection,
+        tqdm(
+            total=total_frames,
+            initial=done_frames,
+            unit="frame",
+            unit_scale=True,
+            desc=f"collect {config.env}",
+            smoothing=0.1,
+        ) as bar,
+    ):
+        if jobs and ray is not None:
             for start, arrays in collect_shards(ray, [job[:5] for job in jobs]):
                 write_shard(partial, start, arrays)
                 bar.update(len(arrays["seed"]) * (config.steps + 1))

@@ -141,6 +141,8 @@ class _EvalWorker:
     """One planner and one batch of task environments, kept for every batch it plans."""
 
     def __init__(self, spec: PlannerSpec, checkpoint: bytes | None, config) -> None:
+        import torch  # noqa: F401  (imported first so that its thread count is set here)
+
         from gap.envs import make_task_env
         from gap.experiments.evaluate import build_planner
 

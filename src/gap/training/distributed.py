@@ -151,8 +151,9 @@ def _rank_main(rank, world_size, port, cuda, messages, fn, args) -> None:
 def spawn(nproc: int, device: str, fn: Callable[..., Any], *args: Any) -> Any:
     """Run ``fn(context, *args)`` on ``nproc`` ranks; returns rank 0's result.
 
-    A GapError on any rank is raised here with its message; Ctrl-C or SIGTERM here stops
-    the ranks at an iteration boundary (rank 0 saves first) and then raises KeyboardInterrupt.
+    A GapError on any rank is raised here with its message. Ctrl-C or SIGTERM (here or on
+    a rank) stops the ranks at one iteration boundary, rank 0 saving first, and then raises
+    KeyboardInterrupt here.
     """
     cuda = resolve_device(device).type == "cuda"
     context = mp.get_context("spawn")
@@ -182,10 +183,8 @@ def spawn(nproc: int, device: str, fn: Callable[..., Any], *args: Any) -> Any:
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
-    if interrupted:
-        raise KeyboardInterrupt
-    while not messages.empty():
+    while not interrupted and not messages.empty():
         kind, payload = messages.get()
         if kind == "result":
             return payload
-    return None
+    raise KeyboardInterrupt  # the ranks stopped at a stop request, rank 0's checkpoint saved

@@ -136,9 +136,8 @@ class Trainer:
         torch.manual_seed(config.seed)
         model = build_model(config.model, config.model_config)
         self.model: LatentModel = model.to(device, memory_format=torch.channels_last)
-        self.loss_fn = (
-            self.model.loss if distributed is None else distributed.data_parallel(self.model)
-        )
+        # `gap train --nproc`: model.loss through DistributedDataParallel
+        self._parallel_loss = None if distributed is None else distributed.data_parallel(model)
         self.optimizer = make_adam(self.model, config.lr, config.adam_eps)
         self.average = weight_average(self.model, config.ema_decay)
         self.rng = np.random.default_rng(config.seed)
@@ -316,8 +315,9 @@ class Trainer:
         if self.distributed is not None:  # every rank drew the global batch: take a share
             batch = self.distributed.shard(batch)
         batch = to_device(batch, self.runtime.device)
+        loss = self.model.loss if self._parallel_loss is None else self._parallel_loss
         with self.runtime.autocast():
-            out = self.loss_fn(
+            out = loss(
                 batch.frames,
                 batch.actions,
                 batch.goal,
