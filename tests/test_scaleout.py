@@ -164,30 +164,40 @@ def _parameters(path: Path) -> dict[str, torch.Tensor]:
     return torch.load(path / "checkpoint.pt", weights_only=False)["model"]
 
 
-def test_two_gloo_processes_match_one_on_the_same_global_batch(tiny_blocks_path, tmp_path):
-    """Each rank draws its own posterior noise for its half of the batch, so the runs agree
-    to a tolerance, not bit for bit: after 4 Adam steps the parameters differ by less than
-    a fifth of how far they moved from the initialisation."""
-    config = replace(smoke("gap"), iterations=4, batch_size=8)
-    one = train(None, config, str(tiny_blocks_path), str(tmp_path / "one"), None, False)
-    two = spawn(2, "cpu", train, config, str(tiny_blocks_path), str(tmp_path / "two"), None, False)
-    assert one.iteration == two.iteration == 4
-    torch.manual_seed(config.seed)
+def _noise_free(context, *args):
+    """`train` with the posterior mean for every sample, so that no run draws noise."""
+    from gap.models.blocks import DiagonalGaussian
+
+    DiagonalGaussian.rsample = lambda self, generator=None: self.mean
+    return train(context, *args)
+
+
+def test_two_gloo_processes_match_one_on_the_same_global_batch(
+    tiny_blocks_path, tmp_path, monkeypatch
+):
+    """Without the posterior noise (each rank draws its own for its half of the batch), 2
+    ranks on halves of the global batch of 8 train as 1 process on all of it: after 4 Adam
+    steps the parameters differ by under 0.1 % of how far they moved (float32 sums in
+    another order). The 2-rank run then resumes from its checkpoint."""
+    from gap.models.blocks import DiagonalGaussian
     from gap.models.registry import build_model
 
+    monkeypatch.setattr(DiagonalGaussian, "rsample", lambda self, generator=None: self.mean)
+    config = replace(smoke("gap"), iterations=4, batch_size=8, precision="fp32")
+    data = str(tiny_blocks_path)
+    one = train(None, config, data, str(tmp_path / "one"), None, False)
+    two = spawn(2, "cpu", _noise_free, config, data, str(tmp_path / "two"), None, False)
+    assert one.iteration == two.iteration == 4
+    torch.manual_seed(config.seed)
     initial = build_model("gap", config.model_config).state_dict()
     a, b = _parameters(tmp_path / "one"), _parameters(tmp_path / "two")
     moved = sum(float((a[k] - initial[k]).square().sum()) for k in a) ** 0.5
     apart = sum(float((a[k] - b[k]).square().sum()) for k in a) ** 0.5
-    assert 0 < apart < 0.2 * moved
-    assert (tmp_path / "two" / "metrics.json").is_file() and list(
-        (tmp_path / "two" / "tb").iterdir()
-    )
-    # the 2-process run resumes from its checkpoint, as a 1-process run would
+    assert moved > 0 and apart < 1e-3 * moved, (apart, moved)
+    assert (tmp_path / "two" / "metrics.json").is_file()
+    assert list((tmp_path / "two" / "tb").iterdir())
     more = replace(config, iterations=6)
-    resumed = spawn(
-        2, "cpu", train, more, str(tiny_blocks_path), str(tmp_path / "two"), None, False
-    )
+    resumed = spawn(2, "cpu", train, more, data, str(tmp_path / "two"), None, False)
     assert (resumed.resumed_from, resumed.iteration) == (4, 6)
     assert torch.load(tmp_path / "two" / "checkpoint.pt", weights_only=False)["iteration"] == 6
 

@@ -5,7 +5,8 @@ atomically into ``<out>.partial/``; when all are done they are packed into a Min
 at ``<out>.tmp`` which is then renamed to ``<out>``. An interrupted run (Ctrl-C or kill -9)
 therefore never leaves a dataset under the final name, and rerunning the same command
 resumes from the shards already written. Episode ``i`` is seeded from (seed, i) alone, so
-the data do not depend on the number of workers.
+the data do not depend on the number of workers, nor on whether Ray tasks collected them
+(``collect(..., ray=ADDRESS)``, `gap.scaleout.ray_backend`).
 """
 
 from __future__ import annotations
