@@ -34,9 +34,7 @@ from gap.errors import GapError
 from gap.scaleout.threads import set_threads
 
 RETRIES = 3  # reruns of a task whose worker or node died
-# Every worker: one thread per CPU it asks for, and no progress bars of its own (the driver
-# draws one for the whole fan-out).
-WORKER_ENV = {"OMP_NUM_THREADS": "1", "TQDM_DISABLE": "1"}
+WORKER_ENV = {"OMP_NUM_THREADS": "1"}  # every task asks for one CPU
 
 
 def _import_ray():
@@ -74,6 +72,7 @@ def cluster(address: str) -> Iterator[Any]:
         ray.init(
             address=None if address == "local" else address,
             include_dashboard=False,
+            log_to_driver=False,  # the workers' own bars and prints: one bar for the fan-out
             runtime_env={"env_vars": WORKER_ENV},
         )
     except (ConnectionError, RuntimeError, ValueError) as error:
