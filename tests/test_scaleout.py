@@ -98,14 +98,18 @@ def test_cluster_started_by_address_collects_the_same_bytes(local_dataset, tmp_p
     ray_cli = Path(sys.executable).with_name("ray")
     start = [str(ray_cli), "start", "--head", "--node-ip-address", "127.0.0.1"]
     start += ["--port", str(port), "--num-cpus", "2", "--include-dashboard", "false"]
-    subprocess.run([*start, "--disable-usage-stats"], check=True, capture_output=True, timeout=120)
+    # token authentication (Ray's default) needs a token shared by head and driver: off here
+    env = os.environ | {"RAY_AUTH_MODE": "disabled"}
+    subprocess.run(
+        [*start, "--disable-usage-stats"], check=True, capture_output=True, timeout=120, env=env
+    )
     try:
         args = ["collect", "blocks", "--episodes", "4", "--steps", "3", "--seed", "0"]
         args += ["--ray", f"127.0.0.1:{port}", "--out", str(tmp_path / "blocks")]
-        result = subprocess.run([*GAP, *args], capture_output=True, text=True, timeout=180)
+        result = subprocess.run([*GAP, *args], capture_output=True, text=True, timeout=180, env=env)
         assert result.returncode == 0, result.stderr
     finally:
-        subprocess.run([str(ray_cli), "stop", "--force"], capture_output=True, timeout=120)
+        subprocess.run([str(ray_cli), "stop", "--force"], capture_output=True, timeout=120, env=env)
     # shard_episodes differ (10 by default here, 1 locally): the dataset may not depend on it
     assert contents(tmp_path / "blocks") == contents(local_dataset) | {
         "collect_config.json": (tmp_path / "blocks" / "collect_config.json").read_bytes()
