@@ -93,7 +93,7 @@ def ray_cluster():
 
 
 # Runs first, before the in-process cluster exists: `ray stop` ends every Ray process here.
-def test_cluster_started_by_address_collects_the_same_bytes(local_dataset, tmp_path):
+def test_cluster_started_by_address_collects_the_same_dataset(local_dataset, tmp_path):
     port = free_port()
     ray_cli = Path(sys.executable).with_name("ray")
     start = [str(ray_cli), "start", "--head", "--node-ip-address", "127.0.0.1"]
@@ -121,7 +121,7 @@ def test_cluster_started_by_address_collects_the_same_bytes(local_dataset, tmp_p
     }
 
 
-def test_ray_collection_is_byte_identical(ray_cluster, local_dataset, tmp_path):
+def test_ray_collection_matches_a_local_one(ray_cluster, local_dataset, tmp_path):
     path = collect(SMALL, tmp_path / "blocks", ray="local")
     assert contents(path) == contents(local_dataset)
     assert not (tmp_path / "blocks.partial").exists()
