@@ -10,7 +10,7 @@ import argparse
 import csv
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +64,8 @@ def evaluate(planner, planner_name: str, config: EvalConfig, out: Path, progress
         raise GapError(f"unknown task {config.task!r}; tasks are 1, 2, 3 and 4")
     if config.trials < 1:
         raise GapError(f"--trials must be at least 1, got {config.trials}")
+    if getattr(planner, "acts_per_step", False):  # a policy (RIG) acts after every step
+        config = replace(config, mpc=replace(config.mpc, replan_every=1))
     out.mkdir(parents=True, exist_ok=True)
     generator = make_generator(config.seed)
     batch = min(config.batch, config.trials)
@@ -152,8 +154,9 @@ def build_planner(
     precision: str = "fp32",
     cost: str = "latent",
 ):
-    """The oracle, or latent MPC with the model trained in ``run`` (rolled out at
-    ``precision``, scored by ``cost``, see `gap.planning.latent_mpc`); and its name."""
+    """The oracle, latent MPC with the model trained in ``run`` (rolled out at
+    ``precision``, scored by ``cost``, see `gap.planning.latent_mpc`), or the policy of a
+    RIG run; and its name."""
     from gap.planning.latent_mpc import LatentPlanner
     from gap.planning.oracle import OraclePlanner
 
@@ -162,9 +165,13 @@ def build_planner(
     if run is None:
         raise GapError("give --run RUN_DIR (a trained model) or --oracle")
     from gap.models.registry import load_model
+    from gap.rig.policy import is_rig_run, load_rig_policy
     from gap.training.runtime import resolve_device
 
     torch_device = resolve_device(device)
+    if is_rig_run(run):  # a policy, not a model to plan with: acts on every step
+        policy = load_rig_policy(run, torch_device)
+        return policy, policy.name
     model = load_model(run, torch_device)
     return LatentPlanner(model, cem_config, torch_device, precision, cost), model.name
 

@@ -62,7 +62,9 @@ class ImageModel(LatentModel):
     ) -> torch.Tensor:
         """Decoded predictions for h = 0..H from the mean latent: (B, H + 1, 3, 64, 64)."""
         z = self.encode(image, goal, start).mean
-        latents = torch.cat([z.unsqueeze(1), self.rollout(z, actions, history)], dim=1)
+        latents = z.unsqueeze(1)
+        if actions.shape[1] > 0:  # a model without dynamics (the VAE) predicts h = 0 only
+            latents = torch.cat([latents, self.rollout(z, actions, history)], dim=1)
         batch, steps = latents.shape[:2]
         decoded = self.decode(latents.reshape(batch * steps, -1))
         return decoded.reshape(batch, steps, *decoded.shape[1:])

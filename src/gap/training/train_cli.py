@@ -14,7 +14,12 @@ from gap.training.presets import PRESETS
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset directory written by `gap collect`")
-    parser.add_argument("--model", required=True, choices=MODEL_NAMES, help="which model to train")
+    parser.add_argument(
+        "--model",
+        required=True,
+        choices=(*MODEL_NAMES, "rig"),
+        help="which model to train (rig: a VAE, then SAC in its latent space; docs/rig.md)",
+    )
     parser.add_argument(
         "--preset",
         default="quick",
@@ -70,6 +75,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--env",
         help="refuse data from any other env (blocks, door, or a full id like gap/Blocks-v0)",
     )
+    parser.add_argument(
+        "--vae", help="rig: reuse this trained VAE run instead of training one (same scene)"
+    )
+    parser.add_argument("--steps", type=int, help="rig: total SAC environment steps")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -114,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
         raise GapError("this build has no dataset loader (gap.data.load)")
     from gap.training.trainer import Trainer
 
+    if args.model == "rig":
+        return _run_rig(args)
     config = build_config(args)
     expected_env = ENV_IDS.get(args.env, args.env) if args.env else None
     dataset = load(args.data)
@@ -130,4 +141,29 @@ def run(args: argparse.Namespace) -> int:
     result = trainer.run()
     summary = ", ".join(f"{k}={v:.4g}" for k, v in result.metrics.items() if k != "iteration")
     print(f"trained {config.model} to iteration {result.iteration} in {args.out}: {summary}")
+    return 0
+
+
+def _run_rig(args: argparse.Namespace) -> int:
+    """RIG: the VAE (the VAE flags above apply to it) and then SAC in the live scene."""
+    from gap.rig.config import PRESETS as RIG_PRESETS
+    from gap.rig.train import RigTrainer
+
+    config = RIG_PRESETS[args.preset]().with_overrides(
+        steps=args.steps, seed=args.seed, device=args.device, vae_iterations=args.iterations
+    )
+    vae_overrides = {"batch_size": args.batch_size, "lr": args.lr, "episodes": args.episodes}
+    trainer = RigTrainer(
+        config,
+        args.data,
+        args.out,
+        vae_run=args.vae,
+        vae_overrides=vae_overrides,
+        expected_env=ENV_IDS.get(args.env, args.env) if args.env else None,
+        progress=not args.no_progress,
+    )
+    result = trainer.run()
+    rate = result.timing.get("steps_per_s")
+    speed = f" at {rate:.0f} steps/s" if rate else ""
+    print(f"trained rig to step {result.steps}{speed} in {args.out}")
     return 0

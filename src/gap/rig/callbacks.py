@@ -1,0 +1,163 @@
+"""SB3 callbacks of a RIG run: progress bar, periodic task evaluation, checkpoints, stop.
+
+SB3 itself logs SAC's losses, the entropy coefficient and the episode rewards to
+TensorBoard; these add the evaluation successes, the final latent distance of training
+episodes and the time split (environment, encoding, SAC updates).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from tqdm import tqdm
+
+from gap.planning.cem import make_generator
+from gap.planning.episodes import MPCConfig, run_episodes
+from gap.rig.checkpoint import save_checkpoint
+from gap.rig.env import LatentGoalVecEnv
+from gap.rig.policy import RigPolicy
+
+EVAL_SEED = 1  # periodic evaluation's trial seeds; `gap eval` reports on seed 0's
+EVAL_LOG = "eval.jsonl"
+
+
+class RigCallback(BaseCallback):
+    """After every vectorised step: the progress bar; every ``eval_every`` steps an
+    evaluation on the scene's tasks; every ``checkpoint_every`` steps a checkpoint; stops
+    learning (returns False) once ``should_stop()`` says so."""
+
+    def __init__(
+        self,
+        run: Path,
+        latent_env: LatentGoalVecEnv,
+        tasks: tuple[int, ...],
+        total: int,
+        eval_every: int,
+        eval_trials: int,
+        checkpoint_every: int,
+        should_stop: Callable[[], bool],
+        progress: bool = True,
+    ) -> None:
+        super().__init__()
+        self.run, self.latent_env, self.tasks, self.total = run, latent_env, tasks, total
+        self.eval_every, self.eval_trials = eval_every, eval_trials
+        self.checkpoint_every = checkpoint_every
+        self.should_stop = should_stop
+        self.progress = progress
+        self.distances: deque[float] = deque(maxlen=50)
+        self.success: float | None = None
+        self._envs: dict[int, list] = {}
+        self.bar: tqdm | None = None
+        self._began = 0.0
+        self._steps_at_start = 0
+        self._eval_seconds = 0.0
+
+    # ---- SB3 hooks ----------------------------------------------------------------------------
+    def _on_training_start(self) -> None:
+        self._began = time.perf_counter()
+        self._steps_at_start = self.num_timesteps
+        self.bar = tqdm(
+            total=self.total,
+            initial=self.num_timesteps,
+            desc="train rig",
+            unit="step",
+            disable=not self.progress,
+            dynamic_ncols=True,
+        )
+
+    def _on_step(self) -> bool:
+        step, workers = self.num_timesteps, self.training_env.num_envs
+        for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
+            if done and "latent_distance" in info:
+                self.distances.append(info["latent_distance"])
+        if self._crossed(step, workers, self.eval_every):
+            self.evaluate()
+        if self._crossed(step, workers, self.checkpoint_every):
+            save_checkpoint(self.run, self.model)
+        self._update_bar(workers)
+        return not self.should_stop()
+
+    def _on_training_end(self) -> None:
+        self.log_timing()
+        if self.bar is not None:
+            self.bar.close()
+        for envs in self._envs.values():
+            for env in envs:
+                env.close()
+
+    # ---- work -------------------------------------------------------------------------------
+    @staticmethod
+    def _crossed(step: int, workers: int, every: int) -> bool:
+        return step // every > (step - workers) // every
+
+    def _update_bar(self, workers: int) -> None:
+        if self.bar is None:
+            return
+        self.bar.update(workers)
+        postfix = {}
+        if self.distances:
+            postfix["dist"] = f"{np.mean(self.distances):.2f}"
+        if self.success is not None:
+            postfix["success"] = f"{self.success:.0%}"
+        self.bar.set_postfix(postfix, refresh=False)
+
+    def evaluate(self) -> dict[str, float]:
+        """Success of the deterministic policy on each of the scene's tasks (30 steps, the
+        task's goal image), logged to TensorBoard and ``eval.jsonl``."""
+        from gap.envs import make_task_env
+        from gap.experiments.evaluate import trial_seed
+
+        began = time.perf_counter()
+        policy = RigPolicy(self.latent_env.coder, self.model)
+        rates = {}
+        for task in self.tasks:
+            envs = self._envs.setdefault(
+                task, [make_task_env(task) for _ in range(self.eval_trials)]
+            )
+            seeds = [trial_seed(EVAL_SEED, t) for t in range(self.eval_trials)]
+            records = run_episodes(
+                envs, policy, seeds, MPCConfig(replan_every=1), make_generator(EVAL_SEED)
+            )
+            rates[f"task{task}"] = float(np.mean([r.success for r in records]))
+            self.logger.record(f"eval/success_task{task}", rates[f"task{task}"])
+            distance = float(np.mean([r.final_distance for r in records]))
+            self.logger.record(f"eval/final_distance_task{task}", distance)
+        self.success = float(np.mean(list(rates.values())))
+        if self.distances:
+            self.logger.record("rollout/final_latent_distance", float(np.mean(self.distances)))
+        self._eval_seconds += time.perf_counter() - began
+        self.log_timing()
+        self.logger.dump(self.num_timesteps)
+        with open(self.run / EVAL_LOG, "a") as file:
+            file.write(json.dumps({"step": self.num_timesteps, **rates}) + "\n")
+        return rates
+
+    def timing(self) -> dict[str, float]:
+        """This session's steps/s and its seconds in the workers (physics and rendering),
+        in encoding and in SAC updates; periodic evaluation is left out of the wall time."""
+        wall = time.perf_counter() - self._began - self._eval_seconds
+        steps = self.num_timesteps - self._steps_at_start
+        return {
+            "steps": steps,
+            "wall_seconds": wall,
+            "steps_per_s": steps / max(wall, 1e-9),
+            "env_seconds": self.latent_env.env_seconds,
+            "encode_seconds": self.latent_env.encode_seconds,
+            "update_seconds": self.model.update_seconds,
+            "eval_seconds": self._eval_seconds,
+        }
+
+    def log_timing(self) -> None:
+        timing = self.timing()
+        if timing["steps"] <= 0:
+            return
+        self.logger.record("perf/steps_per_s", timing["steps_per_s"])
+        for part in ("env", "encode", "update"):
+            share = timing[f"{part}_seconds"] / timing["wall_seconds"]
+            self.logger.record(f"perf/{part}_share", share)

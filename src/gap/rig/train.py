@@ -1,0 +1,271 @@
+"""Train RIG into a run directory: the VAE (or a given one), then SAC in its latent space.
+
+A RIG run directory holds ``config.json`` (the RigConfig, the VAE run, the data, the git
+commit and the history of starts), ``vae/`` (its own VAE run, unless ``--vae`` named one),
+``policy/`` (the latest checkpoint: SAC and its replay buffer, `gap.rig.checkpoint`),
+``tb/`` (TensorBoard: SAC's losses and entropy coefficient, episode rewards, evaluation
+success, the time split, the decoded imagined goals), ``eval.jsonl`` (periodic evaluation)
+and ``timing.json`` (steps/s and where the time went, per session). The same command on the
+same directory resumes from the latest checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gap.env_ids import ENV_IDS, TASK_ENV
+from gap.errors import GapError
+from gap.rig.config import RigConfig, config_differences
+from gap.training import checkpoint as ckpt
+
+VAE_DIR = "vae"
+TIMING = "timing.json"
+
+
+def scene_tasks(env_id: str) -> tuple[int, ...]:
+    """The tasks played in the scene of ``env_id``."""
+    return tuple(t for t, scene in TASK_ENV.items() if ENV_IDS[scene] == env_id)
+
+
+def check_vae_run(vae_run: Path, env_id: str) -> None:
+    """Refuse a missing VAE, a run of another model, or one trained on another scene."""
+    config_file = vae_run / ckpt.CONFIG
+    if not (vae_run / ckpt.CHECKPOINT).is_file() or not config_file.is_file():
+        raise GapError(f"no trained VAE at {vae_run} (train one with `gap train --model vae`)")
+    stored = ckpt.read_json(config_file)
+    model = stored.get("config", {}).get("model")
+    if model != "vae":
+        raise GapError(f"{vae_run} is a {model!r} run, not a VAE; RIG needs `--model vae`")
+    trained_on = stored.get("data", {}).get("env_id")
+    if trained_on != env_id:
+        raise GapError(f"the VAE {vae_run} was trained on {trained_on} data, not {env_id}")
+
+
+@dataclass
+class RigResult:
+    run_dir: Path
+    steps: int
+    timing: dict[str, float]
+
+
+class RigTrainer:
+    """Trains (or resumes) one RIG run on the scene of a dataset."""
+
+    def __init__(
+        self,
+        config: RigConfig,
+        data_path: str | Path,
+        run_dir: str | Path,
+        *,
+        vae_run: str | Path | None = None,
+        vae_overrides: dict[str, Any] | None = None,
+        expected_env: str | None = None,
+        progress: bool = True,
+    ) -> None:
+        from gap.data import load
+        from gap.training.runtime import resolve_device
+        from gap.training.trainer import check_env, dataset_fingerprint
+
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.progress = progress
+        self.dataset = load(data_path)
+        check_env(self.dataset, expected_env)  # data of an unknown scene: one line
+        self.env_id = self.dataset.env_id
+        self.device = resolve_device(config.device)
+        self.data_info = {
+            "path": str(data_path),
+            "env_id": self.env_id,
+            "fingerprint": dataset_fingerprint(self.dataset),
+        }
+        self.own_vae = vae_run is None
+        self.vae_run = self.run_dir / VAE_DIR if self.own_vae else Path(vae_run).resolve()
+        self.vae_overrides = vae_overrides or {}
+        if not self.own_vae:
+            check_vae_run(self.vae_run, self.env_id)
+        self._stop_reason: str | None = None
+        self._prepare_run_dir()
+
+    # ---- run directory -----------------------------------------------------------------------
+    def _prepare_run_dir(self) -> None:
+        config_file = self.run_dir / ckpt.CONFIG
+        history: list[dict[str, Any]] = []
+        vae = VAE_DIR if self.own_vae else str(self.vae_run)
+        if config_file.exists():
+            stored = ckpt.read_json(config_file)
+            if stored.get("config", {}).get("model") != "rig":
+                raise GapError(f"{self.run_dir} holds a run of another model; use another --out")
+            old = RigConfig.from_dict({k: v for k, v in stored["config"].items() if k != "model"})
+            differences = config_differences(old, self.config)
+            if stored["vae"]["run"] != vae:
+                differences.append(f"vae: {stored['vae']['run']} -> {vae}")
+            if stored["data"]["fingerprint"] != self.data_info["fingerprint"]:
+                differences.append(f"data: {stored['data']['path']} -> {self.data_info['path']}")
+            if differences:
+                raise GapError(
+                    f"{self.run_dir} holds a RIG run with other settings"
+                    f" ({'; '.join(differences)}); use another --out"
+                )
+            history = stored.get("history", [])
+        elif self.run_dir.exists() and any(self.run_dir.iterdir()):
+            raise GapError(f"{self.run_dir} exists and is not a training run directory")
+        history.append(
+            {
+                "started": datetime.now(UTC).isoformat(timespec="seconds"),
+                "steps": self.config.steps,
+                "git_commit": ckpt.git_commit(),
+                "command": " ".join(sys.argv),
+            }
+        )
+        ckpt.write_json(
+            config_file,
+            {
+                "config": {"model": "rig", **self.config.to_dict()},
+                "vae": {"run": vae, "own": self.own_vae},
+                "data": self.data_info,
+                "git_commit": history[-1]["git_commit"],
+                "history": history,
+            },
+        )
+
+    # ---- the VAE -----------------------------------------------------------------------------
+    def train_vae(self) -> Path:
+        """The run's own VAE, trained (or resumed) with the VAE preset; a given one as is."""
+        if not self.own_vae:
+            return self.vae_run
+        from gap.training.presets import PRESETS
+        from gap.training.trainer import Trainer
+
+        vae_config = PRESETS[self.config.vae_preset]("vae")
+        vae_config = replace(
+            vae_config,
+            device=self.config.device,
+            seed=self.config.seed,
+            iterations=self.config.vae_iterations or vae_config.iterations,
+        ).with_overrides(**self.vae_overrides)
+        Trainer(
+            vae_config,
+            self.dataset,
+            self.vae_run,
+            data_path=self.data_info["path"],
+            expected_env=self.env_id,
+            progress=self.progress,
+        ).run()
+        check_vae_run(self.vae_run, self.env_id)
+        return self.vae_run
+
+    # ---- SAC ---------------------------------------------------------------------------------
+    def run(self) -> RigResult:
+        from stable_baselines3.common.logger import configure
+
+        from gap.models.registry import load_model
+        from gap.rig.callbacks import RigCallback
+        from gap.rig.checkpoint import latest_checkpoint, save_checkpoint
+        from gap.rig.env import make_training_env
+        from gap.rig.latent import LatentCoder
+        from gap.rig.sac import build_sac, load_sac
+        from gap.training.trainer import TrainingInterrupted
+
+        config = self.config
+        coder = LatentCoder(load_model(self.train_vae(), self.device), self.device)
+        checkpoint = latest_checkpoint(self.run_dir)
+        if checkpoint is None:
+            self._imagined_goals(coder)
+        self.dataset = None  # only the VAE and the latent statistics needed the frames
+        env = make_training_env(
+            self.env_id, coder, config.workers, config.episode_steps, config.seed
+        )
+        try:
+            if checkpoint is None:
+                sac = build_sac(config, env, self.device)
+            else:
+                sac = load_sac(checkpoint.sac, env, self.device, checkpoint.buffer)
+                print(f"resuming {self.run_dir} from step {sac.num_timesteps}", file=sys.stderr)
+            sac.set_logger(configure(str(self.run_dir / "tb"), ["tensorboard"]))
+            callback = RigCallback(
+                self.run_dir,
+                env.venv,
+                scene_tasks(self.env_id),
+                config.steps,
+                config.eval_every,
+                config.eval_trials,
+                config.checkpoint_every,
+                should_stop=lambda: self._stop_reason is not None,
+                progress=self.progress,
+            )
+            remaining = config.steps - sac.num_timesteps
+            if remaining > 0:
+                with self._stop_signals():
+                    sac.learn(remaining, callback=callback, reset_num_timesteps=False)
+                if latest_checkpoint(self.run_dir) is None or (
+                    latest_checkpoint(self.run_dir).step != sac.num_timesteps
+                ):
+                    save_checkpoint(self.run_dir, sac)
+                self._write_timing(callback.timing())
+            if self._stop_reason is not None:
+                print(
+                    f"stopped ({self._stop_reason}) at step {sac.num_timesteps}; checkpoint"
+                    " saved. Re-run the same command to resume.",
+                    file=sys.stderr,
+                )
+                raise TrainingInterrupted
+            timing = callback.timing() if remaining > 0 else {}
+            return RigResult(self.run_dir, int(sac.num_timesteps), timing)
+        finally:
+            env.close()
+
+    def _imagined_goals(self, coder, count: int = 16) -> None:
+        """Decode prior samples and save them (``imagined_goals.png``): do they look like
+        scenes? Also record how far the data's posterior means sit from the prior's scale."""
+        import imageio.v2 as imageio
+
+        generator = torch.Generator().manual_seed(self.config.seed)
+        frames = coder.decode(coder.sample_prior(count, generator))
+        grid = frames.reshape(2, count // 2, 64, 64, 3).transpose(0, 2, 1, 3, 4)
+        imageio.imwrite(self.run_dir / "imagined_goals.png", grid.reshape(128, -1, 3))
+        sample = self.dataset.frames[:, :: max(1, self.dataset.steps // 5)].reshape(-1, 64, 64, 3)
+        means = coder.encode(sample[:256])
+        ckpt.write_json(
+            self.run_dir / "latent_scale.json",
+            {
+                "posterior_mean_std_per_dim": float(means.std(axis=0).mean()),
+                "posterior_mean_norm": float(np.linalg.norm(means, axis=1).mean()),
+                "prior_norm": float(np.sqrt(coder.latent_dim)),
+            },
+        )
+
+    def _write_timing(self, timing: dict[str, float]) -> None:
+        path = self.run_dir / TIMING
+        sessions = ckpt.read_json(path)["sessions"] if path.is_file() else []
+        ckpt.write_json(path, {"sessions": [*sessions, timing]})
+
+    @contextlib.contextmanager
+    def _stop_signals(self) -> Iterator[None]:
+        """Ctrl-C / SIGTERM stop learning at the next step (then a checkpoint is written);
+        a second Ctrl-C interrupts at once."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+
+        def handler(signum: int, frame: Any) -> None:
+            if self._stop_reason is not None and signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            self._stop_reason = signal.Signals(signum).name
+
+        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for sig, old in previous.items():
+                signal.signal(sig, old)
