@@ -238,9 +238,9 @@ def test_reproduce_with_an_extra_model_trains_and_evaluates_only_that_one(
 
 def test_reproduce_refuses_an_unknown_model(tmp_path):
     result = run_cli(
-        "reproduce", "--preset", "smoke", "--models", "gap,rig", "--out", str(tmp_path)
+        "reproduce", "--preset", "smoke", "--models", "gap,vae", "--out", str(tmp_path)
     )
-    assert result.returncode == 2 and "unknown model 'rig'" in result.stderr
+    assert result.returncode == 2 and "unknown model 'vae'" in result.stderr
 
 
 @pytest.mark.parametrize("residual", [False, True])

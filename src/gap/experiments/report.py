@@ -117,7 +117,10 @@ def _objective(out: Path, model: str) -> str:
     configs = sorted((out / "runs").glob(f"*-{model}/config.json"))
     if not configs:
         return "-"
-    model_config = json.loads(configs[0].read_text())["config"]["model_config"]
+    config = json.loads(configs[0].read_text())["config"]
+    if model == "rig":
+        return f"VAE + SAC, {config['steps']:,} env steps"
+    model_config = config["model_config"]
     parts = []
     if model_config.get("consistency_weight", 0) > 0:
         scored = model_config.get("consistency_steps", 0)

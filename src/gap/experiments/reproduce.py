@@ -78,7 +78,7 @@ PRESETS = {
         name="paper",
         episodes=2000,
         steps=50,
-        models=("gap", "gap-no-goal", "gap-no-residual", "standard", "inverse"),
+        models=("gap", "gap-no-goal", "gap-no-residual", "standard", "inverse", "rig"),
         train="paper",
         iterations=None,
         eval_trials=200,
@@ -163,7 +163,11 @@ def reproduce(
     diagnoses = {}
     for task in preset.diagnose_tasks:
         scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
-        scene_runs = [runs[scene, m] for m in preset.models if MODELS[m].has_dynamics]
+        scene_runs = [
+            runs[scene, m] for m in preset.models if m in MODELS and MODELS[m].has_dynamics
+        ]
+        if not scene_runs:  # only RIG: no model to diagnose
+            continue
         diagnoses[task] = timed(
             f"diagnose task {task}",
             lambda t=task, r=scene_runs: _diagnose(preset, out, r, t, device),
@@ -243,6 +247,8 @@ def _train(preset, out: Path, scene: str, model: str, data_path: Path, device: s
     from gap.training.trainer import Trainer
 
     run_dir = out / "runs" / f"{scene}-{model}"
+    if model == "rig":  # the VAE, then SAC in the scene (gap.rig)
+        return _train_rig(preset, run_dir, data_path, ENV_IDS[scene], device)
     config = TRAIN_PRESETS[preset.train](model)
     config = replace(config, device=device)
     if preset.iterations is not None:
@@ -255,6 +261,15 @@ def _train(preset, out: Path, scene: str, model: str, data_path: Path, device: s
         config, load(data_path), run_dir, data_path=str(data_path), expected_env=ENV_IDS[scene]
     )
     trainer.run()
+    return run_dir
+
+
+def _train_rig(preset, run_dir: Path, data_path: Path, env_id: str, device: str) -> Path:
+    from gap.rig.config import PRESETS as RIG_PRESETS
+    from gap.rig.train import RigTrainer
+
+    config = RIG_PRESETS[preset.train]().with_overrides(device=device)
+    RigTrainer(config, data_path, run_dir, expected_env=env_id).run()
     return run_dir
 
 
@@ -290,7 +305,9 @@ def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) ->
     from gap.models.registry import MODELS
 
     target = out / "model-error"
-    blocks_runs = {m: runs["blocks", m] for m in preset.models if ("blocks", m) in runs}
+    blocks_runs = {
+        m: runs["blocks", m] for m in preset.models if ("blocks", m) in runs and m in MODELS
+    }
     labels = {model_label(m, run) for m, run in blocks_runs.items() if MODELS[m].has_decoder}
     if _table_models(target / "model_error.csv") >= labels:
         print(f"{target} exists")
@@ -368,7 +385,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--models",
         type=_model_list,
         help="comma-separated models instead of the preset's (e.g. "
-        "gap,standard,gap-no-goal,gap-no-residual,inverse); rerunning with more models into "
+        "gap,standard,gap-no-goal,gap-no-residual,inverse,rig); rerunning with more models into "
         "the same --out trains and evaluates only the new ones",
     )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
@@ -390,9 +407,10 @@ def _model_list(text: str) -> tuple[str, ...]:
     from gap.models.registry import MODEL_NAMES
 
     models = tuple(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
-    unknown = [m for m in models if m not in MODEL_NAMES or m == "vae"]
+    names = (*(m for m in MODEL_NAMES if m != "vae"), "rig")
+    unknown = [m for m in models if m not in names]
     if unknown or not models:
-        choices = ", ".join(m for m in MODEL_NAMES if m != "vae")
+        choices = ", ".join(names)
         raise argparse.ArgumentTypeError(
             f"unknown model {unknown[0] if unknown else text!r}; choose from: {choices}"
         )

@@ -4,9 +4,10 @@ A RIG run directory holds ``config.json`` (the RigConfig, the VAE run, the data,
 commit and the history of starts), ``vae/`` (its own VAE run, unless ``--vae`` named one),
 ``policy/`` (the latest checkpoint: SAC and its replay buffer, `gap.rig.checkpoint`),
 ``tb/`` (TensorBoard: SAC's losses and entropy coefficient, episode rewards, evaluation
-success, the time split, the decoded imagined goals), ``eval.jsonl`` (periodic evaluation)
-and ``timing.json`` (steps/s and where the time went, per session). The same command on the
-same directory resumes from the latest checkpoint.
+success, the time split), ``eval.jsonl`` (periodic evaluation), ``imagined_goals.png``
+(decoded prior samples), ``latent_scale.json`` (the data's posterior means against the
+prior's scale) and ``timing.json`` (steps/s and where the time went, per session). The
+same command on the same directory resumes from the latest checkpoint.
 """
 
 from __future__ import annotations
@@ -178,8 +179,11 @@ class RigTrainer:
         from gap.training.trainer import TrainingInterrupted
 
         config = self.config
-        coder = LatentCoder(load_model(self.train_vae(), self.device), self.device)
         checkpoint = latest_checkpoint(self.run_dir)
+        if checkpoint is not None and checkpoint.step >= config.steps:
+            print(f"{self.run_dir} is trained (step {checkpoint.step})", file=sys.stderr)
+            return RigResult(self.run_dir, checkpoint.step, {})
+        coder = LatentCoder(load_model(self.train_vae(), self.device), self.device)
         if checkpoint is None:
             self._imagined_goals(coder)
         self.dataset = None  # only the VAE and the latent statistics needed the frames
@@ -204,15 +208,13 @@ class RigTrainer:
                 should_stop=lambda: self._stop_reason is not None,
                 progress=self.progress,
             )
-            remaining = config.steps - sac.num_timesteps
-            if remaining > 0:
-                with self._stop_signals():
-                    sac.learn(remaining, callback=callback, reset_num_timesteps=False)
-                if latest_checkpoint(self.run_dir) is None or (
-                    latest_checkpoint(self.run_dir).step != sac.num_timesteps
-                ):
-                    save_checkpoint(self.run_dir, sac)
-                self._write_timing(callback.timing())
+            with self._stop_signals():
+                sac.learn(config.steps - sac.num_timesteps, callback, reset_num_timesteps=False)
+            saved = latest_checkpoint(self.run_dir)
+            if saved is None or saved.step != sac.num_timesteps:
+                save_checkpoint(self.run_dir, sac)
+            timing = callback.timing()
+            self._write_timing(timing)
             if self._stop_reason is not None:
                 print(
                     f"stopped ({self._stop_reason}) at step {sac.num_timesteps}; checkpoint"
@@ -220,7 +222,6 @@ class RigTrainer:
                     file=sys.stderr,
                 )
                 raise TrainingInterrupted
-            timing = callback.timing() if remaining > 0 else {}
             return RigResult(self.run_dir, int(sac.num_timesteps), timing)
         finally:
             env.close()
