@@ -115,7 +115,8 @@ def test_relabelled_goals_mix_rollout_future_and_prior_goals(coder):
     for t in range(episode):  # achieved goals 100 + t: far from the prior's samples
         obs = {"achieved_goal": np.full((1, 16), 100.0 + t), "desired_goal": np.zeros((1, 16))}
         after = {"achieved_goal": np.full((1, 16), 101.0 + t), "desired_goal": np.zeros((1, 16))}
-        buffer.add(obs, after, np.zeros((1, 4)), np.zeros(1), np.array([t == episode - 1]), [{}])
+        reward = -np.linalg.norm(after["achieved_goal"] - obs["desired_goal"], axis=1)
+        buffer.add(obs, after, np.zeros((1, 4)), reward, np.array([t == episode - 1]), [{}])
     np.random.seed(0)
     batch = buffer.sample(4000)
     goals = batch.observations["desired_goal"].numpy()

@@ -28,9 +28,9 @@ EVAL_LOG = "eval.jsonl"
 
 
 class RigCallback(BaseCallback):
-    """After every vectorised step: the progress bar; every ``eval_every`` steps an
-    evaluation on the scene's tasks; every ``checkpoint_every`` steps a checkpoint; stops
-    learning (returns False) once ``should_stop()`` says so."""
+    """After every vectorised step the progress bar, and a stop (``_on_step`` returns
+    False) once ``should_stop()`` says so; every ``eval_every`` steps an evaluation on the
+    scene's tasks; every ``checkpoint_every`` steps a checkpoint."""
 
     def __init__(
         self,
@@ -55,13 +55,13 @@ class RigCallback(BaseCallback):
         self._envs: dict[int, list] = {}
         self.bar: tqdm | None = None
         self._began = 0.0
-        self._steps_at_start = 0
+        self._steps_at_start = self._last_step = 0
         self._eval_seconds = 0.0
 
     # ---- SB3 hooks ----------------------------------------------------------------------------
     def _on_training_start(self) -> None:
         self._began = time.perf_counter()
-        self._steps_at_start = self.num_timesteps
+        self._steps_at_start = self._last_step = self.num_timesteps
         self.bar = tqdm(
             total=self.total,
             initial=self.num_timesteps,
@@ -72,16 +72,21 @@ class RigCallback(BaseCallback):
         )
 
     def _on_step(self) -> bool:
-        step, workers = self.num_timesteps, self.training_env.num_envs
         for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
             if done and "latent_distance" in info:
                 self.distances.append(info["latent_distance"])
-        if self._crossed(step, workers, self.eval_every):
-            self.evaluate()
-        if self._crossed(step, workers, self.checkpoint_every):
-            save_checkpoint(self.run, self.model)
-        self._update_bar(workers)
+        self._update_bar(self.training_env.num_envs)
         return not self.should_stop()
+
+    def _on_rollout_end(self) -> None:
+        """After the step's transitions are in the buffer (SB3 stores them after
+        ``_on_step``): evaluate and checkpoint when an interval was crossed."""
+        step, last = self.model.num_timesteps, self._last_step
+        self._last_step = step
+        if step // self.eval_every > last // self.eval_every:
+            self.evaluate()
+        if step // self.checkpoint_every > last // self.checkpoint_every:
+            save_checkpoint(self.run, self.model)
 
     def _on_training_end(self) -> None:
         self.log_timing()
@@ -92,10 +97,6 @@ class RigCallback(BaseCallback):
                 env.close()
 
     # ---- work -------------------------------------------------------------------------------
-    @staticmethod
-    def _crossed(step: int, workers: int, every: int) -> bool:
-        return step // every > (step - workers) // every
-
     def _update_bar(self, workers: int) -> None:
         if self.bar is None:
             return

@@ -97,13 +97,13 @@ def paper() -> RigConfig:
 
 
 def quick() -> RigConfig:
-    """What fits about 30 minutes of the 2-core CPU beside the VAE's quick training (sized by
-    measurement, docs/rig.md): one update per two environment steps."""
+    """About 30 minutes of the 2-core CPU after the VAE's quick training (4-5 minutes): one
+    update per two environment steps runs 54 steps/s there (docs/rig.md, measured)."""
     return RigConfig(
         preset="quick",
-        steps=60_000,
+        steps=90_000,
         vae_preset="quick",
-        buffer_size=60_000,
+        buffer_size=90_000,
         learning_starts=2_000,
         updates_per_step=0.5,
         eval_every=10_000,
