@@ -42,10 +42,13 @@ class FrameEnv(gym.Wrapper):
 
 
 def make_frame_env(env_id: str, steps: int) -> FrameEnv:
-    """Runs in a worker process: Ctrl-C is left to the trainer, which stops the workers."""
+    """Runs in a worker process. Ctrl-C and SIGTERM (which reach the whole process group)
+    are left to the trainer, which checkpoints and then closes the workers; a worker whose
+    trainer died exits when its pipe closes."""
     import gap.envs  # noqa: F401  (registers the scenes in a worker process)
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for stop in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(stop, signal.SIG_IGN)
 
     return FrameEnv(gym.make(env_id).unwrapped, steps)
 
