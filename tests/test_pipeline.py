@@ -247,9 +247,9 @@ def test_reproduce_refuses_no_video_with_video_data(tmp_path):
 
 def test_reproduce_refuses_an_unknown_model(tmp_path):
     result = run_cli(
-        "reproduce", "--preset", "smoke", "--models", "gap,rig", "--out", str(tmp_path)
+        "reproduce", "--preset", "smoke", "--models", "gap,vae", "--out", str(tmp_path)
     )
-    assert result.returncode == 2 and "unknown model 'rig'" in result.stderr
+    assert result.returncode == 2 and "unknown model 'vae'" in result.stderr
 
 
 @pytest.mark.parametrize("residual", [False, True])

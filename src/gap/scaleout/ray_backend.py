@@ -217,6 +217,10 @@ def evaluate(address: str, spec: PlannerSpec, config, out: Path, progress: bool 
     if not spec.oracle:
         if spec.run is None:
             raise GapError("give --run RUN_DIR (a trained model) or --oracle")
+        from gap.rig.policy import is_rig_run
+
+        if is_rig_run(spec.run):  # its policy is a folder of SB3 files, not one checkpoint
+            raise GapError(f"{spec.run} is a RIG run: evaluate it without --ray")
         file = Path(spec.run) / "checkpoint.pt"
         if not file.is_file():
             raise GapError(f"no checkpoint at {file}")
