@@ -12,11 +12,7 @@ same command on the same directory resumes from the latest checkpoint.
 
 from __future__ import annotations
 
-import contextlib
-import signal
 import sys
-import threading
-from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -29,6 +25,7 @@ from gap.env_ids import ENV_IDS, TASK_ENV
 from gap.errors import GapError
 from gap.rig.config import RigConfig, config_differences
 from gap.training import checkpoint as ckpt
+from gap.training.signals import stop_signals
 
 VAE_DIR = "vae"
 TIMING = "timing.json"
@@ -208,7 +205,10 @@ class RigTrainer:
                 should_stop=lambda: self._stop_reason is not None,
                 progress=self.progress,
             )
-            with self._stop_signals():
+            with stop_signals(
+                lambda name: setattr(self, "_stop_reason", name),
+                lambda: self._stop_reason is not None,
+            ):
                 sac.learn(config.steps - sac.num_timesteps, callback, reset_num_timesteps=False)
             saved = latest_checkpoint(self.run_dir)
             if saved is None or saved.step != sac.num_timesteps:
@@ -250,23 +250,3 @@ class RigTrainer:
         path = self.run_dir / TIMING
         sessions = ckpt.read_json(path)["sessions"] if path.is_file() else []
         ckpt.write_json(path, {"sessions": [*sessions, timing]})
-
-    @contextlib.contextmanager
-    def _stop_signals(self) -> Iterator[None]:
-        """Ctrl-C / SIGTERM stop learning at the next step (then a checkpoint is written);
-        a second Ctrl-C interrupts at once."""
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-
-        def handler(signum: int, frame: Any) -> None:
-            if self._stop_reason is not None and signum == signal.SIGINT:
-                raise KeyboardInterrupt
-            self._stop_reason = signal.Signals(signum).name
-
-        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            yield
-        finally:
-            for sig, old in previous.items():
-                signal.signal(sig, old)

@@ -17,14 +17,11 @@ comes from generators whose states the checkpoint stores, and evaluation consume
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import signal
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -46,6 +43,7 @@ from gap.training.config import TrainConfig, config_differences
 from gap.training.distributed import DistributedContext, NullWriter
 from gap.training.evaluation import HeldOutEvaluator
 from gap.training.runtime import Runtime, resolve_runtime
+from gap.training.signals import stop_signals
 
 KNOWN_ENV_IDS = tuple(ENV_IDS.values())
 HELD_OUT_SPLIT_SEED = 0  # one split for every model and seed, so their errors compare
@@ -285,25 +283,9 @@ class Trainer:
         self._stop_requested = True
         self._stop_reason = getattr(self, "_stop_reason", None) or "requested"
 
-    @contextlib.contextmanager
-    def _stop_signals(self) -> Iterator[None]:
-        """Ctrl-C / SIGTERM request a clean stop; a second Ctrl-C interrupts at once."""
-        if threading.current_thread() is not threading.main_thread():
-            yield
-            return
-
-        def handler(signum: int, frame: Any) -> None:
-            if self._stop_requested and signum == signal.SIGINT:
-                raise KeyboardInterrupt
-            self._stop_reason = signal.Signals(signum).name
-            self.request_stop()
-
-        previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            yield
-        finally:
-            for sig, old in previous.items():
-                signal.signal(sig, old)
+    def _signal_stop(self, name: str) -> None:
+        self._stop_reason = name
+        self.request_stop()
 
     # ---- training ----------------------------------------------------------------------------
 
@@ -372,7 +354,7 @@ class Trainer:
         count, train_seconds = 0, 0.0
         self.model.train()
         try:
-            with self._stop_signals():
+            with stop_signals(self._signal_stop, lambda: self._stop_requested):
                 while self.iteration < config.iterations:
                     if self._stop_now():
                         self._finish(writer)

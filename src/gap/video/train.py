@@ -18,12 +18,9 @@ shuffles an epoch at a time; the distribution of each batch is the same).
 
 from __future__ import annotations
 
-import contextlib
-import signal
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -37,6 +34,7 @@ from gap.errors import GapError
 from gap.training import checkpoint as ckpt
 from gap.training.config import DEVICES, PRECISIONS, config_differences
 from gap.training.runtime import Runtime, resolve_runtime
+from gap.training.signals import stop_signals
 from gap.training.trainer import TrainingInterrupted
 from gap.video.datasets import VideoSequences, WindowSpec
 from gap.video.sources import fingerprint
@@ -277,27 +275,6 @@ class VideoTrainResult:
     resumed_from: int = 0
 
 
-@contextlib.contextmanager
-def _stop_requests(trainer: VideoTrainer) -> Iterator[None]:
-    """Ctrl-C / SIGTERM ask the trainer to stop at the next iteration; a second Ctrl-C
-    interrupts at once."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        if trainer.stop_reason is not None and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        trainer.stop_reason = signal.Signals(signum).name
-
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
 class VideoTrainer:
     """Trains one SVG-LP variant on training windows into one run directory (resuming it)."""
 
@@ -435,7 +412,10 @@ class VideoTrainer:
         count, started = 0, time.perf_counter()
         self.model.train()
         try:
-            with _stop_requests(self):
+            with stop_signals(
+                lambda name: setattr(self, "stop_reason", name),
+                lambda: self.stop_reason is not None,
+            ):
                 while self.iteration < config.iterations:
                     if self.stop_reason is not None:
                         self._finish(writer)
