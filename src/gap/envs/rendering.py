@@ -49,3 +49,15 @@ class FrameRenderer:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+_SHARED: dict[str, FrameRenderer] = {}
+
+
+def shared_renderer(key: str, model: mujoco.MjModel) -> FrameRenderer:
+    """One renderer per ``key`` (a scene) in this process, made from the first ``model``
+    seen; it renders the MjData of any copy of that model, with that first model's visuals."""
+    renderer = _SHARED.get(key)
+    if renderer is None or renderer._renderer is None:
+        renderer = _SHARED[key] = FrameRenderer(model)
+    return renderer

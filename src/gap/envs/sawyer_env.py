@@ -15,8 +15,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from gap.envs.rendering import FrameRenderer
-from gap.envs.scene import BLOCK_CENTRE, IMAGE_SIZE, Scene, build_model
+from gap.envs.rendering import FrameRenderer, shared_renderer
+from gap.envs.scene import BLOCK_CENTRE, IMAGE_SIZE, Scene, scene_model
 
 FRAME_SKIP = 5
 SETTLE_STEPS = 100
@@ -52,7 +52,7 @@ class SawyerGoalEnv(gym.Env):
             )
         self.task = task
         self.render_mode = render_mode
-        self.model, self.indices = build_model(self.scene)
+        self.model, self.indices = scene_model(self.scene)
         self.data = mujoco.MjData(self.model)
         self._renderer: FrameRenderer | None = None
         image = gym.spaces.Box(0, 255, (IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
@@ -169,13 +169,13 @@ class SawyerGoalEnv(gym.Env):
 
     def render(self) -> np.ndarray:
         if self._renderer is None:
-            self._renderer = FrameRenderer(self.model)
+            self._renderer = shared_renderer(self.scene, self.model)
         return self._renderer.render(self.data)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        # The renderer is shared by every env of this scene in the process (each new GL
+        # context costs about 0.3 s); it is freed at exit.
+        self._renderer = None
 
     @staticmethod
     def compute_reward(achieved_goal, desired_goal, info=None) -> np.ndarray:

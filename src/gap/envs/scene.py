@@ -8,6 +8,8 @@ reflections, skybox, fog or multisampling, and a 64x64 offscreen buffer.
 
 from __future__ import annotations
 
+import copy
+import functools
 from dataclasses import dataclass
 from importlib.resources import files
 from typing import Literal
@@ -165,3 +167,15 @@ def build_model(scene: Scene) -> tuple[mujoco.MjModel, SceneIndices]:
         hand_body=model.body("hand").id,
     )
     return model, indices
+
+
+@functools.cache
+def _compiled(scene: Scene) -> tuple[mujoco.MjModel, SceneIndices]:
+    return build_model(scene)
+
+
+def scene_model(scene: Scene) -> tuple[mujoco.MjModel, SceneIndices]:
+    """A private copy of the scene's model (compiled once per process: a copy takes about
+    10 ms, a compile 150-800 ms) and its joint addresses."""
+    model, indices = _compiled(scene)
+    return copy.copy(model), indices
