@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from gap.envs import make_task_env
-from gap.experiments.reproduce import PRESETS, VideoData, reproduce
+from gap.experiments.reproduce import PRESETS, VideoData, reproduce, train_config
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import MPCConfig, run_episodes
 from gap.planning.oracle import OraclePlanner
@@ -48,6 +48,31 @@ def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
     with open(out / "model-error" / "model_error.csv") as file:
         groups = {r["group"] for r in csv.DictReader(file)}
     assert groups == {"all", "best 10"}
+
+
+def test_smoke_reproduction_gives_each_scene_its_budget(smoke_reproduction):
+    out, report = smoke_reproduction
+    preset = PRESETS["smoke"]
+    for scene, episodes, iterations in (("blocks", 5, 4), ("door", 4, 6)):
+        assert preset.episodes_for(scene) == episodes
+        metadata = json.loads((out / "data" / scene / "metadata.json").read_text())
+        assert metadata["total_episodes"] == episodes
+        for model in ("gap", "standard"):
+            metrics = json.loads((out / "runs" / f"{scene}-{model}" / "metrics.json").read_text())
+            assert metrics["iteration"] == iterations
+    assert "blocks 5 episodes, 4 training iterations; door 4 episodes" in report.read_text()
+
+
+def test_quick_and_paper_training_budgets():
+    quick, paper = PRESETS["quick"], PRESETS["paper"]
+    blocks = train_config(quick, "blocks", "gap")
+    door = train_config(quick, "door", "standard")
+    assert (blocks.episodes, blocks.iterations) == (1600, 8000)
+    assert (door.episodes, door.iterations) == (400, 5000)
+    assert blocks.model_config == door.model_config  # one objective for every scene
+    for scene in ("blocks", "door"):
+        config = train_config(paper, scene, "gap")
+        assert (config.episodes, config.iterations, config.preset) == (2000, 300_000, "paper")
 
 
 def test_smoke_reproduction_runs_experiment_3_on_the_block_video(smoke_reproduction):

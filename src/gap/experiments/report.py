@@ -180,7 +180,7 @@ def write_report(
     lines = [
         f"# GAP reproduction: `{preset.name}` preset",
         "",
-        f"Data: {preset.episodes} random-policy episodes x {preset.steps} steps per scene; "
+        f"Data: {_budgets(preset)}; "
         f"models: {', '.join(preset.models)} (training preset `{preset.train}`); "
         f"{preset.eval_trials} trials per model and task. Total time "
         f"{sum(timings.values()) / 60:.0f} min.",
@@ -268,3 +268,13 @@ def write_report(
     temporary.write_text("\n".join(lines) + "\n")
     os.replace(temporary, report)
     return report
+
+
+def _budgets(preset) -> str:
+    """Episodes (and iterations where they differ from the training preset's) per scene."""
+    parts = []
+    for scene in ("blocks", "door"):
+        iterations = preset.iterations_for(scene)
+        trained = f", {iterations:,} training iterations" if iterations is not None else ""
+        parts.append(f"{scene} {preset.episodes_for(scene):,} episodes{trained}")
+    return f"random-policy episodes x {preset.steps} steps: " + "; ".join(parts)

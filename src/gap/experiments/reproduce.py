@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from gap.errors import GapError
@@ -50,6 +50,17 @@ class ReproducePreset:
     # held-out window of `gap video error`); `gap reproduce --no-video` skips the stage
     video: str = "quick"
     video_samples: int = 5
+    # Scenes whose data and training budget differ from `episodes` and `iterations`:
+    # scene -> (episodes, iterations); every model of the scene gets the same budget.
+    scene_budgets: dict[str, tuple[int, int | None]] = field(default_factory=dict)
+
+    def episodes_for(self, scene: str) -> int:
+        """Episodes collected and trained on in ``scene``."""
+        return self.scene_budgets.get(scene, (self.episodes, self.iterations))[0]
+
+    def iterations_for(self, scene: str) -> int | None:
+        """Training iterations in ``scene`` (None: the training preset's own)."""
+        return self.scene_budgets.get(scene, (self.episodes, self.iterations))[1]
 
 
 @dataclass(frozen=True)
@@ -76,6 +87,10 @@ PRESETS = {
         theorem_trials=500,
         diagnose_tasks=(1,),  # Task 4 too would take the demo past 60 minutes
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
+        # The block tasks plan only with 4x the data and 8,000 iterations (docs/models.md,
+        # "Replanning more often, fewer CEM samples, more data"); the door keeps 400 x 5,000
+        # so that `make demo` stays near an hour.
+        scene_budgets={"blocks": (1600, 8000)},
     ),
     "paper": ReproducePreset(
         name="paper",
@@ -109,6 +124,7 @@ PRESETS = {
         diagnose=DiagnoseConfig(trials=2, samples=20, sequences=6, starts=1, workers=1),
         video="smoke",
         video_samples=2,
+        scene_budgets={"blocks": (5, 4)},  # exercises a per-scene budget
     ),
 }
 
@@ -284,21 +300,19 @@ def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = N
     path = out / "data" / scene
     if (path / "metadata.json").is_file():
         stored = json.loads((path / "metadata.json").read_text())
-        expected = preset.episodes * preset.steps
-        if (stored.get("total_episodes"), stored.get("total_steps")) != (
-            preset.episodes,
-            expected,
-        ):
+        episodes = preset.episodes_for(scene)
+        expected = episodes * preset.steps
+        if (stored.get("total_episodes"), stored.get("total_steps")) != (episodes, expected):
             raise GapError(
                 f"{path} holds {stored.get('total_episodes')} episodes"
                 f" ({stored.get('total_steps')} steps), the {preset.name!r} preset"
-                f" {preset.episodes} x {preset.steps}; use another --out"
+                f" {episodes} x {preset.steps}; use another --out"
             )
         print(f"{path} exists")
         return path
     config = CollectConfig(
         env=scene,
-        episodes=preset.episodes,
+        episodes=preset.episodes_for(scene),
         steps=preset.steps,
         workers=preset.workers,
         seed={"blocks": 0, "door": 1}[scene],
@@ -311,16 +325,12 @@ def _train(
 ) -> Path:
     from gap.data import load
     from gap.env_ids import ENV_IDS
-    from gap.training.presets import PRESETS as TRAIN_PRESETS
     from gap.training.trainer import Trainer
 
     run_dir = out / "runs" / f"{scene}-{model}"
     if model == "rig":  # the VAE, then SAC in the scene (gap.rig)
         return _train_rig(preset, run_dir, data_path, ENV_IDS[scene], device, progress)
-    config = TRAIN_PRESETS[preset.train](model)
-    config = replace(config, device=device)
-    if preset.iterations is not None:
-        config = replace(config, iterations=preset.iterations)
+    config = train_config(preset, scene, model, device)
     done = run_dir / "checkpoint.pt"
     if done.exists() and _trained_iterations(run_dir) >= config.iterations:
         print(f"{run_dir} is trained")
@@ -335,6 +345,16 @@ def _train(
     )
     trainer.run()
     return run_dir
+
+
+def train_config(preset: ReproducePreset, scene: str, model: str, device: str = "auto"):
+    """The TrainConfig of ``model`` in ``scene``: the training preset with the scene's budget."""
+    from gap.training.presets import PRESETS as TRAIN_PRESETS
+
+    config = TRAIN_PRESETS[preset.train](model)
+    config = replace(config, device=device, episodes=preset.episodes_for(scene))
+    iterations = preset.iterations_for(scene)
+    return config if iterations is None else replace(config, iterations=iterations)
 
 
 def _train_rig(
