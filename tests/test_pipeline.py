@@ -120,6 +120,33 @@ def test_diagnose_refuses_a_run_of_the_other_scene(smoke_reproduction, capsys):
     assert "task 1 needs gap/Blocks-v0" in capsys.readouterr().err
 
 
+def test_diagnose_replans_every_row_as_asked(smoke_reproduction, tmp_path):
+    from gap.cli import main
+
+    out, _ = smoke_reproduction
+    args = ["diagnose", "--run", str(out / "runs" / "blocks-gap"), "--task", "1", "--trials", "1"]
+    args += ["--samples", "8", "--sequences", "2", "--starts", "1", "--workers", "1"]
+    assert main([*args, "--replan-every", "5", "--out", str(tmp_path)]) == 0
+    rows = sorted(tmp_path.glob("*/summary.json"))
+    assert {row.parent.name for row in rows} == {
+        "oracle",
+        "sim-pixel",
+        "sim-blocks-gap",
+        "learned-blocks-gap",
+    }
+    for row in rows:
+        assert json.loads(row.read_text())["config"]["mpc"]["replan_every"] == 5
+
+
+def test_diagnose_refuses_a_replan_interval_outside_the_plan(smoke_reproduction, capsys):
+    from gap.cli import main
+
+    out, _ = smoke_reproduction
+    run = str(out / "runs" / "blocks-gap")
+    assert main(["diagnose", "--run", run, "--task", "1", "--replan-every", "16"]) == 2
+    assert "--replan-every must be between 1 and the plan's 15 steps" in capsys.readouterr().err
+
+
 def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     out, report = smoke_reproduction
     checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"

@@ -47,6 +47,7 @@ class DiagnoseConfig:
     cost: str = "latent"  # the learned row's planning cost (gap.planning.latent_mpc.COSTS)
     precision: str = "fp32"
     workers: int = 2  # processes that replay candidates in the simulator rows
+    replan_every: int = 15  # actions executed per plan in every row (the paper's: 15)
 
     def validate(self) -> None:
         if self.task not in (1, 2, 3, 4):
@@ -56,6 +57,13 @@ class DiagnoseConfig:
                 raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if self.sequences < 2:
             raise GapError("--sequences must be at least 2 (the probes shuffle actions)")
+        from gap.planning.cem import CEMConfig
+
+        if not 1 <= self.replan_every <= CEMConfig.horizon:
+            raise GapError(
+                f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"
+                f" got {self.replan_every}"
+            )
 
 
 @dataclass(frozen=True)
@@ -95,6 +103,7 @@ def _run_row(
     is recorded for the learned rows (the simulator rows ignore it)."""
     from gap.experiments.evaluate import EvalConfig, evaluate
     from gap.planning.cem import CEMConfig
+    from gap.planning.episodes import MPCConfig
 
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
     eval_config = EvalConfig(
@@ -105,6 +114,7 @@ def _run_row(
         videos=0,
         cost=cost,
         cem=cem_config,
+        mpc=MPCConfig(replan_every=config.replan_every),
     )
     summary_file = out / "summary.json"
     if summary_file.is_file():
@@ -413,6 +423,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cost", default=defaults.cost, choices=COSTS)
     parser.add_argument("--precision", default=defaults.precision, choices=PRECISIONS)
     parser.add_argument("--workers", type=int, default=defaults.workers, help="simulator processes")
+    parser.add_argument(
+        "--replan-every",
+        type=int,
+        default=defaults.replan_every,
+        help="actions executed of each plan before replanning, in every row (see gap eval)",
+    )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--out", help="output folder (default: RUN/diagnose/taskN)")
 
@@ -428,6 +444,7 @@ def run(args: argparse.Namespace) -> int:
         cost=args.cost,
         precision=args.precision,
         workers=args.workers,
+        replan_every=args.replan_every,
     )
     out = Path(args.out) if args.out else Path(args.run[0]) / "diagnose" / f"task{args.task}"
     for line in diagnose(args.run, config, out, args.device):

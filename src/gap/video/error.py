@@ -184,7 +184,7 @@ def plot_grid(results: Sequence[RunErrors], test: VideoSequences, context: int, 
     import matplotlib.pyplot as plt
 
     rows = [("ground truth", test.frames[0] / 255.0)]
-    rows += [(f"{r.variant}\n{Path(r.run).name}", r.example) for r in results]
+    rows += [(_row_label(r.variant, Path(r.run).name), r.example) for r in results]
     length = len(rows[0][1])
     figure, axes = plt.subplots(
         len(rows), length, figsize=(1.1 * length + 1, 1.2 * len(rows)), squeeze=False
@@ -232,3 +232,8 @@ def per_step_errors(
         plot=plot_per_step(results, out / PLOT_NAME, samples),
         grid=plot_grid(results, test, context, out / GRID_NAME),
     )
+
+
+def _row_label(variant: str, run_name: str) -> str:
+    """The variant, and the run's folder name where it says more (not "svg / svg")."""
+    return variant if run_name == variant else f"{variant}\n{run_name}"
