@@ -60,7 +60,7 @@ def test_smoke_reproduction_gives_each_scene_its_budget(smoke_reproduction):
         for model in ("gap", "standard"):
             metrics = json.loads((out / "runs" / f"{scene}-{model}" / "metrics.json").read_text())
             assert metrics["iteration"] == iterations
-    assert "blocks 5 episodes, 4 training iterations; door 4 episodes" in report.read_text()
+    assert "blocks 5 episodes, 4 iterations; door 4 episodes, 6 iterations" in report.read_text()
 
 
 def test_quick_and_paper_training_budgets():
@@ -127,7 +127,7 @@ def test_diagnose_replans_every_row_as_asked(smoke_reproduction, tmp_path):
     args = ["diagnose", "--run", str(out / "runs" / "blocks-gap"), "--task", "1", "--trials", "1"]
     args += ["--samples", "8", "--sequences", "2", "--starts", "1", "--workers", "1"]
     assert main([*args, "--replan-every", "5", "--out", str(tmp_path)]) == 0
-    rows = sorted(tmp_path.glob("*/summary.json"))
+    rows = sorted((tmp_path / "planning").glob("*/summary.json"))
     assert {row.parent.name for row in rows} == {
         "oracle",
         "sim-pixel",

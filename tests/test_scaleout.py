@@ -156,7 +156,8 @@ def _ray_worker_pids(name: str) -> list[int]:
 
 
 def test_killed_training_task_is_retried_and_resumes(ray_cluster, tiny_blocks_path, tmp_path):
-    preset = replace(PRESETS["smoke"], iterations=30)  # a checkpoint every 3
+    # a checkpoint every 3; no per-scene budget, so the blocks train for 30
+    preset = replace(PRESETS["smoke"], iterations=30, scene_budgets={})
     job = ray_backend.Job(
         "train gap", _train, (preset, tmp_path, "blocks", "gap", tiny_blocks_path, "cpu", False)
     )

@@ -271,10 +271,13 @@ def write_report(
 
 
 def _budgets(preset) -> str:
-    """Episodes (and iterations where they differ from the training preset's) per scene."""
+    """Each scene's episodes and training iterations."""
+    from gap.experiments.reproduce import train_config
+
     parts = []
     for scene in ("blocks", "door"):
-        iterations = preset.iterations_for(scene)
-        trained = f", {iterations:,} training iterations" if iterations is not None else ""
-        parts.append(f"{scene} {preset.episodes_for(scene):,} episodes{trained}")
-    return f"random-policy episodes x {preset.steps} steps: " + "; ".join(parts)
+        iterations = train_config(preset, scene, "gap").iterations
+        parts.append(f"{scene} {preset.episodes_for(scene):,} episodes, {iterations:,} iterations")
+    return f"random-policy episodes x {preset.steps} steps, training iterations: " + "; ".join(
+        parts
+    )
