@@ -57,13 +57,9 @@ class DiagnoseConfig:
                 raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if self.sequences < 2:
             raise GapError("--sequences must be at least 2 (the probes shuffle actions)")
-        from gap.planning.cem import CEMConfig
+        from gap.experiments.evaluate import check_replan_every
 
-        if not 1 <= self.replan_every <= CEMConfig.horizon:
-            raise GapError(
-                f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"
-                f" got {self.replan_every}"
-            )
+        check_replan_every(self.replan_every)
 
 
 @dataclass(frozen=True)

@@ -241,14 +241,19 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def check_replan_every(value: int) -> None:
+    """Refuse a `--replan-every` outside 1 .. the plan's horizon, with one clear line."""
+    if not 1 <= value <= CEMConfig.horizon:
+        raise GapError(
+            f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"
+            f" got {value}"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise GapError(f"--batch must be at least 1, got {args.batch}")
-    if not 1 <= args.replan_every <= CEMConfig.horizon:
-        raise GapError(
-            f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"
-            f" got {args.replan_every}"
-        )
+    check_replan_every(args.replan_every)
     cem_config = CEMConfig(samples=args.samples, elites=min(CEMConfig.elites, args.samples))
     if args.ray is None:
         planner, name = build_planner(

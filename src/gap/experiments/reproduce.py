@@ -54,13 +54,13 @@ class ReproducePreset:
     # scene -> (episodes, iterations); every model of the scene gets the same budget.
     scene_budgets: dict[str, tuple[int, int | None]] = field(default_factory=dict)
 
+    def budget(self, scene: str) -> tuple[int, int | None]:
+        """(episodes, iterations) of ``scene``; iterations None: the training preset's own."""
+        return self.scene_budgets.get(scene, (self.episodes, self.iterations))
+
     def episodes_for(self, scene: str) -> int:
         """Episodes collected and trained on in ``scene``."""
-        return self.scene_budgets.get(scene, (self.episodes, self.iterations))[0]
-
-    def iterations_for(self, scene: str) -> int | None:
-        """Training iterations in ``scene`` (None: the training preset's own)."""
-        return self.scene_budgets.get(scene, (self.episodes, self.iterations))[1]
+        return self.budget(scene)[0]
 
 
 @dataclass(frozen=True)
@@ -352,8 +352,8 @@ def train_config(preset: ReproducePreset, scene: str, model: str, device: str = 
     from gap.training.presets import PRESETS as TRAIN_PRESETS
 
     config = TRAIN_PRESETS[preset.train](model)
-    config = replace(config, device=device, episodes=preset.episodes_for(scene))
-    iterations = preset.iterations_for(scene)
+    episodes, iterations = preset.budget(scene)
+    config = replace(config, device=device, episodes=episodes)
     return config if iterations is None else replace(config, iterations=iterations)
 
 
