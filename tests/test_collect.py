@@ -131,6 +131,22 @@ def test_cli_refuses_to_overwrite_data(tiny_blocks_path, tmp_path):
     assert (other / "keep.txt").read_text() == "mine"
 
 
+def test_wide_door_layout_is_collected_and_recorded(tmp_path):
+    path = collect(
+        CollectConfig("door", episodes=2, steps=3, workers=1, layout="wide"), tmp_path / "w"
+    )
+    dataset = load(path)
+    assert json.loads((path / "collect_config.json").read_text())["layout"] == "wide"
+    paper = load(collect(CollectConfig("door", episodes=2, steps=3, workers=1), tmp_path / "p"))
+    assert np.all(paper.states["door_angle"][:, 0] == pytest.approx(-np.pi / 3))
+    assert not np.allclose(dataset.states["door_angle"][:, 0], -np.pi / 3)
+    result = run_cli("collect", "blocks", "--layout", "wide", "--out", str(tmp_path / "b"))
+    assert result.returncode == 2 and result.stderr.strip().splitlines() == [
+        "gap collect: error: --layout 'wide' does not exist in the blocks scene;"
+        " choose one of ['paper']"
+    ]
+
+
 def test_cli_refuses_bad_counts(tmp_path):
     result = run_cli("collect", "door", "--episodes", "0", "--out", str(tmp_path / "y"))
     assert result.returncode == 2 and "--episodes must be at least 1" in result.stderr

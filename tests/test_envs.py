@@ -8,7 +8,7 @@ import pytest
 
 import gap.envs  # noqa: F401  (registers the environments)
 from gap.envs import ENV_IDS, make_task_env
-from gap.envs.door import goal_hand_position
+from gap.envs.door import HAND_CLEARANCE_BLOCK, distance_to_panel, goal_hand_position
 from gap.envs.scene import DOOR_HINGE
 
 
@@ -170,6 +170,37 @@ def test_door_goal_image_shows_the_hand_against_the_door_at_the_goal_angle(task)
     assert np.array_equal(again["desired_goal"], observation["desired_goal"])
     assert np.array_equal(again["observation"], observation["observation"])
     env.close()
+
+
+def test_wide_door_reset_starts_anywhere_with_the_hand_clear_of_door_and_blocks():
+    env = gym.make(ENV_IDS["door"], layout="wide").unwrapped
+    angles, hands, behind = [], [], 0
+    for seed in range(12):
+        _, info = env.reset(seed=seed)
+        angle, hand = env.door_angle, info["state"]["hand_pos"][:2]
+        assert -np.pi / 2 <= angle <= 0.0
+        assert distance_to_panel(hand, angle) > 0.06  # the settle did not push it into the panel
+        assert np.all(np.linalg.norm(env.block_pos - hand, axis=1) > HAND_CLEARANCE_BLOCK - 0.02)
+        # Behind the panel: on the side a closing push starts from (+normal of the panel).
+        normal = np.array([-np.sin(-angle), np.cos(-angle)])
+        behind += float(np.dot(hand - np.asarray(DOOR_HINGE), normal)) > 0
+        angles.append(angle)
+        hands.append(hand)
+    assert min(angles) < -np.pi / 3 < max(angles)  # Task 3's starts and Task 4's both occur
+    assert np.std(np.array(hands), axis=0).min() > 0.08 and 0 < behind < 12
+    paper = make("door")
+    _, info = paper.reset(seed=0)  # the authors' reset is untouched: start -pi/3, hand home
+    assert paper.door_angle == pytest.approx(-np.pi / 3)
+    assert np.allclose(info["state"]["hand_pos"][:2], paper.hand_start[:2], atol=0.02)
+    env.close()
+    paper.close()
+
+
+def test_unknown_or_misplaced_layouts_are_refused():
+    with pytest.raises(ValueError, match="has no layout 'wide'"):
+        gym.make(ENV_IDS["blocks"], layout="wide")
+    with pytest.raises(ValueError, match="a data reset; Task 3 has its own"):
+        gym.make(ENV_IDS["door"], task=3, layout="wide")
 
 
 @pytest.mark.parametrize("bad", [np.zeros(3), np.zeros((2, 4)), np.array([0.0, np.nan, 0.0, 0.0])])

@@ -38,10 +38,17 @@ class CollectConfig:
     workers: int = 2
     seed: int = 0
     shard_episodes: int = 10  # episodes per resumable unit of work
+    layout: str = "paper"  # the reset: "paper" (the authors') or, in the door scene, "wide"
 
     def validate(self) -> None:
         if self.env not in ENV_IDS:
             raise GapError(f"unknown env {self.env!r}; choose one of {sorted(ENV_IDS)}")
+        layouts = {"blocks": ("paper",), "door": ("paper", "wide")}[self.env]
+        if self.layout not in layouts:
+            raise GapError(
+                f"--layout {self.layout!r} does not exist in the {self.env} scene;"
+                f" choose one of {list(layouts)}"
+            )
         for name in ("episodes", "steps", "workers", "shard_episodes"):
             if getattr(self, name) < 1:
                 raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
@@ -77,19 +84,22 @@ def _flat_state(state: dict) -> dict[str, np.ndarray]:
     return {k: np.asarray(state[k], np.float32) for k in keep if k in state}
 
 
-def _collect_shard(job: tuple[str, int, int, int, int, str]) -> tuple[int, int]:
-    env_name, seed, start, stop, steps, shard_dir = job
-    write_shard(Path(shard_dir), start, collect_shard(env_name, seed, start, stop, steps))
+def _collect_shard(job: tuple[str, int, int, int, int, str, str]) -> tuple[int, int]:
+    env_name, seed, start, stop, steps, layout, shard_dir = job
+    arrays = collect_shard(env_name, seed, start, stop, steps, layout)
+    write_shard(Path(shard_dir), start, arrays)
     return start, (stop - start) * (steps + 1)
 
 
-def collect_shard(env_name: str, seed: int, start: int, stop: int, steps: int):
+def collect_shard(
+    env_name: str, seed: int, start: int, stop: int, steps: int, layout: str = "paper"
+):
     """Episodes ``start .. stop - 1`` of one run as the arrays of one shard file."""
     import gymnasium as gym
 
     import gap.envs  # noqa: F401  (registers the environments in this worker)
 
-    env = gym.make(ENV_IDS[env_name]).unwrapped
+    env = gym.make(ENV_IDS[env_name], layout=layout).unwrapped
     try:
         episodes = [collect_episode(env, episode_seed(seed, i), steps) for i in range(start, stop)]
     finally:
@@ -153,13 +163,14 @@ def collect(
             a,
             min(a + config.shard_episodes, config.episodes),
             config.steps,
+            config.layout,
             str(partial),
         )
         for a in range(0, config.episodes, config.shard_episodes)
         if not (partial / f"shard_{a:07d}.npz").exists()
     ]
     total_frames = config.episodes * (config.steps + 1)
-    done_frames = total_frames - sum((b - a) * (config.steps + 1) for _, _, a, b, _, _ in jobs)
+    done_frames = total_frames - sum((job[3] - job[2]) * (config.steps + 1) for job in jobs)
     connection = contextlib.nullcontext()
     if jobs and ray is not None:  # connect first: an unreachable cluster fails before the bar
         from gap.scaleout.ray_backend import cluster, collect_shards
@@ -177,7 +188,7 @@ def collect(
         ) as bar,
     ):
         if jobs and ray is not None:
-            for start, arrays in collect_shards(ray, [job[:5] for job in jobs]):
+            for start, arrays in collect_shards(ray, [job[:6] for job in jobs]):
                 write_shard(partial, start, arrays)
                 bar.update(len(arrays["seed"]) * (config.steps + 1))
         elif jobs:
@@ -189,9 +200,10 @@ def collect(
 
     shards = sorted(partial.glob("shard_*.npz"))
     episodes = (episode for shard in shards for episode in _shard_episodes(shard))
+    layout = "" if config.layout == "paper" else f", the {config.layout!r} reset"
     description = (
         f"{config.episodes} episodes x {config.steps} uniformly random actions in "
-        f"{ENV_IDS[config.env]} (seed {config.seed}), collected {time.strftime('%Y-%m-%d')}"
+        f"{ENV_IDS[config.env]} (seed {config.seed}{layout}), collected {time.strftime('%Y-%m-%d')}"
     )
     write_dataset(temporary, ENV_IDS[config.env], episodes, description)
     (temporary / "collect_config.json").write_text(json.dumps(asdict(config), indent=2))

@@ -14,6 +14,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=defaults.steps, help="actions per episode")
     parser.add_argument("--workers", type=int, default=defaults.workers, help="processes")
     parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument(
+        "--layout",
+        default=defaults.layout,
+        help="reset: paper (the authors') or, door only, wide (any start angle, the hand"
+        " anywhere clear of the door and blocks; docs/models.md)",
+    )
     parser.add_argument("--out", required=True, help="dataset folder to create")
     parser.add_argument("--force", action="store_true", help="replace an existing dataset")
     parser.add_argument(
@@ -31,6 +37,7 @@ def run(args: argparse.Namespace) -> int:
         steps=args.steps,
         workers=args.workers,
         seed=args.seed,
+        layout=args.layout,
     )
     path = collect(config, args.out, force=args.force, ray=args.ray)
     print(f"wrote {config.episodes} episodes x {config.steps} steps to {path}")

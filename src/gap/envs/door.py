@@ -12,6 +12,9 @@ SUCCESS_ANGLE = np.pi / 6
 GOAL_HAND_REACH = 0.8  # where along the panel the goal image's hand rests (0 hinge, 1 end)
 GOAL_HAND_OFFSET = 0.06  # the hand's distance from the panel's midplane in the goal image
 GOAL_HAND_STEPS = 60  # steps for the arm to reach the goal image's hand position
+LAYOUTS = ("paper", "wide")  # data resets: the authors' and one that covers Task 3's states
+HAND_CLEARANCE_PANEL = 0.08  # a wide reset's hand keeps this far from the panel's axis
+HAND_CLEARANCE_BLOCK = 0.1  # and from every block centre (half size 0.06)
 
 
 def goal_hand_position(goal: float, start: float) -> np.ndarray:
@@ -30,6 +33,14 @@ def goal_hand_position(goal: float, start: float) -> np.ndarray:
     return np.asarray(DOOR_HINGE) + reach * along + side * GOAL_HAND_OFFSET * normal
 
 
+def distance_to_panel(point: np.ndarray, angle: float) -> float:
+    """Distance in the x-y plane from ``point`` to the door panel's axis at ``angle``."""
+    hinge = np.asarray(DOOR_HINGE)
+    end = hinge + 2 * DOOR_HALF_LENGTH * np.array([np.cos(-angle), np.sin(-angle)])
+    along = np.clip(np.dot(point - hinge, end - hinge) / np.dot(end - hinge, end - hinge), 0, 1)
+    return float(np.linalg.norm(point - (hinge + along * (end - hinge))))
+
+
 class DoorEnv(SawyerGoalEnv):
     """Swing a door to the angle shown in a goal image (0 closed, -pi/2 fully open).
 
@@ -43,6 +54,12 @@ class DoorEnv(SawyerGoalEnv):
     measured in docs/models.md). The hand moves by action/20 per step with its height fixed
     (fingertips at the tabletop), x in [-.3, .3], y in [.4, 1.0]; the door opens away from
     the arm, so closing it means reaching round behind its free end.
+
+    ``layout`` picks the data reset (``task=None`` only): ``"paper"`` is the authors' (above);
+    ``"wide"`` also draws the start angle from U[-pi/2, 0] and starts the hand anywhere in
+    its range clear of the panel and the blocks, so that the random-policy data contains
+    the door being closed from behind (1 % of the paper layout's episodes close it by pi/6;
+    docs/models.md).
     """
 
     scene = "door"
@@ -51,6 +68,7 @@ class DoorEnv(SawyerGoalEnv):
     hand_high = np.array([0.3, 1.0, 0.05])
     hand_start = np.array([0.0, 0.6, 0.05])
     tasks = (None, 3, 4)
+    layouts = LAYOUTS
 
     @property
     def door_angle(self) -> float:
@@ -63,8 +81,12 @@ class DoorEnv(SawyerGoalEnv):
     def _reset_layout(self) -> None:
         rng = self.np_random
         offsets = np.stack([rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.2, 0.0, 3)], axis=1)
-        self.set_block_pos(np.asarray(BLOCK_CENTRE) + offsets)
-        if self.task is None:
+        blocks = np.asarray(BLOCK_CENTRE) + offsets
+        self.set_block_pos(blocks)
+        if self.task is None and self.layout == "wide":
+            goal, start = rng.uniform(-np.pi / 2, 0.0, size=2)
+            self._drive_hand(self._clear_hand_position(start, blocks), start, blocks)
+        elif self.task is None:
             goal, start = rng.uniform(-np.pi / 2, 0.0), -np.pi / 3
         elif self.task == 3:
             goal, start = 0.0, rng.uniform(-np.pi / 2, -np.pi / 3)
@@ -75,12 +97,18 @@ class DoorEnv(SawyerGoalEnv):
         self._set_door_angle(start)  # the settle must not have moved the door
         self._goal = {"goal_angle": np.array(goal), "goal_hand": goal_hand_position(goal, start)}
 
-    def _pose_goal(self) -> None:
-        """Door at the goal angle, blocks where they are, the arm driven (contacts off) to
-        the goal image's hand position."""
-        goal = float(self._goal["goal_angle"])
-        hand = np.array([*self._goal["goal_hand"], self.hand_start[2]])
-        blocks = self.block_pos
+    def _clear_hand_position(self, angle: float, blocks: np.ndarray) -> np.ndarray:
+        """A hand x, y drawn uniformly from its range, clear of the panel and the blocks."""
+        while True:
+            hand = self.np_random.uniform(self.hand_low[:2], self.hand_high[:2])
+            if distance_to_panel(hand, angle) > HAND_CLEARANCE_PANEL and np.all(
+                np.linalg.norm(blocks - hand, axis=1) > HAND_CLEARANCE_BLOCK
+            ):
+                return hand
+
+    def _drive_hand(self, hand_xy: np.ndarray, angle: float, blocks: np.ndarray) -> None:
+        """Drive the arm (contacts off) to ``hand_xy``, holding the door and the blocks."""
+        hand = np.array([*hand_xy, self.hand_start[2]])
         contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         self.model.opt.disableflags |= contact
         try:
@@ -88,10 +116,15 @@ class DoorEnv(SawyerGoalEnv):
                 self.data.mocap_pos[0] = hand
                 self.data.mocap_quat[0] = HAND_QUAT
                 mujoco.mj_step(self.model, self.data, FRAME_SKIP)
-                self._set_door_angle(goal)
+                self._set_door_angle(angle)
                 self.set_block_pos(blocks)
         finally:
             self.model.opt.disableflags &= ~contact
+
+    def _pose_goal(self) -> None:
+        """Door at the goal angle, blocks where they are, the arm driven (contacts off) to
+        the goal image's hand position."""
+        self._drive_hand(self._goal["goal_hand"], float(self._goal["goal_angle"]), self.block_pos)
 
     def _scene_state(self) -> dict[str, np.ndarray]:
         return {"door_angle": np.array(self.door_angle)}

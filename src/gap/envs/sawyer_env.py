@@ -44,13 +44,22 @@ class SawyerGoalEnv(gym.Env):
     hand_high: np.ndarray
     hand_start: np.ndarray
     tasks: tuple[int | None, ...]
+    layouts: tuple[str, ...] = ("paper",)  # data resets (task None); "paper" is the authors'
 
-    def __init__(self, task: int | None = None, render_mode: str | None = "rgb_array"):
+    def __init__(
+        self, task: int | None = None, render_mode: str | None = "rgb_array", layout: str = "paper"
+    ):
         if task not in self.tasks:
             raise ValueError(
                 f"{type(self).__name__} has no task {task!r}; choose one of {list(self.tasks)}"
             )
+        if layout not in self.layouts:
+            name, choices = type(self).__name__, list(self.layouts)
+            raise ValueError(f"{name} has no layout {layout!r}; choose one of {choices}")
+        if layout != "paper" and task is not None:
+            raise ValueError(f"the {layout!r} layout is a data reset; Task {task} has its own")
         self.task = task
+        self.layout = layout
         self.render_mode = render_mode
         self.model, self.indices = scene_model(self.scene)
         self.data = mujoco.MjData(self.model)

@@ -101,15 +101,15 @@ def _get(ray, ref):
 # ---- collection ------------------------------------------------------------------------------
 
 
-def _collect_task(env: str, seed: int, start: int, stop: int, steps: int):
+def _collect_task(env: str, seed: int, start: int, stop: int, steps: int, layout: str):
     from gap.data.collect import collect_shard
 
     set_threads(1)
-    return start, collect_shard(env, seed, start, stop, steps)
+    return start, collect_shard(env, seed, start, stop, steps, layout)
 
 
-def collect_shards(address: str, jobs: Sequence[tuple[str, int, int, int, int]]) -> Iterator:
-    """(first episode, arrays) of each shard ``(env, seed, start, stop, steps)``, as they
+def collect_shards(address: str, jobs: Sequence[tuple[str, int, int, int, int, str]]) -> Iterator:
+    """(first episode, arrays) of each shard ``(env, seed, start, stop, steps, layout)``, as they
     finish (at most two per CPU in flight, so results do not pile up here)."""
     with cluster(address) as ray:
         task = ray.remote(num_cpus=1, max_retries=RETRIES)(_collect_task)
