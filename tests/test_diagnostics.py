@@ -244,3 +244,26 @@ def test_episodes_pass_the_executed_actions_to_a_history_model():
         env.close()
     assert len(records) == 1 and [h.shape for h in seen] == [(1, 0, 4), (1, 4, 4)]
     assert np.abs(seen[1]).sum() > 0  # the first plan's actions, as executed
+
+
+def test_collapse_warning_flags_a_model_that_predicts_the_goal_whatever_it_is_given(
+    tiny_blocks_dataset,
+):
+    import contextlib
+
+    from gap.training.evaluation import HeldOutEvaluator, collapse_warning
+
+    model = _model("gap").eval()
+    evaluator = HeldOutEvaluator(
+        tiny_blocks_dataset, model, 30, 3, 8, torch.device("cpu"), contextlib.nullcontext
+    )
+    assert collapse_warning(evaluator.evaluate(model)) is None  # an untrained, varied model
+    last = model.decoder.deconvs[-1]
+    with torch.no_grad():  # a zero residual for every input: the prediction is the goal image
+        last.weight.zero_()
+        last.bias.zero_()
+        model.dynamics.net[0].weight[:, model.latent_dim :] = 0.0
+    metrics = evaluator.evaluate(model)
+    assert metrics["heldout/image_mse"] == pytest.approx(metrics["heldout/baseline_goal_mse"])
+    assert "the held-out predictions are the goal image" in collapse_warning(metrics)
+    assert collapse_warning({"heldout/action_mse": 0.1}) is None  # the inverse model's metrics

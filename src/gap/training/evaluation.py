@@ -26,6 +26,7 @@ EVAL_SEED = 20200713  # fixed: the held-out batch must not depend on the trainin
 REPORT_STEPS = (1, 5, 10, 15)
 GRID_SAMPLES = 4
 GRID_STEPS = 8
+COLLAPSE_TOLERANCE = 0.01  # relative: image error vs the goal baseline, and the action gap
 
 
 class HeldOutEvaluator:
@@ -176,6 +177,22 @@ class HeldOutEvaluator:
             return _tile(grid.flatten(0, 1)).cpu()
         finally:
             model.train(was_training)
+
+
+def collapse_warning(metrics: dict[str, float]) -> str | None:
+    """A warning when the held-out predictions are the goal image whatever the frame and the
+    actions (a goal-conditioned model whose decoded residual collapsed to zero); else None."""
+    goal, image = metrics.get("heldout/baseline_goal_mse"), metrics.get("heldout/image_mse")
+    gap = metrics.get("heldout/shuffled_actions_gap")
+    if goal is None or image is None or gap is None:
+        return None
+    if abs(image - goal) > COLLAPSE_TOLERANCE * goal or abs(gap) > COLLAPSE_TOLERANCE:
+        return None
+    return (
+        f"warning: the held-out predictions are the goal image (image MSE {image:.5f}, outputting"
+        f" the goal {goal:.5f}) and ignore the actions (shuffled-action gap {gap:+.2%}): the"
+        " model has collapsed and will not plan; see docs/models.md"
+    )
 
 
 def _chunks(total: int, size: int) -> list[slice]:

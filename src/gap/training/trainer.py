@@ -41,7 +41,7 @@ from gap.training import checkpoint as ckpt
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
 from gap.training.config import TrainConfig, config_differences
 from gap.training.distributed import DistributedContext, NullWriter
-from gap.training.evaluation import HeldOutEvaluator
+from gap.training.evaluation import HeldOutEvaluator, collapse_warning
 from gap.training.runtime import Runtime, resolve_runtime
 from gap.training.signals import stop_signals
 
@@ -155,6 +155,7 @@ class Trainer:
         )
         self.iteration = 0
         self.metrics: dict[str, float] = {}
+        self._collapse_warned = False
         self._stop_requested = False
         self._stop_reason: str | None = None
         self._data_info = {
@@ -429,6 +430,10 @@ class Trainer:
             writer.add_scalar(key, value, self.iteration)
         writer.flush()
         self.metrics = {"iteration": self.iteration, **metrics}
+        warning = collapse_warning(metrics)
+        if warning and not self._collapse_warned and self.iteration >= self.config.iterations // 4:
+            tqdm.write(f"iteration {self.iteration}: {warning}", file=sys.stderr)
+            self._collapse_warned = True
         line = json.dumps(self.metrics, sort_keys=True)
         with open(self.run_dir / METRICS_LOG, "a") as file:
             file.write(line + "\n")
