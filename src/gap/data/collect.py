@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from gap.envs import ENV_IDS
+from gap.envs import ENV_IDS, BlocksEnv, DoorEnv
 from gap.errors import GapError
 from gap.scaleout.threads import share_threads
 
@@ -43,7 +43,7 @@ class CollectConfig:
     def validate(self) -> None:
         if self.env not in ENV_IDS:
             raise GapError(f"unknown env {self.env!r}; choose one of {sorted(ENV_IDS)}")
-        layouts = {"blocks": ("paper",), "door": ("paper", "wide")}[self.env]
+        layouts = {env.scene: env.layouts for env in (BlocksEnv, DoorEnv)}[self.env]
         if self.layout not in layouts:
             raise GapError(
                 f"--layout {self.layout!r} does not exist in the {self.env} scene;"
