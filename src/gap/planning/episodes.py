@@ -55,7 +55,9 @@ def run_episodes(
 ) -> list[EpisodeRecord]:
     """Run one episode per environment (seeded with ``seeds``), planned as one batch.
 
-    The first ``record`` episodes keep (goal, actual, predicted) frame triples for videos.
+    ``envs`` are unwrapped task envs (:class:`gap.envs.SawyerGoalEnv`). The first ``record``
+    episodes keep (goal, actual, predicted) frame triples for videos; the others render only
+    the frames a plan starts from (the physics is the same, the rest is not drawn).
     Planning time is the batch's wall time divided among its episodes.
     """
     resets = [env.reset(seed=int(seed)) for env, seed in zip(envs, seeds, strict=True)]
@@ -81,8 +83,12 @@ def run_episodes(
         ]
         executed = np.concatenate([executed, step.astype(np.float32)], axis=1)
         for h in range(step.shape[1]):
+            seen = h == step.shape[1] - 1  # the frame the next plan starts from
             for b, env in enumerate(envs):
-                observations[b], _, _, _, infos[b] = env.step(actions[b, h])
+                if seen or b < len(frames):
+                    observations[b], _, _, _, infos[b] = env.step(actions[b, h])
+                else:  # nobody looks at this frame: step the physics, skip the render
+                    env.simulate(actions[b, h : h + 1])
             for b, episode_frames in enumerate(frames):
                 predicted = predictions[b][h] if len(predictions[b]) else None
                 episode_frames.append(_triple(observations[b], predicted))
