@@ -14,8 +14,8 @@ $(STAMP): pyproject.toml scripts/setup.sh
 	touch $(STAMP)
 
 # The quick reproduction: data, GAP and Standard on both scenes, the theorem study,
-# Experiments 1 and 2, `gap diagnose` on Task 1, then reproduce/quick/report.md (Experiment 3,
-# the video models, is left to `gap reproduce --preset quick`: it would take the demo past 60 min).
+# Experiments 1 and 2, `gap diagnose` on Tasks 1 and 4, then reproduce/quick/report.md
+# (Experiment 3, the video models, is left to `gap reproduce --preset quick`: 25 min more).
 # Resumes where it stopped.
 demo: $(STAMP)
 	$(VENV)/bin/gap reproduce --preset quick --no-video --out reproduce/quick

@@ -85,7 +85,9 @@ PRESETS = {
         error_sequences=1000,
         error_starts=1,
         theorem_trials=500,
-        diagnose_tasks=(1,),  # Task 4 too would take the demo past 60 minutes
+        # one task per scene: Task 1, and Task 4, where Standard is ahead (its report says
+        # why: GAP's cost); about 8 minutes each on the 2-core CPU
+        diagnose_tasks=(1, 4),
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
         # The block tasks plan only with 4x the data and 8,000 iterations (docs/models.md,
         # "Replanning more often, fewer CEM samples, more data"); the door gets 4x the data
