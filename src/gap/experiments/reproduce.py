@@ -91,8 +91,8 @@ PRESETS = {
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
         # The block tasks plan only with 4x the data and 8,000 iterations (docs/models.md,
         # "Replanning more often, fewer CEM samples, more data"); the door gets 4x the data
-        # at 5,000 iterations (Task 4: 17 % on 400 episodes, 77 % on 1,600), which keeps
-        # `make demo` near an hour.
+        # at 5,000 iterations (Task 4: 17 % on 400 episodes, 77 % on 1,600); 8,000 there
+        # would add about 7 minutes to a demo already over an hour (README).
         scene_budgets={"blocks": (1600, 8000), "door": (1600, 5000)},
     ),
     "paper": ReproducePreset(
