@@ -146,6 +146,7 @@ def test_prediction_weight_zero_decodes_only_the_first_frame(batch):
 
 def test_paper_preset_keeps_the_papers_objective_and_planner():
     from gap.experiments.reproduce import PRESETS as REPRODUCE
+    from gap.planning.cem import CEMConfig
     from gap.training.presets import paper
 
     for name in ("gap", "standard", "gap-no-goal", "gap-no-residual"):
@@ -157,7 +158,8 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         assert (config.iterations, config.batch_size, config.lr) == (300_000, 32, 1e-4)
         assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
     preset = REPRODUCE["paper"]
-    assert preset.cost == "latent" and preset.cem.samples == 1000 and preset.cem.elites == 10
+    assert preset.cost == "latent" and preset.cem == CEMConfig() and preset.replan_every == 15
+    assert (preset.cem.samples, preset.cem.elites, preset.cem.iterations) == (1000, 10, 3)
 
 
 # ---- the action history option -------------------------------------------------------------

@@ -159,6 +159,20 @@ def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     assert (out / "eval" / "gap" / "task3" / "summary.json").read_text() == summary
 
 
+def test_rerun_with_other_replanning_evaluates_again(smoke_reproduction, tmp_path):
+    import shutil
+    from dataclasses import replace
+
+    source, _ = smoke_reproduction
+    out = tmp_path / "copy"
+    shutil.copytree(source, out)
+    summary_file = out / "eval" / "gap" / "task1" / "summary.json"
+    assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 15
+    text = reproduce(replace(PRESETS["smoke"], replan_every=5), out, device="cpu").read_text()
+    assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 5
+    assert "replanning every 5 steps" in text
+
+
 def test_oracle_moves_the_block_toward_its_goal():
     env = make_task_env(1)
     _, info = env.reset(seed=3)
@@ -259,6 +273,11 @@ def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path
         str(tmp_path / "e"),
     )
     assert result.returncode == 2 and "trained on gap/Door-v1" in result.stderr
+    assert not (tmp_path / "e").exists()
+    for flag in ("--cem-iterations", "--elites"):
+        result = run_cli("eval", "--oracle", "--task", "1", flag, "0", "--out", str(tmp_path / "e"))
+        assert result.returncode == 2 and f"{flag} must be a positive integer" in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "e").exists()
 
 

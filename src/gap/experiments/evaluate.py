@@ -209,6 +209,18 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--oracle", action="store_true", help="score candidates in the simulator")
     parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
     parser.add_argument("--samples", type=int, default=CEMConfig.samples, help="CEM samples")
+    parser.add_argument(
+        "--cem-iterations",
+        type=int,
+        default=CEMConfig.iterations,
+        help="CEM refits per plan (the paper's 3)",
+    )
+    parser.add_argument(
+        "--elites",
+        type=int,
+        default=CEMConfig.elites,
+        help="CEM elites the Gaussian is refitted to (the paper's 10; at most --samples)",
+    )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument(
         "--precision",
@@ -250,11 +262,24 @@ def check_replan_every(value: int) -> None:
         )
 
 
+def cem_from_args(args: argparse.Namespace) -> CEMConfig:
+    """The planner's CEM settings from `--samples`, `--cem-iterations` and `--elites`."""
+    try:
+        return CEMConfig(
+            samples=args.samples,
+            elites=min(args.elites, args.samples),
+            iterations=args.cem_iterations,
+        )
+    except ValueError as error:
+        message = str(error).replace("CEMConfig.iterations", "--cem-iterations")
+        raise GapError(message.replace("CEMConfig.", "--")) from None
+
+
 def run(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise GapError(f"--batch must be at least 1, got {args.batch}")
     check_replan_every(args.replan_every)
-    cem_config = CEMConfig(samples=args.samples, elites=min(CEMConfig.elites, args.samples))
+    cem_config = cem_from_args(args)
     if args.ray is None:
         planner, name = build_planner(
             args.run, args.oracle, args.device, cem_config, args.precision, args.cost

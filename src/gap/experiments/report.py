@@ -100,7 +100,8 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
     config = summary["config"]
     return [
         f"Task {task}, {config['trials']} trials per row, CEM with {config['samples']} samples"
-        f" in every row; probes on {config['sequences']} random sequences from"
+        f" and replanning every {config.get('replan_every', 15)} steps in every row; probes on"
+        f" {config['sequences']} random sequences from"
         f" {config['starts']} starts. The verdict of `gap diagnose`:",
         "",
         *[f"    {line}" for line in summary["verdict"]],
@@ -188,7 +189,9 @@ def write_report(
         "## Experiment 2: task success (paper §5.3, Figs. 6-7)",
         "",
         f"Success rate with its 95 % Wilson interval. Planning cost: `{preset.cost}`"
-        " (see `gap eval --cost`).",
+        f" (see `gap eval --cost`); CEM {preset.cem.samples} x {preset.cem.iterations},"
+        f" replanning every {preset.replan_every} steps (`gap eval --replan-every`;"
+        " the paper's: 15).",
         "",
         "| model | objective | " + " | ".join(f"Task {TASK_NAMES[t]}" for t in tasks) + " |",
         "|---" * (len(tasks) + 2) + "|",

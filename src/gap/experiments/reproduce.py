@@ -20,6 +20,7 @@ from pathlib import Path
 from gap.errors import GapError
 from gap.experiments.diagnose import DiagnoseConfig
 from gap.planning.cem import CEMConfig
+from gap.planning.episodes import MPCConfig
 
 SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
 
@@ -43,6 +44,9 @@ class ReproducePreset:
     workers: int = 2
     cem: CEMConfig = CEMConfig()  # the planner's settings in Experiment 2
     cost: str = "latent"  # the planning cost (gap.planning.latent_mpc.COSTS); paper: latent
+    # actions executed of each plan before replanning in Experiment 2 (the paper's 15: one
+    # replan per 30-step episode); `gap diagnose` keeps its own (`diagnose.replan_every`)
+    replan_every: int = 15
     # `gap diagnose` of every model, on these tasks (one per scene), with these settings
     diagnose_tasks: tuple[int, ...] = ()
     diagnose: DiagnoseConfig = DiagnoseConfig()
@@ -87,7 +91,11 @@ PRESETS = {
         theorem_trials=500,
         # one task per scene: Task 1, and Task 4, where Standard is ahead (its report says
         # why: GAP's cost); about 8 minutes each on the 2-core CPU
+        # Replanning every 3 steps (tuned on other trial seeds, docs/models.md "Replanning
+        # more often"): GAP 38 -> 58 % on Task 1, 66 -> 94 % on Task 4; Standard no lower
+        replan_every=3,
         diagnose_tasks=(1, 4),
+        # the diagnosis replans at the paper's 15 in every row (3 would triple its time)
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
         # The block tasks plan only with 4x the data and 8,000 iterations (docs/models.md,
         # "Replanning more often, fewer CEM samples, more data"); the door gets 4x the data
@@ -453,10 +461,22 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> 
 
     target = out / "eval" / name / f"task{task}"
     summary_file = target / "summary.json"
-    if summary_file.is_file():
-        print(f"{target} exists")
-        return json.loads(summary_file.read_text())
     trials = preset.oracle_trials if name == "oracle" else preset.eval_trials
+    config = EvalConfig(
+        task=task,
+        trials=trials,
+        seed=0,
+        cost=preset.cost,
+        cem=preset.cem,
+        mpc=MPCConfig(replan_every=preset.replan_every),
+        batch=10 if name == "oracle" else 50,
+    )
+    if summary_file.is_file():
+        stored = json.loads(summary_file.read_text())
+        if _same_protocol(stored.get("config", {}), config):
+            print(f"{target} exists")
+            return stored
+        print(f"{target}: planned with other settings, evaluating again")
     planner, _ = build_planner(
         None if run_dir is None else str(run_dir),
         name == "oracle",
@@ -464,16 +484,17 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> 
         preset.cem,
         cost=preset.cost,
     )
-    config = EvalConfig(
-        task=task,
-        trials=trials,
-        seed=0,
-        cost=preset.cost,
-        cem=preset.cem,
-        batch=10 if name == "oracle" else 50,
-    )
     evaluate(planner, name, config, target)
     return json.loads(summary_file.read_text())
+
+
+def _same_protocol(stored: dict, config) -> bool:
+    """Whether a stored evaluation's config plans as ``config`` does (trials, seed, cost,
+    CEM and replanning; a summary from before a field existed has that field's default)."""
+    expected = asdict(config)
+    stored_mpc = {**asdict(MPCConfig()), **stored.get("mpc", {})}
+    keys = ("task", "trials", "seed", "cost", "cem")
+    return stored_mpc == expected["mpc"] and all(stored.get(k) == expected[k] for k in keys)
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
