@@ -168,9 +168,16 @@ def test_rerun_with_other_replanning_evaluates_again(smoke_reproduction, tmp_pat
     shutil.copytree(source, out)
     summary_file = out / "eval" / "gap" / "task1" / "summary.json"
     assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 15
+    diagnosis = out / "diagnose" / "task1" / "summary.json"
+    diagnosed_at = diagnosis.stat().st_mtime_ns
     text = reproduce(replace(PRESETS["smoke"], replan_every=5), out, device="cpu").read_text()
     assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 5
     assert "replanning every 5 steps" in text
+    assert diagnosis.stat().st_mtime_ns == diagnosed_at  # its own settings did not change
+    preset = replace(PRESETS["smoke"], replan_every=5)
+    preset = replace(preset, diagnose=replace(preset.diagnose, replan_every=5))
+    reproduce(preset, out, device="cpu")
+    assert json.loads(diagnosis.read_text())["config"]["replan_every"] == 5
 
 
 def test_oracle_moves_the_block_toward_its_goal():

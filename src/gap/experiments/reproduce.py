@@ -89,13 +89,13 @@ PRESETS = {
         error_sequences=1000,
         error_starts=1,
         theorem_trials=500,
-        # one task per scene: Task 1, and Task 4, where Standard is ahead (its report says
-        # why: GAP's cost); about 8 minutes each on the 2-core CPU
         # Replanning every 3 steps (tuned on other trial seeds, docs/models.md "Replanning
-        # more often"): GAP 38 -> 58 % on Task 1, 66 -> 94 % on Task 4; Standard no lower
+        # every 3 steps"): GAP 38 -> 58 % on Task 1, 66 -> 94 % on Task 4; Standard no lower
         replan_every=3,
+        # one task per scene: Task 1, and Task 4, where Standard is ahead (its report says
+        # why: GAP's cost); about 8 minutes each on the 2-core CPU, replanning at the
+        # paper's 15 in every row (at 3 it took 4.1x as long)
         diagnose_tasks=(1, 4),
-        # the diagnosis replans at the paper's 15 in every row (3 would triple its time)
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
         # The block tasks plan only with 4x the data and 8,000 iterations (docs/models.md,
         # "Replanning more often, fewer CEM samples, more data"); the door gets 4x the data
@@ -447,12 +447,14 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
     target = out / "diagnose" / f"task{task}"
     summary = target / "summary.json"
     names = sorted(run.name for run in runs)
+    config = replace(preset.diagnose, task=task, cost=preset.cost)
     if summary.is_file():
         stored = json.loads(summary.read_text())
-        if sorted(stored["probes"]) == names:
+        stored_config = {**asdict(DiagnoseConfig()), **stored.get("config", {})}
+        if sorted(stored["probes"]) == names and stored_config == asdict(config):
             print(f"{target} exists")
             return stored["verdict"]
-    config = replace(preset.diagnose, task=task, cost=preset.cost)
+        print(f"{target}: diagnosed other models or with other settings, diagnosing again")
     return diagnose([str(r) for r in runs], config, target, device)
 
 
