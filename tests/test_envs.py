@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 
 import gap.envs  # noqa: F401  (registers the environments)
-from gap.envs import ENV_IDS, make_task_env
+from gap.envs import ENV_IDS, make_task_env, sawyer_env
 from gap.envs.door import HAND_CLEARANCE_BLOCK, distance_to_panel, goal_hand_position
-from gap.envs.scene import DOOR_HINGE
+from gap.envs.rendering import FrameRenderer
+from gap.envs.scene import DOOR_HINGE, build_model
 
 
 def make(env: str, task=None):
@@ -218,3 +220,36 @@ def test_unknown_task_is_refused(env_name, task):
         make(env_name, task)
     with pytest.raises(ValueError, match="unknown task"):
         make_task_env(7)
+
+
+def _drawn_faces(model: mujoco.MjModel) -> int:
+    drawn = (model.geom_type == mujoco.mjtGeom.mjGEOM_MESH) & (model.geom_group <= 2)
+    return int(model.mesh_facenum[model.geom_dataid[drawn]].sum())
+
+
+@pytest.mark.parametrize("task", [1, 4])
+def test_simplified_visual_meshes_keep_the_physics_and_look_alike(task, monkeypatch):
+    light = make_task_env(task)
+    monkeypatch.setattr(sawyer_env, "scene_model", lambda scene: build_model(scene, 1.0))
+    full = make_task_env(task)
+    full._renderer = FrameRenderer(full.model)  # not the scene's shared one, made from light's
+    assert _drawn_faces(light.model) < 0.2 * _drawn_faces(full.model)
+    for env in (light, full):
+        env.reset(seed=0)
+    start = light.data.qpos.copy()
+    rng = np.random.default_rng(0)
+    pixel_difference = []
+    for _ in range(50):
+        action = rng.uniform(-1.0, 1.0, 4)
+        for env in (light, full):
+            env._apply_action(action)
+        assert np.array_equal(light.data.qpos, full.data.qpos)
+        frames = [env.render().astype(np.float32) for env in (light, full)]
+        pixel_difference.append(np.abs(frames[0] - frames[1]).mean())
+    indices = light.indices
+    objects = np.r_[
+        indices.block_qpos.ravel(), [] if indices.door_qpos is None else [indices.door_qpos]
+    ]
+    assert np.abs(light.data.qpos[objects.astype(int)] - start[objects.astype(int)]).max() > 0.01
+    full._renderer.close()
+    assert 0.0 < np.mean(pixel_difference) < 3.0  # of 255: the arm's shading, not its place

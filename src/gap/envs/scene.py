@@ -3,7 +3,8 @@
 Both scenes start from Meta-World's ``sawyer_push_v3.xml`` (table, Sawyer arm, mocap weld,
 gripper actuators), drop its puck and goal site, and add three pushable blocks; the door
 scene also adds a hinged door. The visual settings are the fast ones: no shadows,
-reflections, skybox, fog or multisampling, and a 64x64 offscreen buffer.
+reflections, skybox, fog or multisampling, and a 64x64 offscreen buffer. The arm's visual
+meshes are simplified for rendering (`light_visual_meshes`); collision shapes are untouched.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import copy
 import functools
 from dataclasses import dataclass
 from importlib.resources import files
+from pathlib import Path
 from typing import Literal
 
 import mujoco
@@ -30,6 +32,9 @@ BLOCK_SLIDE_RANGE = 0.3
 DOOR_HINGE = (-0.15, 0.72)  # world x, y of the hinge axis
 DOOR_HALF_LENGTH = 0.15
 CAMERA_NAME = "gap_camera"
+VISUAL_MESH_KEEP = 0.1  # fraction of faces kept in the simplified visual meshes
+_SIMPLIFY_ABOVE = 1000  # faces; smaller meshes are drawn as they are
+_HIDDEN_GROUP = 3  # geom group the renderer does not draw (it shows groups 0-2)
 
 # Collision bits: blocks and the door collide with each other and with the arm
 # (contype 1) but not with the table or its retaining wall, so they slide without friction
@@ -143,8 +148,63 @@ def _fast_visuals(spec: mujoco.MjSpec) -> None:
         material.reflectance = 0.0
 
 
-def build_model(scene: Scene) -> tuple[mujoco.MjModel, SceneIndices]:
-    """Compile the block or door scene and return the model with its joint addresses."""
+def _read_stl(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) and faces (F, 3) of a binary STL, with shared corners merged."""
+    data = Path(path).read_bytes()
+    count = int(np.frombuffer(data, np.uint32, 1, 80)[0])
+    record = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attribute", "<u2")])
+    corners = np.frombuffer(data, record, count, 84)["corners"].reshape(-1, 3)
+    vertices, faces = np.unique(corners, axis=0, return_inverse=True)
+    return vertices, faces.reshape(-1, 3).astype(np.int32)
+
+
+def light_visual_meshes(spec: mujoco.MjSpec, keep: float = VISUAL_MESH_KEEP) -> None:
+    """Simplify every visual mesh of more than `_SIMPLIFY_ABOVE` faces to ``keep`` of them.
+
+    The Sawyer's 67,000 triangles are most of a software-rendered frame (8 ms of 10 on
+    Mesa's llvmpipe), though at 64x64 a link is a few hundred pixels. Quadric decimation
+    (fast-simplification) keeps the silhouettes; only the shading of the arm changes. A geom
+    that collides keeps its full mesh, hidden from the camera (group 3), and gets a visual
+    twin with the simplified one, so the physics is the same as with the full meshes.
+    """
+    import fast_simplification
+
+    folder = Path(spec.modelfiledir) / spec.meshdir
+    simplified: dict[str, str] = {}
+    for mesh in list(spec.meshes):
+        vertices, faces = _read_stl(str(folder / mesh.file))
+        if len(faces) <= _SIMPLIFY_ABOVE:
+            continue
+        vertices, faces = fast_simplification.simplify(vertices, faces, 1.0 - keep)
+        light = spec.add_mesh(name=f"{mesh.name}_visual", scale=mesh.scale)
+        light.uservert = vertices.astype(np.float64).ravel().tolist()
+        light.userface = faces.astype(np.int32).ravel().tolist()
+        simplified[mesh.name] = light.name
+    for geom in list(spec.geoms):
+        if geom.type != mujoco.mjtGeom.mjGEOM_MESH or geom.meshname not in simplified:
+            continue
+        if geom.contype == 0 and geom.conaffinity == 0:
+            geom.meshname = simplified[geom.meshname]
+            continue
+        geom.parent.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=simplified[geom.meshname],
+            pos=geom.pos,
+            quat=geom.quat,
+            rgba=geom.rgba,
+            material=geom.material,
+            contype=0,
+            conaffinity=0,
+            group=geom.group,
+        )
+        geom.group = _HIDDEN_GROUP
+
+
+def build_model(
+    scene: Scene, visual_mesh_keep: float = VISUAL_MESH_KEEP
+) -> tuple[mujoco.MjModel, SceneIndices]:
+    """Compile the block or door scene and return the model with its joint addresses;
+    ``visual_mesh_keep`` 1 draws the arm's full meshes."""
     if scene not in ("blocks", "door"):
         raise ValueError(f"unknown scene {scene!r}; expected 'blocks' or 'door'")
     spec = _meta_world_base()
@@ -153,6 +213,8 @@ def build_model(scene: Scene) -> tuple[mujoco.MjModel, SceneIndices]:
         _add_door(spec)
     _add_camera(spec)
     _fast_visuals(spec)
+    if visual_mesh_keep < 1.0:
+        light_visual_meshes(spec, visual_mesh_keep)
     model = spec.compile()
     # Weld the mocap body to the hand with zero relative pose (Meta-World's reset_mocap_welds).
     model.eq_data[0, :] = 0.0
