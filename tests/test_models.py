@@ -180,3 +180,27 @@ def test_load_model_refuses_a_missing_or_bad_checkpoint(tmp_path):
 def test_every_image_model_shares_one_loss():
     for name in ("gap", "gap-no-goal", "gap-no-residual", "standard", "vae"):
         assert isinstance(build_model(name), ImageModel)
+
+
+@pytest.mark.parametrize("name", ["gap", "standard", "inverse"])
+def test_uint8_frames_give_the_loss_and_gradients_of_float_frames(name):
+    config = ModelConfig(consistency_weight=1.0, consistency_steps=2, prediction_weight=0.0)
+    torch.manual_seed(0)
+    model = build_model(name, config)
+    rng = np.random.default_rng(0)
+    raw = rng.integers(0, 256, (B, 6, 64, 64, 3), dtype=np.uint8)
+    goal, start = (
+        images_to_tensor(rng.integers(0, 256, (B, 64, 64, 3), dtype=np.uint8)) for _ in "gs"
+    )
+    actions = torch.rand(B, 5, 4) * 2 - 1
+    results = []
+    for frames in (images_to_tensor(raw), images_to_tensor(raw, as_float=False)):
+        model.zero_grad()
+        out = model.loss(frames, actions, goal, start, 4, torch.Generator().manual_seed(1))
+        out.total.backward()
+        grads = [p.grad for p in model.parameters() if p.grad is not None]
+        results.append((out.total.detach(), [g.clone() for g in grads]))
+    assert images_to_tensor(raw, as_float=False).dtype == torch.uint8
+    assert torch.equal(results[0][0], results[1][0])
+    assert results[0][1] and len(results[0][1]) == len(results[1][1])
+    assert all(torch.equal(a, b) for a, b in zip(results[0][1], results[1][1], strict=True))

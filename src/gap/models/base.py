@@ -33,9 +33,10 @@ class LossOutput:
 
 
 def images_to_tensor(
-    frames: np.ndarray | torch.Tensor, device: torch.device | str = "cpu"
+    frames: np.ndarray | torch.Tensor, device: torch.device | str = "cpu", as_float: bool = True
 ) -> torch.Tensor:
-    """uint8 frames (..., 64, 64, 3) -> float (..., 3, 64, 64) in [0, 1] on ``device``.
+    """uint8 frames (..., 64, 64, 3) -> float (..., 3, 64, 64) in [0, 1] on ``device``
+    (``as_float=False``: still uint8, for `float_images` to convert only what is read).
 
     The result has channels-last strides (a permuted view of the stored layout), which is the
     fast layout for the convolutions on CPU and GPU alike.
@@ -53,7 +54,13 @@ def images_to_tensor(
     tensor = tensor.to(device, non_blocking=True)
     dims = list(range(tensor.dim() - 3))
     n = len(dims)
-    return tensor.permute(*dims, n + 2, n, n + 1).float().div_(255.0)
+    tensor = tensor.permute(*dims, n + 2, n, n + 1)
+    return float_images(tensor) if as_float else tensor
+
+
+def float_images(images: torch.Tensor) -> torch.Tensor:
+    """uint8 images from `images_to_tensor` -> float in [0, 1]; float images pass through."""
+    return images.float().div_(255.0) if images.dtype == torch.uint8 else images
 
 
 def repeat_rows(image: torch.Tensor | None, times: int) -> torch.Tensor | None:
@@ -205,7 +212,8 @@ class LatentModel(nn.Module):
     ) -> LossOutput:
         """Training loss on a batch of sub-trajectories.
 
-        frames (B, W + 1, 3, 64, 64) hold s_t..s_{t+W} with W = `actions_needed(horizon)`,
+        frames (B, W + 1, 3, 64, 64) hold s_t..s_{t+W} with W = `actions_needed(horizon)`
+        (float in [0, 1], or uint8: then only the frames the loss reads are converted),
         actions (B, W, A) hold a_t..a_{t+W-1}; goal and start are the chunk's last and first
         frames, (B, 3, 64, 64). The latent is a reparameterised sample drawn with
         ``generator`` (``sample=False``: the posterior mean, for noise-free comparisons);

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from gap.models.base import LatentModel, LossOutput
+from gap.models.base import LatentModel, LossOutput, float_images
 from gap.models.blocks import Decoder, Encoder
 from gap.models.config import ModelConfig
 
@@ -85,7 +85,7 @@ class ImageModel(LatentModel):
         if not self.has_dynamics:
             horizon = 0
         steps = horizon + 1
-        posterior = self.encode(frames[:, 0], goal, start)
+        posterior = self.encode(float_images(frames[:, 0]), goal, start)
         z = posterior.rsample(generator) if sample else posterior.mean
         if horizon > 0:
             rolled = self.rollout(z, actions[:, :horizon], history)
@@ -96,7 +96,7 @@ class ImageModel(LatentModel):
         decoded_steps = steps if weight > 0 else 1
         decoded = self.decode(latents[:, :decoded_steps].reshape(batch * decoded_steps, -1))
         decoded = decoded.float().reshape(batch, decoded_steps, *decoded.shape[1:])
-        targets = self.target(frames[:, :decoded_steps], goal, start)
+        targets = self.target(float_images(frames[:, :decoded_steps]), goal, start)
         sse = (decoded - targets).square().sum(dim=(2, 3, 4))
         kl = posterior.kl_to_standard_normal().mean()
         if weight == 1.0:
@@ -112,7 +112,7 @@ class ImageModel(LatentModel):
             scored = self.config.consistency_steps
             if 0 < scored < horizon:
                 rolled, future = pick_steps(rolled, future, scored, generator)
-            consistency = self.consistency(rolled, future, goal, start)
+            consistency = self.consistency(rolled, float_images(future), goal, start)
             total = total + self.config.consistency_weight * consistency
             terms["consistency"] = consistency.detach()
         return LossOutput(total, terms)

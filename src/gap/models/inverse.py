@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from gap.models.base import LatentModel, LossOutput
+from gap.models.base import LatentModel, LossOutput, float_images
 from gap.models.blocks import INVERSE_FC, Encoder, he_init, mlp
 from gap.models.config import ModelConfig
 
@@ -63,7 +63,7 @@ class Inverse(LatentModel):
     ) -> LossOutput:
         batch = frames.shape[0]
         transitions = horizon + 1
-        posterior = self.encode(frames[:, : transitions + 1].flatten(0, 1))
+        posterior = self.encode(float_images(frames[:, : transitions + 1]).flatten(0, 1))
         if sample and self.config.inverse_sample:
             z = posterior.rsample(generator)
         else:

@@ -38,7 +38,8 @@ class Batch:
 
 @dataclass(frozen=True)
 class TensorBatch:
-    """The same batch on a device: float images in [0, 1], NCHW with channels-last strides."""
+    """The same batch on a device: images NCHW with channels-last strides, float in [0, 1]
+    (``frames`` may stay uint8: see `to_device`)."""
 
     frames: torch.Tensor  # (B, W + 1, 3, 64, 64)
     actions: torch.Tensor  # (B, W, 4)
@@ -125,10 +126,11 @@ class SubTrajectorySampler:
         )
 
 
-def to_device(batch: Batch, device: torch.device) -> TensorBatch:
-    """Move a batch to ``device`` as uint8 and convert there (4x less to copy than floats)."""
+def to_device(batch: Batch, device: torch.device, float_frames: bool = True) -> TensorBatch:
+    """Move a batch to ``device`` as uint8 and convert there (4x less to copy than floats);
+    ``float_frames=False`` leaves the frames uint8 for a loss that reads only some of them."""
     return TensorBatch(
-        frames=images_to_tensor(torch.from_numpy(batch.frames), device),
+        frames=images_to_tensor(torch.from_numpy(batch.frames), device, float_frames),
         actions=torch.from_numpy(batch.actions).to(device, non_blocking=True),
         goal=images_to_tensor(torch.from_numpy(batch.goal), device),
         start=images_to_tensor(torch.from_numpy(batch.start), device),

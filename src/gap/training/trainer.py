@@ -297,7 +297,7 @@ class Trainer:
         batch = self.sampler.sample(config.batch_size, window, self.rng)
         if self.distributed is not None:  # every rank drew the global batch: take a share
             batch = self.distributed.shard(batch)
-        batch = to_device(batch, self.runtime.device)
+        batch = to_device(batch, self.runtime.device, float_frames=False)
         loss = self.model.loss if self._parallel_loss is None else self._parallel_loss
         with self.runtime.autocast():
             out = loss(
