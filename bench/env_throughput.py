@@ -73,7 +73,9 @@ def main() -> None:
         f"{'scene':<8}{'1 proc steps/s':>16}{'2 workers steps/s':>20}{'2w / 1':>8}"
         f"{'env ms':>9}{'bare ms':>9}{'env / bare':>12}"
     )
-    for env_id in ("gap/Blocks-v0", "gap/Door-v0"):
+    from gap.env_ids import ENV_IDS
+
+    for env_id in ENV_IDS.values():
         with context.Pool(1) as pool:
             steps, elapsed = pool.apply(env_loop, (env_id, args.steps))
             bare = pool.apply(bare_loop, (env_id, args.steps))

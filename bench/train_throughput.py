@@ -12,6 +12,10 @@ the bar (the target is at least 2x), its fraction of the bf16 matmul peak (the a
 and the share of an iteration spent sampling the batch (the target is under 10 %).
 
     .venv/bin/python bench/train_throughput.py [--model gap] [--horizons 0 5 15] [--device cpu]
+        [--preset paper|quick]
+
+``--preset quick`` times the quick objective (latent consistency on 3 steps, decoded h = 0
+only, residual dynamics, 8 past actions) instead of the paper's.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from gap.models.registry import MODEL_NAMES, build_model
 from gap.training.batches import to_device
-from gap.training.presets import paper
+from gap.training.presets import PRESETS
 from gap.training.synthetic import toy_dataset
 from gap.training.trainer import Trainer
 
@@ -107,6 +111,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     parser.add_argument("--matmul-size", type=int, default=4096)
+    parser.add_argument("--preset", default="paper", choices=("paper", "quick"))
     parser.add_argument("--skip-plain", action="store_true", help="skip the fp32 eager bar")
     args = parser.parse_args()
 
@@ -122,12 +127,16 @@ def main() -> None:
 
     dataset = toy_dataset(episodes=40, steps=50, blocks=3)
     config = replace(
-        paper(args.model), batch_size=args.batch_size, device=args.device, eval_samples=8
+        PRESETS[args.preset](args.model),
+        batch_size=args.batch_size,
+        device=args.device,
+        eval_samples=8,
     )
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = Trainer(config, dataset, run_dir, progress=False)
         print(
-            f"model {args.model}, batch {args.batch_size}, trainer precision"
+            f"model {args.model}, {args.preset} objective, batch {args.batch_size},"
+            f" trainer precision"
             f" {trainer.runtime.precision}, channels-last, fused Adam"
         )
         header = (
