@@ -269,3 +269,26 @@ def test_collapse_warning_flags_a_model_that_predicts_the_goal_whatever_it_is_gi
     assert metrics["heldout/image_mse"] == pytest.approx(metrics["heldout/baseline_goal_mse"])
     assert "the held-out predictions are the goal image" in collapse_warning(metrics)
     assert collapse_warning({"heldout/action_mse": 0.1}) is None  # the inverse model's metrics
+
+
+# ---- the zero-initialised dynamics option ----------------------------------------------------
+
+
+def test_zero_init_residual_dynamics_starts_as_a_copy_and_still_learns():
+    torch.manual_seed(0)
+    he = build_model("gap", ModelConfig(residual_dynamics=True, action_history=8))
+    torch.manual_seed(0)
+    zero = build_model(
+        "gap", ModelConfig(residual_dynamics=True, action_history=8, zero_init_dynamics=True)
+    )
+    g = torch.Generator().manual_seed(1)
+    z = torch.randn(6, 256, generator=g) * 0.3
+    actions = torch.rand(6, 15, 4, generator=g) * 2 - 1
+    history = torch.rand(6, 8, 4, generator=g) * 2 - 1
+    rolled = zero.rollout(z, actions, history)
+    assert torch.equal(rolled, z.unsqueeze(1).expand_as(rolled))
+    grown = he.rollout(z, actions, history)[:, -1].square().mean().sqrt()
+    assert grown > 100 * z.square().mean().sqrt()  # the He-initialised rollout blows up
+    (rolled[:, -1].sum() + zero.rollout(z, actions, history).square().sum()).backward()
+    output = [m for m in zero.dynamics.net.modules() if isinstance(m, torch.nn.Linear)][-1]
+    assert output.weight.grad.abs().sum() > 0  # zero weights, but the gradient reaches them

@@ -95,6 +95,7 @@ class LatentModel(nn.Module):
                 config.action_dim,
                 config.residual_dynamics,
                 config.action_history,
+                config.zero_init_dynamics,
             )
 
     # ---- the interface --------------------------------------------------------------------

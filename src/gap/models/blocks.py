@@ -158,7 +158,12 @@ class Dynamics(nn.Module):
     """
 
     def __init__(
-        self, latent_dim: int, action_dim: int, residual: bool = False, history: int = 0
+        self,
+        latent_dim: int,
+        action_dim: int,
+        residual: bool = False,
+        history: int = 0,
+        zero_init_output: bool = False,
     ) -> None:
         super().__init__()
         self.residual = residual
@@ -166,6 +171,10 @@ class Dynamics(nn.Module):
         self.action_dim = action_dim
         self.net = mlp((latent_dim + action_dim * (history + 1), *DYNAMICS_FC, latent_dim))
         he_init(self)
+        if zero_init_output:
+            output = [layer for layer in self.net.modules() if isinstance(layer, nn.Linear)][-1]
+            nn.init.zeros_(output.weight)
+            nn.init.zeros_(output.bias)
 
     def action_windows(self, actions: torch.Tensor, history: torch.Tensor | None) -> torch.Tensor:
         """Per step h, the flattened actions a_{h-K..h}: (B, H, (K + 1) A) from actions

@@ -33,6 +33,10 @@ class ModelConfig:
     init_log_var: float = -6.0
     # Dynamics form: False = z_{t+1} = f(z_t, a_t) (the paper's), True = z_t + f(z_t, a_t).
     residual_dynamics: bool = False
+    # Zero-initialise the dynamics' last layer (not in the paper; False = He init like every
+    # layer): with residual dynamics, rollouts then start as copies of z_t instead of growing
+    # about 5e5-fold in scale over 15 steps (docs/models.md, "How much one training run says").
+    zero_init_dynamics: bool = False
     # Actions before a_t that the dynamics also sees (not in the paper; 0 = the paper's):
     # z_{t+1} = f(z_t, a_{t-K..t}). The hand lags its commands, so one frame and one action
     # leave most of the next motion unexplained (docs/models.md).

@@ -72,6 +72,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="z_{t+1} = z_t + f(z_t, a_t) (on) or f(z_t, a_t) (off, the paper's)",
     )
     parser.add_argument(
+        "--zero-init-dynamics",
+        choices=("on", "off"),
+        help="zero-initialise the dynamics' last layer (on) or He-initialise it (off, the"
+        " paper's); with residual dynamics rollouts then start as copies of z_t",
+    )
+    parser.add_argument(
         "--env",
         help="refuse data from any other env (blocks, door, or a full id like gap/Blocks-v0)",
     )
@@ -115,6 +121,9 @@ def build_config(args: argparse.Namespace):
         "residual_dynamics": None
         if args.residual_dynamics is None
         else args.residual_dynamics == "on",
+        "zero_init_dynamics": None
+        if args.zero_init_dynamics is None
+        else args.zero_init_dynamics == "on",
     }
     model_overrides = {k: v for k, v in model_overrides.items() if v is not None}
     if model_overrides:
