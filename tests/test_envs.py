@@ -246,10 +246,8 @@ def test_simplified_visual_meshes_keep_the_physics_and_look_alike(task, monkeypa
         assert np.array_equal(light.data.qpos, full.data.qpos)
         frames = [env.render().astype(np.float32) for env in (light, full)]
         pixel_difference.append(np.abs(frames[0] - frames[1]).mean())
-    indices = light.indices
-    objects = np.r_[
-        indices.block_qpos.ravel(), [] if indices.door_qpos is None else [indices.door_qpos]
-    ]
-    assert np.abs(light.data.qpos[objects.astype(int)] - start[objects.astype(int)]).max() > 0.01
+    door = [] if light.indices.door_qpos is None else [light.indices.door_qpos]
+    objects = np.r_[light.indices.block_qpos.ravel(), door].astype(int)
+    assert np.abs(light.data.qpos[objects] - start[objects]).max() > 0.01  # something was hit
     full._renderer.close()
     assert 0.0 < np.mean(pixel_difference) < 3.0  # of 255: the arm's shading, not its place

@@ -148,9 +148,9 @@ def _fast_visuals(spec: mujoco.MjSpec) -> None:
         material.reflectance = 0.0
 
 
-def _read_stl(path: str) -> tuple[np.ndarray, np.ndarray]:
+def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (V, 3) and faces (F, 3) of a binary STL, with shared corners merged."""
-    data = Path(path).read_bytes()
+    data = path.read_bytes()
     count = int(np.frombuffer(data, np.uint32, 1, 80)[0])
     record = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attribute", "<u2")])
     corners = np.frombuffer(data, record, count, 84)["corners"].reshape(-1, 3)
@@ -161,18 +161,19 @@ def _read_stl(path: str) -> tuple[np.ndarray, np.ndarray]:
 def light_visual_meshes(spec: mujoco.MjSpec, keep: float = VISUAL_MESH_KEEP) -> None:
     """Simplify every visual mesh of more than `_SIMPLIFY_ABOVE` faces to ``keep`` of them.
 
-    The Sawyer's 67,000 triangles are most of a software-rendered frame (8 ms of 10 on
-    Mesa's llvmpipe), though at 64x64 a link is a few hundred pixels. Quadric decimation
-    (fast-simplification) keeps the silhouettes; only the shading of the arm changes. A geom
-    that collides keeps its full mesh, hidden from the camera (group 3), and gets a visual
-    twin with the simplified one, so the physics is the same as with the full meshes.
+    The Sawyer's 67,000 triangles are most of a software-rendered frame (6.6 of 8.0 ms on
+    Mesa's llvmpipe; 2.9 ms simplified), though at 64x64 a link is a few hundred pixels.
+    Quadric decimation (fast-simplification) keeps the silhouettes; only the arm's shading
+    changes. A geom that collides keeps its full mesh, hidden from the camera (group 3), and
+    gets a visual twin with the simplified one, so the physics is the same as with the full
+    meshes.
     """
     import fast_simplification
 
     folder = Path(spec.modelfiledir) / spec.meshdir
     simplified: dict[str, str] = {}
     for mesh in list(spec.meshes):
-        vertices, faces = _read_stl(str(folder / mesh.file))
+        vertices, faces = _read_stl(folder / mesh.file)
         if len(faces) <= _SIMPLIFY_ABOVE:
             continue
         vertices, faces = fast_simplification.simplify(vertices, faces, 1.0 - keep)
