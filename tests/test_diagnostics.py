@@ -155,6 +155,7 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         assert config.model_config.consistency_weight == 0.0
         assert config.model_config.prediction_weight == 1.0
         assert not config.model_config.residual_dynamics
+        assert not config.model_config.zero_init_dynamics
         assert (config.iterations, config.batch_size, config.lr) == (300_000, 32, 1e-4)
         assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
     preset = REPRODUCE["paper"]

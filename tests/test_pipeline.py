@@ -67,9 +67,10 @@ def test_quick_and_paper_training_budgets():
     quick, paper = PRESETS["quick"], PRESETS["paper"]
     blocks = train_config(quick, "blocks", "gap")
     door = train_config(quick, "door", "standard")
-    assert (blocks.episodes, blocks.iterations) == (1600, 8000)
-    assert (door.episodes, door.iterations) == (1600, 5000)
+    assert (blocks.episodes, blocks.iterations) == (1600, 5000)
+    assert (door.episodes, door.iterations) == (1600, 3000)
     assert blocks.model_config == door.model_config  # one objective for every scene
+    assert blocks.model_config.zero_init_dynamics  # rollouts start as copies of z_t
     for scene in ("blocks", "door"):
         config = train_config(paper, scene, "gap")
         assert (config.episodes, config.iterations, config.preset) == (2000, 300_000, "paper")

@@ -131,6 +131,8 @@ def _objective(out: Path, model: str) -> str:
         parts.append(f"prediction weight {model_config['prediction_weight']:g}")
     if model_config.get("residual_dynamics"):
         parts.append("residual dynamics")
+    if model_config.get("zero_init_dynamics"):
+        parts.append("zero-initialised dynamics")
     if model_config.get("action_history", 0) > 0:
         parts.append(f"action history {model_config['action_history']}")
     return "paper's + " + ", ".join(parts) if parts else "paper's"

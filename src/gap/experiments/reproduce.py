@@ -97,11 +97,13 @@ PRESETS = {
         # paper's 15 in every row (at 3 it took 4.1x as long)
         diagnose_tasks=(1, 4),
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
-        # The block tasks plan only with 4x the data and 8,000 iterations (docs/models.md,
-        # "Replanning more often, fewer CEM samples, more data"); the door gets 4x the data
-        # at 5,000 iterations (Task 4: 17 % on 400 episodes, 77 % on 1,600); 8,000 there
-        # would add about 7 minutes to a demo already over an hour (README).
-        scene_budgets={"blocks": (1600, 8000), "door": (1600, 5000)},
+        # 4x the data on both scenes (docs/models.md, "Replanning more often, fewer CEM
+        # samples, more data": Task 4 17 % on 400 episodes, 77 % on 1,600). With the
+        # zero-initialised dynamics GAP's held-out errors at 5,000 block and 3,000 door
+        # iterations beat those of the He-initialised 8,000 and 5,000, and planned Task 1
+        # at 15 and 44 % (training seeds 1 and 2) and Task 4 at 100 % (docs/models.md,
+        # "Zero-initialised dynamics over training seeds").
+        scene_budgets={"blocks": (1600, 5000), "door": (1600, 3000)},
     ),
     "paper": ReproducePreset(
         name="paper",

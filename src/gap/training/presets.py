@@ -38,14 +38,16 @@ def paper(model: str) -> TrainConfig:
 
 # The objective of the quick preset, beyond the paper (docs/models.md, "Dynamics a planner
 # can use"): the rollout is tied to the encoder by the latent consistency term instead of
-# decoded predictions, scored on 3 random steps of each sample; the dynamics is residual and
-# sees the last 8 actions.
+# decoded predictions, scored on 3 random steps of each sample; the dynamics is residual,
+# sees the last 8 actions, and starts as the identity (its last layer zero-initialised:
+# docs/models.md, "How much one training run says").
 QUICK_MODEL = ModelConfig(
     consistency_weight=1.0,
     consistency_steps=3,
     prediction_weight=0.0,
     residual_dynamics=True,
     action_history=8,
+    zero_init_dynamics=True,
 )
 
 

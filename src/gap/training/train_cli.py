@@ -74,8 +74,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--zero-init-dynamics",
         choices=("on", "off"),
-        help="zero-initialise the dynamics' last layer (on) or He-initialise it (off, the"
-        " paper's); with residual dynamics rollouts then start as copies of z_t",
+        help="zero-initialise the dynamics' last layer (on: the quick preset's) or"
+        " He-initialise it (off: the paper's); with residual dynamics rollouts then start as"
+        " copies of z_t",
     )
     parser.add_argument(
         "--env",
