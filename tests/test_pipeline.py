@@ -68,7 +68,7 @@ def test_quick_and_paper_training_budgets():
     blocks = train_config(quick, "blocks", "gap")
     door = train_config(quick, "door", "standard")
     assert (blocks.episodes, blocks.iterations) == (1600, 5000)
-    assert (door.episodes, door.iterations) == (1600, 3000)
+    assert (door.episodes, door.iterations) == (1600, 5000)
     assert blocks.model_config == door.model_config  # one objective for every scene
     assert blocks.model_config.zero_init_dynamics  # rollouts start as copies of z_t
     for scene in ("blocks", "door"):

@@ -99,11 +99,12 @@ PRESETS = {
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
         # 4x the data on both scenes (docs/models.md, "Replanning more often, fewer CEM
         # samples, more data": Task 4 17 % on 400 episodes, 77 % on 1,600). With the
-        # zero-initialised dynamics GAP's held-out errors at 5,000 block and 3,000 door
-        # iterations beat those of the He-initialised 8,000 and 5,000, and planned Task 1
-        # at 15 and 44 % (training seeds 1 and 2) and Task 4 at 100 % (docs/models.md,
-        # "Zero-initialised dynamics over training seeds").
-        scene_budgets={"blocks": (1600, 5000), "door": (1600, 3000)},
+        # zero-initialised dynamics GAP's held-out errors at 5,000 block iterations beat
+        # those of the He-initialised 8,000, and it planned Task 1 at 15 and 44 % (training
+        # seeds 1 and 2). The door keeps 5,000: at 3,000 GAP opened it in 100 % of the
+        # trials but Standard in 16 % (docs/models.md, "Zero-initialised dynamics over
+        # training seeds").
+        scene_budgets={"blocks": (1600, 5000), "door": (1600, 5000)},
     ),
     "paper": ReproducePreset(
         name="paper",
