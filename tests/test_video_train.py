@@ -192,7 +192,9 @@ def test_per_step_errors_writes_every_row_and_both_figures(data_path, svg_run, g
     for row in rows:
         assert np.isfinite(float(row["mean"])) and float(row["se"]) >= 0
     for result in report.runs:
-        assert (result.values["mse_best"] <= result.values["mse_mean"] + 1e-12).all()
+        # the best sample's error is at most the mean's, up to float32 rounding (the prior's
+        # samples of a smoke model nearly coincide)
+        assert (result.values["mse_best"] <= result.values["mse_mean"] * (1 + 1e-5)).all()
         assert ((result.values["ssim_best"] > -1) & (result.values["ssim_best"] <= 1)).all()
         assert result.example.shape == (4, 64, 64, 3)
         assert result.example.min() >= 0.0 and result.example.max() <= 1.0
