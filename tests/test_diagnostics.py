@@ -291,5 +291,6 @@ def test_zero_init_residual_dynamics_starts_as_a_copy_and_still_learns():
     grown = he.rollout(z, actions, history)[:, -1].square().mean().sqrt()
     assert grown > 100 * z.square().mean().sqrt()  # the He-initialised rollout blows up
     (rolled[:, -1].sum() + zero.rollout(z, actions, history).square().sum()).backward()
-    output = [m for m in zero.dynamics.net.modules() if isinstance(m, torch.nn.Linear)][-1]
+    output = zero.dynamics.net[-1]
+    assert isinstance(output, torch.nn.Linear) and not output.weight.any()
     assert output.weight.grad.abs().sum() > 0  # zero weights, but the gradient reaches them

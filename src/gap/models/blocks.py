@@ -171,10 +171,9 @@ class Dynamics(nn.Module):
         self.action_dim = action_dim
         self.net = mlp((latent_dim + action_dim * (history + 1), *DYNAMICS_FC, latent_dim))
         he_init(self)
-        if zero_init_output:
-            output = [layer for layer in self.net.modules() if isinstance(layer, nn.Linear)][-1]
-            nn.init.zeros_(output.weight)
-            nn.init.zeros_(output.bias)
+        if zero_init_output:  # mlp ends in its output Linear, with no activation after it
+            nn.init.zeros_(self.net[-1].weight)
+            nn.init.zeros_(self.net[-1].bias)
 
     def action_windows(self, actions: torch.Tensor, history: torch.Tensor | None) -> torch.Tensor:
         """Per step h, the flattened actions a_{h-K..h}: (B, H, (K + 1) A) from actions

@@ -35,7 +35,8 @@ class ModelConfig:
     residual_dynamics: bool = False
     # Zero-initialise the dynamics' last layer (not in the paper; False = He init like every
     # layer): with residual dynamics, rollouts then start as copies of z_t instead of growing
-    # 2e4- to 5e5-fold in scale over 15 steps (docs/models.md, "How much one training run says").
+    # 2e4- to 5e5-fold in scale over 15 steps (docs/models.md, "Zero-initialised dynamics over
+    # training seeds").
     zero_init_dynamics: bool = False
     # Actions before a_t that the dynamics also sees (not in the paper; 0 = the paper's):
     # z_{t+1} = f(z_t, a_{t-K..t}). The hand lags its commands, so one frame and one action

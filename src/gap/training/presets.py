@@ -40,7 +40,7 @@ def paper(model: str) -> TrainConfig:
 # can use"): the rollout is tied to the encoder by the latent consistency term instead of
 # decoded predictions, scored on 3 random steps of each sample; the dynamics is residual,
 # sees the last 8 actions, and starts as the identity (its last layer zero-initialised:
-# docs/models.md, "How much one training run says").
+# docs/models.md, "Zero-initialised dynamics over training seeds").
 QUICK_MODEL = ModelConfig(
     consistency_weight=1.0,
     consistency_steps=3,
