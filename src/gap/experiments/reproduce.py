@@ -102,8 +102,9 @@ PRESETS = {
         # zero-initialised dynamics GAP's held-out errors at 5,000 block iterations beat
         # those of the He-initialised 8,000, and it planned Task 1 at 15 and 44 % (training
         # seeds 1 and 2). The door keeps 5,000: at 3,000 GAP opened it in 100 % of the
-        # trials but Standard in 16 % (docs/models.md, "Zero-initialised dynamics over
-        # training seeds").
+        # trials but Standard in 16 %. Even at 5,000 the zero init costs Standard the door
+        # (34 % against 100 % with He init, same seed; docs/models.md, "The door at 5,000
+        # iterations, Standard on the blocks, and the init for Standard").
         scene_budgets={"blocks": (1600, 5000), "door": (1600, 5000)},
     ),
     "paper": ReproducePreset(
