@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from gap.errors import GapError
 from gap.models import ModelConfig, build_model
 from gap.models.diagnostics import (
     latent_rollout_errors,
@@ -155,7 +156,7 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         assert config.model_config.consistency_weight == 0.0
         assert config.model_config.prediction_weight == 1.0
         assert not config.model_config.residual_dynamics
-        assert not config.model_config.zero_init_dynamics
+        assert config.model_config.dynamics_init_scale == 1.0
         assert (config.iterations, config.batch_size, config.lr) == (300_000, 32, 1e-4)
         assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
     preset = REPRODUCE["paper"]
@@ -272,7 +273,7 @@ def test_collapse_warning_flags_a_model_that_predicts_the_goal_whatever_it_is_gi
     assert collapse_warning({"heldout/action_mse": 0.1}) is None  # the inverse model's metrics
 
 
-# ---- the zero-initialised dynamics option ----------------------------------------------------
+# ---- the dynamics' output init scale -------------------------------------------------------
 
 
 def test_zero_init_residual_dynamics_starts_as_a_copy_and_still_learns():
@@ -280,7 +281,7 @@ def test_zero_init_residual_dynamics_starts_as_a_copy_and_still_learns():
     he = build_model("gap", ModelConfig(residual_dynamics=True, action_history=8))
     torch.manual_seed(0)
     zero = build_model(
-        "gap", ModelConfig(residual_dynamics=True, action_history=8, zero_init_dynamics=True)
+        "gap", ModelConfig(residual_dynamics=True, action_history=8, dynamics_init_scale=0.0)
     )
     g = torch.Generator().manual_seed(1)
     z = torch.randn(6, 256, generator=g) * 0.3
@@ -294,3 +295,16 @@ def test_zero_init_residual_dynamics_starts_as_a_copy_and_still_learns():
     output = zero.dynamics.net[-1]
     assert isinstance(output, torch.nn.Linear) and not output.weight.any()
     assert output.weight.grad.abs().sum() > 0  # zero weights, but the gradient reaches them
+
+
+def test_dynamics_init_scale_shrinks_the_he_output_layer_and_old_run_configs_still_load():
+    configs = {s: ModelConfig(residual_dynamics=True, dynamics_init_scale=s) for s in (1, 0.03)}
+    layers = {}
+    for scale, config in configs.items():
+        torch.manual_seed(0)
+        layers[scale] = build_model("standard", config).dynamics.net[-1].weight
+    assert torch.allclose(layers[0.03], 0.03 * layers[1])  # the same draw, scaled
+    assert ModelConfig.from_dict({"zero_init_dynamics": True}).dynamics_init_scale == 0
+    assert ModelConfig.from_dict({"zero_init_dynamics": False}).dynamics_init_scale == 1
+    with pytest.raises(GapError, match="dynamics_init_scale"):
+        ModelConfig(dynamics_init_scale=2.0)

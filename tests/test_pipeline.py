@@ -70,7 +70,7 @@ def test_quick_and_paper_training_budgets():
     assert (blocks.episodes, blocks.iterations) == (1600, 5000)
     assert (door.episodes, door.iterations) == (1600, 5000)
     assert blocks.model_config == door.model_config  # one objective for every scene
-    assert blocks.model_config.zero_init_dynamics  # rollouts start as copies of z_t
+    assert blocks.model_config.dynamics_init_scale == 0  # rollouts start as copies of z_t
     for scene in ("blocks", "door"):
         config = train_config(paper, scene, "gap")
         assert (config.episodes, config.iterations, config.preset) == (2000, 300_000, "paper")
@@ -171,11 +171,11 @@ def test_rerun_with_other_replanning_evaluates_again(smoke_reproduction, tmp_pat
     assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 15
     diagnosis = out / "diagnose" / "task1" / "summary.json"
     diagnosed_at = diagnosis.stat().st_mtime_ns
-    text = reproduce(replace(PRESETS["smoke"], replan_every=5), out, device="cpu").read_text()
+    preset = replace(PRESETS["smoke"], replan_every=5, tasks=(1,))  # Task 1 is enough here
+    text = reproduce(preset, out, device="cpu").read_text()
     assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 5
     assert "replanning every 5 steps" in text
     assert diagnosis.stat().st_mtime_ns == diagnosed_at  # its own settings did not change
-    preset = replace(PRESETS["smoke"], replan_every=5)
     preset = replace(preset, diagnose=replace(preset.diagnose, replan_every=5))
     reproduce(preset, out, device="cpu")
     assert json.loads(diagnosis.read_text())["config"]["replan_every"] == 5
@@ -306,12 +306,13 @@ def test_reproduce_with_an_extra_model_trains_and_evaluates_only_that_one(
     shutil.copytree(source, out)
     checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"
     trained_at = checkpoint.stat().st_mtime_ns
-    preset = replace(PRESETS["smoke"], models=("gap", "standard", "gap-no-goal"))
+    models = ("gap", "standard", "gap-no-goal")
+    preset = replace(PRESETS["smoke"], models=models, tasks=(1, 4))  # one task per scene
     text = reproduce(preset, out, device="cpu").read_text()
     assert checkpoint.stat().st_mtime_ns == trained_at
     assert (out / "runs" / "door-gap-no-goal" / "checkpoint.pt").is_file()
     success_rows = [line for line in text.splitlines() if line.startswith("| gap-no-goal |")]
-    assert len(success_rows) == 1 and success_rows[0].count("%]") == 4
+    assert len(success_rows) == 1 and success_rows[0].count("%]") == 2
     assert "| gap-no-goal (blocks-gap-no-goal) |" in text  # Experiment 1 was rerun
 
 
@@ -346,3 +347,22 @@ def test_fast_rollout_cost_equals_stepping_the_dynamics(residual):
             expected += (state - target).square().mean(dim=-1) / 5
         fast = dynamics.rollout_cost(z, actions, target)
     torch.testing.assert_close(fast, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_report_names_the_dynamics_init_of_new_and_older_run_folders(tmp_path):
+    from gap.experiments.report import _objective
+
+    cases = {
+        "a": ({"dynamics_init_scale": 0.0}, "paper's + zero-initialised dynamics"),
+        "b": (
+            {"dynamics_init_scale": 0.03},
+            "paper's + dynamics' last layer initialised at 0.03 x He",
+        ),
+        "c": ({"zero_init_dynamics": True}, "paper's + zero-initialised dynamics"),
+        "d": ({"zero_init_dynamics": False}, "paper's"),
+    }
+    for model, (model_config, expected) in cases.items():
+        run = tmp_path / "runs" / f"blocks-{model}"
+        run.mkdir(parents=True)
+        (run / "config.json").write_text(json.dumps({"config": {"model_config": model_config}}))
+        assert _objective(tmp_path, model) == expected

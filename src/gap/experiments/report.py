@@ -131,8 +131,12 @@ def _objective(out: Path, model: str) -> str:
         parts.append(f"prediction weight {model_config['prediction_weight']:g}")
     if model_config.get("residual_dynamics"):
         parts.append("residual dynamics")
-    if model_config.get("zero_init_dynamics"):
+    legacy_scale = 0.0 if model_config.get("zero_init_dynamics") else 1.0  # older run folders
+    scale = model_config.get("dynamics_init_scale", legacy_scale)
+    if scale == 0:
         parts.append("zero-initialised dynamics")
+    elif scale != 1:
+        parts.append(f"dynamics' last layer initialised at {scale:g} x He")
     if model_config.get("action_history", 0) > 0:
         parts.append(f"action history {model_config['action_history']}")
     return "paper's + " + ", ".join(parts) if parts else "paper's"

@@ -95,7 +95,7 @@ class LatentModel(nn.Module):
                 config.action_dim,
                 config.residual_dynamics,
                 config.action_history,
-                config.zero_init_dynamics,
+                config.dynamics_init_scale,
             )
 
     # ---- the interface --------------------------------------------------------------------

@@ -163,7 +163,7 @@ class Dynamics(nn.Module):
         action_dim: int,
         residual: bool = False,
         history: int = 0,
-        zero_init_output: bool = False,
+        output_init_scale: float = 1.0,
     ) -> None:
         super().__init__()
         self.residual = residual
@@ -171,9 +171,9 @@ class Dynamics(nn.Module):
         self.action_dim = action_dim
         self.net = mlp((latent_dim + action_dim * (history + 1), *DYNAMICS_FC, latent_dim))
         he_init(self)
-        if zero_init_output:  # mlp ends in its output Linear, with no activation after it
-            nn.init.zeros_(self.net[-1].weight)
-            nn.init.zeros_(self.net[-1].bias)
+        with torch.no_grad():  # mlp ends in its output Linear, with no activation after it
+            self.net[-1].weight.mul_(output_init_scale)
+            self.net[-1].bias.mul_(output_init_scale)
 
     def action_windows(self, actions: torch.Tensor, history: torch.Tensor | None) -> torch.Tensor:
         """Per step h, the flattened actions a_{h-K..h}: (B, H, (K + 1) A) from actions

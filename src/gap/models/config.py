@@ -33,11 +33,11 @@ class ModelConfig:
     init_log_var: float = -6.0
     # Dynamics form: False = z_{t+1} = f(z_t, a_t) (the paper's), True = z_t + f(z_t, a_t).
     residual_dynamics: bool = False
-    # Zero-initialise the dynamics' last layer (not in the paper; False = He init like every
-    # layer): with residual dynamics, rollouts then start as copies of z_t instead of growing
-    # 2e4- to 5e5-fold in scale over 15 steps (docs/models.md, "Zero-initialised dynamics over
-    # training seeds").
-    zero_init_dynamics: bool = False
+    # Scale of the dynamics' He-initialised last layer (not in the paper; 1 = He init like
+    # every layer, 0 = zero init): with residual dynamics a small scale starts rollouts near
+    # copies of z_t instead of growing 2e4- to 5e5-fold in scale over 15 steps (docs/models.md,
+    # "Zero-initialised dynamics over training seeds").
+    dynamics_init_scale: float = 1.0
     # Actions before a_t that the dynamics also sees (not in the paper; 0 = the paper's):
     # z_{t+1} = f(z_t, a_{t-K..t}). The hand lags its commands, so one frame and one action
     # leave most of the next motion unexplained (docs/models.md).
@@ -64,6 +64,8 @@ class ModelConfig:
     inverse_sample: bool = False  # the action head sees posterior samples (True) or means
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.dynamics_init_scale <= 1.0:
+            raise GapError(f"dynamics_init_scale must be in [0, 1], got {self.dynamics_init_scale}")
         if self.action_history < 0:
             raise GapError(f"action_history must be non-negative, got {self.action_history}")
         if self.consistency_steps < 0:
@@ -83,6 +85,9 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> ModelConfig:
+        values = dict(values)
+        if "zero_init_dynamics" in values:  # run folders written before the scale existed
+            values["dynamics_init_scale"] = 0.0 if values.pop("zero_init_dynamics") else 1.0
         known = {f.name for f in fields(cls)}
         unknown = set(values) - known
         if unknown:

@@ -47,7 +47,7 @@ QUICK_MODEL = ModelConfig(
     prediction_weight=0.0,
     residual_dynamics=True,
     action_history=8,
-    zero_init_dynamics=True,
+    dynamics_init_scale=0.0,
 )
 
 

@@ -72,11 +72,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="z_{t+1} = z_t + f(z_t, a_t) (on) or f(z_t, a_t) (off, the paper's)",
     )
     parser.add_argument(
-        "--zero-init-dynamics",
-        choices=("on", "off"),
-        help="zero-initialise the dynamics' last layer (on: the quick preset's) or"
-        " He-initialise it (off: the paper's); with residual dynamics rollouts then start as"
-        " copies of z_t",
+        "--dynamics-init-scale",
+        type=float,
+        metavar="S",
+        help="scale of the dynamics' He-initialised last layer, in [0, 1]: 1 = He init (the"
+        " paper's), 0 = zero init (the quick preset's; with residual dynamics rollouts then"
+        " start as copies of z_t)",
     )
     parser.add_argument(
         "--env",
@@ -122,9 +123,7 @@ def build_config(args: argparse.Namespace):
         "residual_dynamics": None
         if args.residual_dynamics is None
         else args.residual_dynamics == "on",
-        "zero_init_dynamics": None
-        if args.zero_init_dynamics is None
-        else args.zero_init_dynamics == "on",
+        "dynamics_init_scale": args.dynamics_init_scale,
     }
     model_overrides = {k: v for k, v in model_overrides.items() if v is not None}
     if model_overrides:
