@@ -176,9 +176,9 @@ def test_rerun_with_other_replanning_evaluates_again(smoke_reproduction, tmp_pat
     assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 5
     assert "replanning every 5 steps" in text
     assert diagnosis.stat().st_mtime_ns == diagnosed_at  # its own settings did not change
-    preset = replace(preset, diagnose=replace(preset.diagnose, replan_every=5))
+    preset = replace(preset, diagnose=replace(preset.diagnose, trials=1))  # its own changed
     reproduce(preset, out, device="cpu")
-    assert json.loads(diagnosis.read_text())["config"]["replan_every"] == 5
+    assert json.loads(diagnosis.read_text())["config"]["trials"] == 1
 
 
 def test_oracle_moves_the_block_toward_its_goal():
