@@ -308,3 +308,17 @@ def test_dynamics_init_scale_shrinks_the_he_output_layer_and_old_run_configs_sti
     assert ModelConfig.from_dict({"zero_init_dynamics": False}).dynamics_init_scale == 1
     with pytest.raises(GapError, match="dynamics_init_scale"):
         ModelConfig(dynamics_init_scale=2.0)
+
+
+def test_plan_probe_of_a_copying_dynamics_is_the_copy_error_along_its_plan():
+    from gap.experiments.diagnose import DiagnoseConfig, probe_models
+
+    torch.manual_seed(0)
+    config = ModelConfig(residual_dynamics=True, dynamics_init_scale=0.0)  # z_{t+h} = z_t
+    model = build_model("standard", config).eval()
+    settings = DiagnoseConfig(task=1, samples=12, sequences=3, starts=1, workers=1)
+    probe = probe_models({"copy": model}, settings, "cpu")["copy"]
+    assert probe.plan_rollout.shape == probe.plan_copy.shape == (15,)
+    np.testing.assert_allclose(probe.plan_rollout, probe.plan_copy, rtol=1e-6)
+    np.testing.assert_allclose(probe.latent_rollout, probe.latent_copy, rtol=1e-6)
+    assert probe.plan_copy[-1] > 0  # the plan moved the arm: the frames changed

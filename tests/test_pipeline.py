@@ -103,12 +103,13 @@ def test_smoke_diagnosis_has_every_row_and_probe(smoke_reproduction):
     for run in ("blocks-gap", "blocks-standard"):
         metrics = {r["metric"] for r in rows if r["section"] == "probe" and r["name"] == run}
         assert {"latent_rollout_mse", "latent_copy_mse", "cost_spearman"} <= metrics
+        assert {"plan_latent_rollout_mse", "plan_latent_copy_mse"} <= metrics
         steps = [r for r in rows if r["name"] == run and r["metric"] == "latent_rollout_mse"]
         assert [int(r["step"]) for r in steps] == list(range(1, 16))
         assert all(float(r["value"]) >= 0 for r in steps)
     assert (folder / "diagnose.png").stat().st_size > 0
     verdict = (folder / "verdict.txt").read_text()
-    assert "oracle" in verdict and "blocks-gap" in verdict
+    assert "oracle" in verdict and "blocks-gap" in verdict and "along its own CEM plans" in verdict
     assert "gap diagnose`: Task 1" in report.read_text()
 
 

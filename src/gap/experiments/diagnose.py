@@ -73,6 +73,11 @@ class Probes:
     action_space: str  # "image" or "latent"
     cost_spearman: float  # predicted planning cost vs true final task distance
     encoder_spearman: float  # the encoder's cost on the true final frame vs the same
+    # The latent rollout error and the copying-z_t error along the model's own CEM plan from
+    # each start (replayed in the simulator), where the random-sequence probes above may not
+    # reach: a planner that exploits the dynamics finds sequences the model predicts badly.
+    plan_rollout: np.ndarray
+    plan_copy: np.ndarray
 
 
 # ---- planning rows ------------------------------------------------------------------------
@@ -155,6 +160,8 @@ def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> di
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     from scipy.stats import spearmanr
 
+    if np.ptp(a) == 0 or np.ptp(b) == 0:  # a constant input has no rank correlation
+        return 0.0
     value = spearmanr(a, b).statistic
     return float(value) if np.isfinite(value) else 0.0
 
@@ -170,9 +177,10 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
         latent_rollout_errors,
         shuffled_action_errors,
     )
-    from gap.planning.cem import CEMConfig
+    from gap.planning.cem import CEMConfig, cem, make_generator
     from gap.planning.latent_mpc import LatentPlanner
 
+    cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
     env = make_task_env(config.task)
     rng = np.random.default_rng(config.seed)
     horizon = CEMConfig.horizon
@@ -227,6 +235,16 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
                 record.setdefault("encoder_rho", []).append(
                     _spearman(np.concatenate(encoder_costs), true_costs)
                 )
+                low = torch.full((4,), -1.0, device=device)
+                generator = make_generator(config.seed + start_index, device)
+                plan = cem(cost, low, -low, cem_config, batch=1, generator=generator).actions
+                plan_frames, _ = true_rollouts(env, snapshot, plan.cpu().numpy())
+                plan_images = np.concatenate([start[None, None], plan_frames], axis=1)
+                planned = latent_rollout_errors(
+                    model, images_to_tensor(plan_images, device), plan, goals[:1], starts[:1]
+                )
+                record.setdefault("plan_rollout", []).append(planned.rollout.numpy())
+                record.setdefault("plan_copy", []).append(planned.copy.numpy())
     finally:
         env.close()
     return {
@@ -238,6 +256,8 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
             action_space=r["space"][0],
             cost_spearman=float(np.mean(r["cost_rho"])),
             encoder_spearman=float(np.mean(r["encoder_rho"])),
+            plan_rollout=np.mean(r["plan_rollout"], axis=0),
+            plan_copy=np.mean(r["plan_copy"], axis=0),
         )
         for label, r in sums.items()
     }
@@ -280,6 +300,13 @@ def verdict(rows: dict[str, dict], probes: dict[str, Probes]) -> list[str]:
             f" step {len(on_manifold)}: {probe.latent_rollout[-1]:.4f} vs"
             f" {probe.latent_copy[-1]:.4f})"
         )
+        exploited = probe.plan_rollout.mean() / max(probe.latent_rollout.mean(), 1e-12)
+        lines.append(
+            f"  along its own CEM plans the rollout is {exploited:.1f}x as far from the encoder"
+            f" as along random sequences ({probe.plan_rollout.mean():.4f}; copying z_t:"
+            f" {probe.plan_copy.mean():.4f})"
+            + (": the planner exploits the dynamics" if exploited > 2 else "")
+        )
         lines.append(
             f"  shuffled actions raise its {probe.action_space} error by {gap:+.1%}"
             + (" (action-blind)" if gap < 0.02 else "")
@@ -307,6 +334,8 @@ def write_outputs(rows, probes: dict[str, Probes], config: DiagnoseConfig, out: 
                 ("latent_copy_mse", probe.latent_copy),
                 (f"{probe.action_space}_mse_true_actions", probe.true_actions),
                 (f"{probe.action_space}_mse_shuffled_actions", probe.shuffled_actions),
+                ("plan_latent_rollout_mse", probe.plan_rollout),
+                ("plan_latent_copy_mse", probe.plan_copy),
             ):
                 for step, value in enumerate(values, start=1):
                     writer.writerow(["probe", label, metric, step, f"{value:.6g}"])
@@ -365,6 +394,7 @@ def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -
         steps = np.arange(1, len(probe.latent_rollout) + 1)
         (line,) = latent.plot(steps, probe.latent_rollout, label=f"{label} rollout")
         latent.plot(steps, probe.latent_copy, "--", color=line.get_color(), label=f"{label} copy")
+        latent.plot(steps, probe.plan_rollout, ":", color=line.get_color(), label="its CEM plans")
         (line,) = action.plot(steps, probe.true_actions, label=f"{label} true actions")
         action.plot(steps, probe.shuffled_actions, ":", color=line.get_color(), label="shuffled")
     latent.set_yscale("log")

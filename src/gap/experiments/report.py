@@ -87,15 +87,21 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
     summary = json.loads(summary_file.read_text())
     lines = ["| planner: dynamics + cost | success |", "|---|---|"]
     lines += [f"| {name} | {rate:.0%} |" for name, rate in summary["planning"].items()]
-    lines += ["", "| model | latent rollout / copy MSE, step 1 | step 15 | shuffled-action gap |"]
-    lines += ["| --- | --- | --- | --- |"]
+    lines += [
+        "",
+        "| model | latent rollout / copy MSE, step 1 | step 15 | shuffled-action gap"
+        " | along its CEM plans / random sequences |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for label, probe in summary["probes"].items():
         rollout, copy = probe["latent_rollout"], probe["latent_copy"]
         true, shuffled = probe["true_actions"], probe["shuffled_actions"]
         gap = (sum(shuffled) - sum(true)) / max(sum(true), 1e-12)
+        planned = probe.get("plan_rollout")  # absent from diagnoses written before it
+        ratio = f"{sum(planned) / max(sum(rollout), 1e-12):.1f}x" if planned else "-"
         lines.append(
             f"| {label} | {rollout[0]:.4f} / {copy[0]:.4f} | {rollout[-1]:.4f} / {copy[-1]:.4f}"
-            f" | {gap:+.1%} |"
+            f" | {gap:+.1%} | {ratio} |"
         )
     config = summary["config"]
     return [
