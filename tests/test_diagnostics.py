@@ -322,3 +322,25 @@ def test_plan_probe_of_a_copying_dynamics_is_the_copy_error_along_its_plan():
     np.testing.assert_allclose(probe.plan_rollout, probe.plan_copy, rtol=1e-6)
     np.testing.assert_allclose(probe.latent_rollout, probe.latent_copy, rtol=1e-6)
     assert probe.plan_copy[-1] > 0  # the plan moved the arm: the frames changed
+
+
+def test_a_stop_gradient_rollout_trains_the_dynamics_but_not_the_encoder(batch):
+    frames, actions, goal, start = batch
+
+    def encoder_and_dynamics_grads(trains_encoder: bool, weight: float):
+        torch.manual_seed(0)
+        config = ModelConfig(
+            consistency_weight=weight, prediction_weight=0.0, dynamics_trains_encoder=trains_encoder
+        )
+        model = build_model("standard", config)
+        model.loss(frames, actions, goal, start, H, sample=False).total.backward()
+        encoder = torch.cat([p.grad.flatten() for p in model.encoder.parameters()])
+        dynamics = [p.grad for p in model.dynamics.parameters()]
+        return encoder, dynamics
+
+    reconstruction_only, _ = encoder_and_dynamics_grads(True, 0.0)
+    joint, _ = encoder_and_dynamics_grads(True, 1.0)
+    detached, dynamics = encoder_and_dynamics_grads(False, 1.0)
+    assert not torch.allclose(joint, reconstruction_only)  # the rollout reshapes the encoder
+    assert torch.allclose(detached, reconstruction_only)  # ... unless it starts from sg(z)
+    assert all(g is not None for g in dynamics) and sum(float(g.abs().sum()) for g in dynamics) > 0

@@ -143,6 +143,8 @@ def _objective(out: Path, model: str) -> str:
         parts.append("zero-initialised dynamics")
     elif scale != 1:
         parts.append(f"dynamics' last layer initialised at {scale:g} x He")
+    if not model_config.get("dynamics_trains_encoder", True):
+        parts.append("rollout from a stop-gradient latent")
     if model_config.get("action_history", 0) > 0:
         parts.append(f"action history {model_config['action_history']}")
     return "paper's + " + ", ".join(parts) if parts else "paper's"

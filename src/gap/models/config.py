@@ -54,6 +54,12 @@ class ModelConfig:
     # without replacement (0 = all H). The term's target encodings are most of an iteration's
     # cost at H = 15; a random subset keeps the mean over steps unbiased at a fraction of it.
     consistency_steps: int = 0
+    # Whether the rollout's terms (decoded predictions, consistency) train the encoder through
+    # the rollout's start latent (True = the paper's joint training). False rolls out from
+    # sg(z_t): the encoder then learns from the reconstruction and the KL only, so the
+    # dynamics cannot reshape the latent space the planning cost is measured in. Models with
+    # an image decoder only (the inverse model has its own objective).
+    dynamics_trains_encoder: bool = True
     # Weight w of the decoded predictions h = 1..H against the reconstruction h = 0:
     # loss = (SSE_0 + w sum_h SSE_h) / (1 + w H). 1 = the paper's mean over h = 0..H; 0 decodes
     # only h = 0 and leaves the rollout to the consistency term (faster: one decoded frame).

@@ -88,7 +88,8 @@ class ImageModel(LatentModel):
         posterior = self.encode(float_images(frames[:, 0]), goal, start)
         z = posterior.rsample(generator) if sample else posterior.mean
         if horizon > 0:
-            rolled = self.rollout(z, actions[:, :horizon], history)
+            first = z if self.config.dynamics_trains_encoder else z.detach()
+            rolled = self.rollout(first, actions[:, :horizon], history)
             latents = torch.cat([z.unsqueeze(1), rolled], dim=1)
         else:
             latents = z.unsqueeze(1)

@@ -80,6 +80,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " start as copies of z_t)",
     )
     parser.add_argument(
+        "--dynamics-trains-encoder",
+        choices=("on", "off"),
+        help="on (the paper's): the rollout's losses train the encoder through the start"
+        " latent; off: the rollout starts from a stop-gradient latent, so only the"
+        " reconstruction and the KL shape the encoder",
+    )
+    parser.add_argument(
         "--env",
         help="refuse data from any other env (blocks, door, or a full id like gap/Blocks-v0)",
     )
@@ -124,6 +131,9 @@ def build_config(args: argparse.Namespace):
         if args.residual_dynamics is None
         else args.residual_dynamics == "on",
         "dynamics_init_scale": args.dynamics_init_scale,
+        "dynamics_trains_encoder": None
+        if args.dynamics_trains_encoder is None
+        else args.dynamics_trains_encoder == "on",
     }
     model_overrides = {k: v for k, v in model_overrides.items() if v is not None}
     if model_overrides:
