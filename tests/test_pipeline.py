@@ -262,31 +262,33 @@ def run_cli(*args):
     )
 
 
-def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path):
+def run_main(capsys, *args: str) -> tuple[int, str]:
+    """`gap ARGS` in this process (no interpreter start-up): its exit code and stderr."""
+    from gap.cli import main
+
+    try:
+        code = main(list(args))
+    except SystemExit as exit:  # argparse's own errors
+        code = exit.code
+    return code, capsys.readouterr().err
+
+
+def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path, capsys):
     out, _ = smoke_reproduction
-    result = run_cli("eval", "--task", "1", "--trials", "1")
-    assert result.returncode == 2 and "give --run" in result.stderr
-    result = run_cli("eval", "--run", str(tmp_path), "--task", "1", "--trials", "1")
-    assert result.returncode == 2 and "no checkpoint" in result.stderr
-    result = run_cli(
-        "eval",
-        "--run",
-        str(out / "runs" / "door-gap"),
-        "--task",
-        "1",
-        "--trials",
-        "1",
-        "--samples",
-        "20",
-        "--out",
-        str(tmp_path / "e"),
-    )
-    assert result.returncode == 2 and "trained on gap/Door-v1" in result.stderr
+    code, err = run_main(capsys, "eval", "--task", "1", "--trials", "1")
+    assert code == 2 and "give --run" in err
+    code, err = run_main(capsys, "eval", "--run", str(tmp_path), "--task", "1", "--trials", "1")
+    assert code == 2 and "no checkpoint" in err
+    door_run = str(out / "runs" / "door-gap")
+    args = ["--task", "1", "--trials", "1", "--samples", "20", "--out", str(tmp_path / "e")]
+    code, err = run_main(capsys, "eval", "--run", door_run, *args)
+    assert code == 2 and "trained on gap/Door-v1" in err
     assert not (tmp_path / "e").exists()
     for flag in ("--cem-iterations", "--elites"):
-        result = run_cli("eval", "--oracle", "--task", "1", flag, "0", "--out", str(tmp_path / "e"))
-        assert result.returncode == 2 and f"{flag} must be a positive integer" in result.stderr
-        assert len(result.stderr.strip().splitlines()) == 1
+        args = ["--oracle", "--task", "1", flag, "0", "--out", str(tmp_path / "e")]
+        code, err = run_main(capsys, "eval", *args)
+        assert code == 2 and f"{flag} must be a positive integer" in err
+        assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "e").exists()
 
 
