@@ -181,6 +181,7 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
     from gap.planning.latent_mpc import LatentPlanner
 
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
+    low = torch.full((4,), -1.0, device=device)
     env = make_task_env(config.task)
     rng = np.random.default_rng(config.seed)
     horizon = CEMConfig.horizon
@@ -235,13 +236,16 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
                 record.setdefault("encoder_rho", []).append(
                     _spearman(np.concatenate(encoder_costs), true_costs)
                 )
-                low = torch.full((4,), -1.0, device=device)
                 generator = make_generator(config.seed + start_index, device)
                 plan = cem(cost, low, -low, cem_config, batch=1, generator=generator).actions
                 plan_frames, _ = true_rollouts(env, snapshot, plan.cpu().numpy())
                 plan_images = np.concatenate([start[None, None], plan_frames], axis=1)
                 planned = latent_rollout_errors(
-                    model, images_to_tensor(plan_images, device), plan, goals[:1], starts[:1]
+                    model,
+                    images_to_tensor(plan_images, device),
+                    plan,
+                    images_to_tensor(goal[None], device),
+                    images_to_tensor(start[None], device),
                 )
                 record.setdefault("plan_rollout", []).append(planned.rollout.numpy())
                 record.setdefault("plan_copy", []).append(planned.copy.numpy())

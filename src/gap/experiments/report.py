@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 
 from gap.experiments.stats import wilson_interval
+from gap.models.config import ModelConfig
 from gap.viz.files import temporary_twin
 
 PAPER_SUCCESS = (
@@ -127,26 +128,25 @@ def _objective(out: Path, model: str) -> str:
     config = json.loads(configs[0].read_text())["config"]
     if model == "rig":
         return f"VAE + SAC, {config['steps']:,} env steps"
-    model_config = config["model_config"]
+    model_config = ModelConfig.from_dict(config["model_config"])  # maps older fields too
     parts = []
-    if model_config.get("consistency_weight", 0) > 0:
-        scored = model_config.get("consistency_steps", 0)
+    if model_config.consistency_weight > 0:
+        scored = model_config.consistency_steps
         on = f" on {scored} random steps" if scored else ""
-        parts.append(f"latent consistency {model_config['consistency_weight']:g}{on}")
-    if model_config.get("prediction_weight", 1.0) != 1.0:
-        parts.append(f"prediction weight {model_config['prediction_weight']:g}")
-    if model_config.get("residual_dynamics"):
+        parts.append(f"latent consistency {model_config.consistency_weight:g}{on}")
+    if model_config.prediction_weight != 1.0:
+        parts.append(f"prediction weight {model_config.prediction_weight:g}")
+    if model_config.residual_dynamics:
         parts.append("residual dynamics")
-    legacy_scale = 0.0 if model_config.get("zero_init_dynamics") else 1.0  # older run folders
-    scale = model_config.get("dynamics_init_scale", legacy_scale)
+    scale = model_config.dynamics_init_scale
     if scale == 0:
         parts.append("zero-initialised dynamics")
     elif scale != 1:
         parts.append(f"dynamics' last layer initialised at {scale:g} x He")
-    if not model_config.get("dynamics_trains_encoder", True):
+    if not model_config.dynamics_trains_encoder:
         parts.append("rollout from a stop-gradient latent")
-    if model_config.get("action_history", 0) > 0:
-        parts.append(f"action history {model_config['action_history']}")
+    if model_config.action_history > 0:
+        parts.append(f"action history {model_config.action_history}")
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 
