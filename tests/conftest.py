@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from gap.data.collect import CollectConfig, collect
+from gap.scaleout.threads import share_threads
+
+if "PYTEST_XDIST_WORKER_COUNT" in os.environ:
+    # each pytest-xdist worker takes its share of the cores: two 2-thread torch processes
+    # on 2 cores spin-wait for each other (gap.scaleout.threads)
+    share_threads(int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
 
 
 @pytest.fixture(scope="session")
