@@ -74,8 +74,23 @@ def test_final_step_cost_scores_only_the_last_latent(model):
     with torch.no_grad():
         last = model.rollout(z, actions)[:, -1]
         expected = (last - target).square().mean(-1)
-        final = model.rollout_cost(z, actions, target, final=True)
+        final = model.rollout_cost(z, actions, target, "final")
     assert torch.allclose(final, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_ramp_cost_weighs_each_step_by_its_number(model):
+    g = torch.Generator().manual_seed(5)
+    z, target = torch.randn(5, 256, generator=g), torch.randn(5, 256, generator=g)
+    actions = torch.rand(5, 4, 4, generator=g) * 2 - 1
+    with torch.no_grad():
+        distances = (model.rollout(z, actions) - target[:, None]).square().mean(-1)  # (5, 4)
+        ramp = model.rollout_cost(z, actions, target, "ramp")
+        mean = model.rollout_cost(z, actions, target)
+    expected = (distances * torch.tensor([1.0, 2.0, 3.0, 4.0])).sum(-1) / 10
+    assert torch.allclose(ramp, expected, rtol=1e-5, atol=1e-6)
+    assert torch.allclose(mean, distances.mean(-1), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="unknown step weighting"):
+        model.rollout_cost(z, actions, target, "median")
 
 
 def test_image_final_cost_is_the_pixel_distance_of_the_predicted_last_frame():

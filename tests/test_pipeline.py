@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import subprocess
 import sys
 
@@ -290,6 +291,41 @@ def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path
         assert code == 2 and f"{flag} must be a positive integer" in err
         assert len(err.strip().splitlines()) == 1
     assert not (tmp_path / "e").exists()
+
+
+def test_compare_pairs_two_evaluations_trial_by_trial(smoke_reproduction, tmp_path, capsys):
+    from gap.cli import main
+    from gap.experiments.compare import read_successes
+
+    out, report = smoke_reproduction
+    gap_eval, standard_eval = (out / "eval" / m / "task1" for m in ("gap", "standard"))
+    gap_solved, standard_solved = (
+        read_successes(f / "trials.csv") for f in (gap_eval, standard_eval)
+    )
+    only_gap = sum(gap_solved[s] and not standard_solved[s] for s in gap_solved)
+    only_standard = sum(standard_solved[s] and not gap_solved[s] for s in gap_solved)
+    assert main(["compare", str(gap_eval), str(standard_eval)]) == 0
+    table = capsys.readouterr().out
+    row = next(line for line in table.splitlines() if line.startswith(f"| {standard_eval} |"))
+    assert row.split(" | ")[3:5] == [str(only_standard), str(only_gap)]
+    verdict = f"{only_gap} trials only GAP solved, {only_standard} only standard"
+    assert verdict in report.read_text()  # the report's verdict pairs the same trials
+    code, err = run_main(capsys, "compare", str(gap_eval), str(out / "eval" / "gap" / "task4"))
+    assert code == 2 and "different tasks" in err
+    other = tmp_path / "other-trials"  # the same evaluation, as if run with another --seed
+    shutil.copytree(standard_eval, other)
+    with open(standard_eval / "trials.csv") as file:
+        rows = list(csv.DictReader(file))
+    for row in rows:
+        row["seed"] = str(int(row["seed"]) + 1)
+    with open(other / "trials.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    code, err = run_main(capsys, "compare", str(gap_eval), str(other))
+    assert code == 2 and "different trials" in err and len(err.strip().splitlines()) == 1
+    code, err = run_main(capsys, "compare", str(gap_eval), str(tmp_path))
+    assert code == 2 and "not a `gap eval` output" in err
 
 
 def test_reproduce_refuses_another_preset_in_the_same_folder(smoke_reproduction):

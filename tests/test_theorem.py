@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from gap.errors import GapError
 from gap.experiments import theorem
-from gap.experiments.stats import wilson_interval
+from gap.experiments.stats import mcnemar_exact, wilson_interval
 from gap.experiments.theorem import (
     NavigationTask,
     StudyConfig,
@@ -152,6 +152,21 @@ def test_wilson_interval_edges():
         wilson_interval(3, 0)
     with pytest.raises(ValueError):
         wilson_interval(11, 10)
+
+
+def test_exact_mcnemar_is_the_two_sided_binomial_tail_of_the_discordant_trials():
+    def by_hand(smaller, discordant):  # 2 P(X <= smaller), X ~ Binomial(discordant, 1/2)
+        tail = sum(math.comb(discordant, i) for i in range(smaller + 1)) / 2**discordant
+        return min(1.0, 2 * tail)
+
+    for only_first, only_second in ((0, 10), (8, 17), (5, 34), (0, 39), (3, 4)):
+        expected = by_hand(min(only_first, only_second), only_first + only_second)
+        assert mcnemar_exact(only_first, only_second) == pytest.approx(expected, rel=1e-9)
+        assert mcnemar_exact(only_second, only_first) == mcnemar_exact(only_first, only_second)
+    assert mcnemar_exact(0, 10) == pytest.approx(2 / 1024)
+    assert mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(6, 6) == 1.0
+    with pytest.raises(ValueError):
+        mcnemar_exact(-1, 3)
 
 
 def test_deciles_rank_by_true_cost():

@@ -15,6 +15,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "theorem": ("gap.experiments.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
     "train": ("gap.training.train_cli", "train a latent dynamics model (GAP or a baseline)"),
     "eval": ("gap.experiments.evaluate", "success rate of latent MPC or the oracle on a task"),
+    "compare": (
+        "gap.experiments.compare",
+        "success of `gap eval` runs on the same trials, with the paired McNemar test",
+    ),
     "model-error": ("gap.experiments.model_error", "Experiment 1: model error by true-cost group"),
     "diagnose": (
         "gap.experiments.diagnose",

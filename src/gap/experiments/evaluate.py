@@ -234,7 +234,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         default="latent",
         choices=COSTS,
         help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
-        " image-final (decoded last frame to the goal image)",
+        " latent-ramp (step h of H weighted by h), image-final (decoded last frame to the"
+        " goal image)",
     )
     parser.add_argument(
         "--replan-every",

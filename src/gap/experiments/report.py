@@ -7,6 +7,7 @@ import json
 import os
 from pathlib import Path
 
+from gap.experiments.compare import paired, read_successes
 from gap.experiments.stats import wilson_interval
 from gap.models.config import ModelConfig
 from gap.viz.files import temporary_twin
@@ -63,7 +64,8 @@ def _model_error_rows(out: Path) -> list[str]:
     return lines
 
 
-def _verdicts(results: dict, models: list[str], tasks: list[int]) -> list[str]:
+def _verdicts(out: Path, results: dict, models: list[str], tasks: list[int]) -> list[str]:
+    """GAP against the best comparison on each task, paired on the trials where both ran."""
     if "gap" not in models or len(models) < 2:
         return []
     lines = []
@@ -72,10 +74,20 @@ def _verdicts(results: dict, models: list[str], tasks: list[int]) -> list[str]:
         others = {m: results[m, task]["rate"] for m in models if m != "gap"}
         best_other = max(others, key=others.get)
         margin = gap_rate - others[best_other]
+        tables = [out / "eval" / m / f"task{task}" / "trials.csv" for m in ("gap", best_other)]
+        test = ""
         verdict = "GAP best" if margin > 0 else ("tie" if margin == 0 else f"{best_other} best")
+        if all(table.is_file() for table in tables):
+            result = paired(*(read_successes(table) for table in tables))
+            test = (
+                f"; {result.only_first} trials only GAP solved, {result.only_second} only "
+                f"{best_other}: exact McNemar p = {result.p_value:.2g}"
+            )
+            if margin != 0 and result.p_value >= 0.05:
+                verdict = "no significant difference"
         lines.append(
             f"- Task {task}: {verdict} (GAP {gap_rate:.0%} vs {best_other} "
-            f"{others[best_other]:.0%}, {margin * 100:+.0f} points)"
+            f"{others[best_other]:.0%}, {margin * 100:+.0f} points{test})"
         )
     return lines
 
@@ -222,7 +234,7 @@ def write_report(
             "0.08): " + ", ".join(f"{m} {v}" for m, v in loose.items() if v) + ".",
         ]
     lines += ["", f"**Paper's expectation:** {PAPER_SUCCESS}", "", "**Ours:**", ""]
-    lines += _verdicts(results, models, tasks) or ["- (needs GAP and one comparison)"]
+    lines += _verdicts(out, results, models, tasks) or ["- (needs GAP and one comparison)"]
     lines += [
         "",
         "Episodes (goal | actual | model's prediction): "

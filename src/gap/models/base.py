@@ -145,14 +145,15 @@ class LatentModel(nn.Module):
         z: torch.Tensor,
         actions: torch.Tensor,
         target: torch.Tensor,
-        final: bool = False,
+        weighting: str = "mean",
         history: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """The planning cost: mean over steps (``final``: the last step only) and dims of
-        (z_{t+h} - target)^2, shape (B,); ``history`` as for `rollout`."""
+        """The planning cost: a weighted mean over steps (``weighting``, see
+        `gap.models.blocks.step_weights`) of the mean over dims of (z_{t+h} - target)^2,
+        shape (B,); ``history`` as for `rollout`."""
         if self.dynamics is None:
             raise GapError(f"model {self.name!r} has no latent dynamics")
-        return self.dynamics.rollout_cost(z, actions, target, final, history)
+        return self.dynamics.rollout_cost(z, actions, target, weighting, history)
 
     def rollout(
         self, z: torch.Tensor, actions: torch.Tensor, history: torch.Tensor | None = None

@@ -199,11 +199,11 @@ class Dynamics(nn.Module):
         z: torch.Tensor,
         actions: torch.Tensor,
         target: torch.Tensor,
-        final: bool = False,
+        weighting: str = "mean",
         history: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Mean over steps and dimensions of (z_{t+h} - target)^2 along actions (R, H, A);
-        with ``final``, of the last step's latent only. ``history``: see `action_windows`.
+        """Weighted mean over steps (`step_weights`) and mean over dimensions of
+        (z_{t+h} - target)^2 along actions (R, H, A). ``history``: see `action_windows`.
 
         The same numbers as stepping `forward` H times, faster: the first layer's action part
         is applied to all H steps in one matmul, so no step concatenates (z, a), and the
@@ -219,16 +219,35 @@ class Dynamics(nn.Module):
             first.bias, windows.reshape(rows * horizon, -1), first.weight[:, latent:].t()
         ).reshape(rows, horizon, -1)
         total = torch.zeros(rows, device=z.device, dtype=torch.float32)
-        for h in range(horizon):
+        weights = step_weights(weighting, horizon)
+        for h, weight in enumerate(weights):
             x = torch.addmm(projected[:, h], z, weight_z).relu_()
             for i, layer in enumerate(rest):
                 x = torch.addmm(layer.bias, x, layer.weight.t())
                 if i < len(rest) - 1:
                     x.relu_()
             z = z + x if self.residual else x
-            if not final or h == horizon - 1:
-                total += (z - target).square_().mean(dim=-1, dtype=torch.float32)
-        return total if final else total / horizon
+            if weight:
+                distance = (z - target).square_().mean(dim=-1, dtype=torch.float32)
+                total += distance if weight == 1 else weight * distance
+        return total / sum(weights)
+
+
+# How a planning cost weighs the H predicted steps' latent distances to the goal: "mean"
+# (the paper's), "final" (the last step only) and "ramp" (step h of H weighted by h, so the
+# end of a plan counts most but every step still counts).
+WEIGHTINGS = ("mean", "final", "ramp")
+
+
+def step_weights(weighting: str, horizon: int) -> list[int]:
+    """The relative weights of steps 1..H in a planning cost (it divides by their sum)."""
+    if weighting == "mean":
+        return [1] * horizon
+    if weighting == "final":
+        return [0] * (horizon - 1) + [1]
+    if weighting == "ramp":
+        return list(range(1, horizon + 1))
+    raise ValueError(f"unknown step weighting {weighting!r}; use one of {WEIGHTINGS}")
 
 
 def _encoder_spatial(size: int) -> int:

@@ -4,8 +4,9 @@ Works with every model through the common interface (`encode`, `goal_latent`, `s
 for predictions `decode` / `prediction_to_image`), so it never branches on a model's name.
 The cost of a candidate (``cost="latent"``, the paper's) is the mean over steps and latent
 dimensions of ``(z_{t+h} - z_g)^2`` (the authors' code; the same ranking as the paper's
-sum). Two documented alternatives (see `COSTS`): the last step's latent distance only, and
-the pixel distance of the decoded last frame to the goal image.
+sum). Documented alternatives (see `COSTS`): the last step's latent distance only, the
+steps' latent distances weighted by their step number, and the pixel distance of the
+decoded last frame to the goal image.
 
 Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
 out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
@@ -29,9 +30,12 @@ from gap.planning.cem import CEMConfig, cem
 
 PRECISIONS = ("fp32", "bf16")
 # Planning costs: "latent" (the paper's: mean over the H steps of the latent distance to the
-# goal latent), "latent-final" (the last step's latent distance) and "image-final" (the
-# predicted last frame's pixel distance to the goal image; models with a decoder).
-COSTS = ("latent", "latent-final", "image-final")
+# goal latent), "latent-final" (the last step's latent distance), "latent-ramp" (step h of
+# H weighted by h) and "image-final" (the predicted last frame's pixel distance to the goal
+# image; models with a decoder).
+COSTS = ("latent", "latent-final", "latent-ramp", "image-final")
+# the step weighting (gap.models.blocks.step_weights) of each latent cost
+LATENT_WEIGHTINGS = {"latent": "mean", "latent-final": "final", "latent-ramp": "ramp"}
 
 
 def latent_cost_fn(
@@ -45,7 +49,7 @@ def latent_cost_fn(
     """The planning cost over candidates (B, N, H, A) from latents z, z_goal (B, L) and,
     for a model that takes them, the actions executed before, ``history`` (B, K, A).
 
-    ``rollout_cost(z, actions, target, history)`` is a model's `rollout_cost`. Candidates
+    ``rollout_cost(z, actions, target, history=...)`` is a model's `rollout_cost`. Candidates
     are scored in chunks of ``chunk_rows`` so that a chunk's latents stay in cache, whatever
     B and N are.
     With ``pad_chunks`` every chunk has the same number of rows (the last one is padded), so a
@@ -66,7 +70,7 @@ def latent_cost_fn(
                 rows = rows[:size]
             problem = rows // samples  # each chunk gathers only its own rows' latents
             past = None if history is None else history[problem]
-            costs = rollout_cost(z[problem], flat[rows], z_goal[problem], past)
+            costs = rollout_cost(z[problem], flat[rows], z_goal[problem], history=past)
             total[first : first + size] = costs[:size]
         return total.reshape(batch, samples)
 
@@ -105,15 +109,15 @@ def image_cost_fn(
     return cost
 
 
-def planning_rollout_cost(model: LatentModel, precision: str = "fp32", final: bool = False):
-    """The model's `rollout_cost` at a planning precision (see the module's docstring);
-    ``final`` scores only the last step's latent."""
+def planning_rollout_cost(model: LatentModel, precision: str = "fp32", weighting: str = "mean"):
+    """The model's `rollout_cost` at a planning precision (see the module's docstring), its
+    steps weighted by ``weighting`` (gap.models.blocks.step_weights)."""
     if precision not in PRECISIONS:
         raise ValueError(f"unknown planning precision {precision!r}; use one of {PRECISIONS}")
     if precision == "fp32" or model.dynamics is None:  # no dynamics: the model's own error
 
         def exact(z, actions, target, history=None):
-            return model.rollout_cost(z, actions, target, final=final, history=history)
+            return model.rollout_cost(z, actions, target, weighting, history)
 
         return exact
     on_cpu = next(model.dynamics.parameters()).device.type == "cpu"
@@ -127,7 +131,7 @@ def planning_rollout_cost(model: LatentModel, precision: str = "fp32", final: bo
         parameter.requires_grad_(False)
 
     def rolled(z, actions, target, history=None):
-        return dynamics.rollout_cost(z, actions, target, final, history)
+        return dynamics.rollout_cost(z, actions, target, weighting, history)
 
     compiled = torch.compile(rolled, dynamic=False)
 
@@ -168,7 +172,7 @@ class LatentPlanner:
         self.precision = precision
         self.cost = cost
         self.rollout_cost = planning_rollout_cost(
-            self.model, precision, final=cost == "latent-final"
+            self.model, precision, LATENT_WEIGHTINGS.get(cost, "mean")
         )
 
     @torch.no_grad()

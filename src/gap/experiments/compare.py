@@ -1,0 +1,119 @@
+"""`gap compare`: planners evaluated on the same trials, side by side, with a paired test.
+
+Two `gap eval` runs with the same task, ``--trials`` and ``--seed`` plan from the same start
+states and goals, so they are compared trial by trial: the exact McNemar test on the trials
+that only one of them solved says whether a difference in success rate is more than chance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from gap.errors import GapError
+from gap.experiments.stats import mcnemar_exact, wilson_interval
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One `gap eval` output folder: its task and planner, and success per trial seed."""
+
+    folder: Path
+    task: int
+    planner: str
+    successes: dict[int, bool]
+
+    @property
+    def rate(self) -> float:
+        return sum(self.successes.values()) / len(self.successes)
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Two evaluations on the same trials: who solved what, and the exact McNemar p."""
+
+    only_first: int
+    only_second: int
+    p_value: float
+
+
+def read_successes(table: Path) -> dict[int, bool]:
+    """Success per trial seed from a `gap eval` ``trials.csv``."""
+    with open(table) as file:
+        return {int(row["seed"]): row["success"] == "1" for row in csv.DictReader(file)}
+
+
+def load_evaluation(folder: Path) -> Evaluation:
+    """Read a `gap eval` output folder; a clear error when it is not one."""
+    summary_path, table = folder / "summary.json", folder / "trials.csv"
+    if not (summary_path.is_file() and table.is_file()):
+        raise GapError(f"{folder} is not a `gap eval` output (needs summary.json and trials.csv)")
+    summary = json.loads(summary_path.read_text())
+    successes = read_successes(table)
+    if not successes:
+        raise GapError(f"{table} has no trials")
+    return Evaluation(folder, int(summary["task"]), str(summary["planner"]), successes)
+
+
+def paired(first: dict[int, bool], second: dict[int, bool]) -> PairedComparison:
+    """The paired comparison of two success tables over the same trial seeds."""
+    if first.keys() != second.keys():
+        raise GapError(
+            "the two evaluations ran different trials (their trial seeds differ): "
+            "evaluate both with the same --trials and --seed"
+        )
+    only_first = sum(first[seed] and not second[seed] for seed in first)
+    only_second = sum(second[seed] and not first[seed] for seed in first)
+    return PairedComparison(only_first, only_second, mcnemar_exact(only_first, only_second))
+
+
+def comparison_table(evaluations: list[Evaluation]) -> list[str]:
+    """Markdown rows: each evaluation's success, and its paired test against the first."""
+    tasks = {e.task for e in evaluations}
+    if len(tasks) > 1:
+        raise GapError(f"the evaluations are of different tasks ({sorted(tasks)}): pick one task")
+    reference = evaluations[0]
+    lines = [
+        f"Task {reference.task}, {len(reference.successes)} trials; paired against "
+        f"{reference.folder} (exact McNemar test on the trials only one of the two solved).",
+        "",
+        "| evaluation | planner | success, 95 % Wilson | only this one | only the first | p |",
+        "|---|---|---|---|---|---|",
+    ]
+    for evaluation in evaluations:
+        solved = sum(evaluation.successes.values())
+        low, high = wilson_interval(solved, len(evaluation.successes))
+        cells = [
+            str(evaluation.folder),
+            evaluation.planner,
+            f"{evaluation.rate:.0%} [{low:.0%}, {high:.0%}]",
+        ]
+        if evaluation is reference:
+            cells += ["-", "-", "-"]
+        else:
+            result = paired(evaluation.successes, reference.successes)
+            cells += [str(result.only_first), str(result.only_second), f"{result.p_value:.2g}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "evaluations",
+        nargs="+",
+        type=Path,
+        metavar="EVAL",
+        help="`gap eval --out` folders of one task, run with the same --trials and --seed; "
+        "each is compared with the first",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    if len(args.evaluations) < 2:
+        raise GapError("give at least two `gap eval` output folders to compare")
+    evaluations = [load_evaluation(folder) for folder in args.evaluations]
+    print("\n".join(comparison_table(evaluations)))
+    return 0
