@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -72,6 +73,7 @@ def test_quick_and_paper_training_budgets():
     assert (door.episodes, door.iterations) == (1600, 5000)
     assert blocks.model_config == door.model_config  # one objective for every scene
     assert blocks.model_config.dynamics_init_scale == 0  # rollouts start as copies of z_t
+    assert paper.cost == "latent" and quick.cost == "latent-ramp"  # the paper's: the mean
     for scene in ("blocks", "door"):
         config = train_config(paper, scene, "gap")
         assert (config.episodes, config.iterations, config.preset) == (2000, 300_000, "paper")
@@ -362,6 +364,25 @@ def test_reproduce_refuses_no_video_with_video_data(tmp_path):
     )  # fmt: skip
     assert result.returncode == 2 and "contradict" in result.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_reproduce_cost_flag_sets_every_evaluation_s_cost(tmp_path, monkeypatch, capsys):
+    from gap.experiments import reproduce as module
+
+    planned = {}
+
+    def record(preset, out, device, video, ray):  # the stages themselves are tested above
+        planned["preset"] = preset
+        return out / "report.md"
+
+    monkeypatch.setattr(module, "reproduce", record)
+    args = ["--preset", "smoke", "--no-video", "--out", str(tmp_path)]
+    code, _ = run_main(capsys, "reproduce", *args, "--cost", "latent-ramp")
+    assert code == 0 and planned["preset"] == replace(PRESETS["smoke"], cost="latent-ramp")
+    code, _ = run_main(capsys, "reproduce", *args)
+    assert code == 0 and planned["preset"].cost == PRESETS["smoke"].cost == "latent"
+    code, err = run_main(capsys, "reproduce", *args, "--cost", "pixels")
+    assert code == 2 and "invalid choice: 'pixels'" in err
 
 
 def test_reproduce_refuses_an_unknown_model(tmp_path):

@@ -21,6 +21,7 @@ from gap.errors import GapError
 from gap.experiments.diagnose import DiagnoseConfig
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
+from gap.planning.latent_mpc import COSTS
 
 SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
 
@@ -92,6 +93,12 @@ PRESETS = {
         # Replanning every 3 steps (tuned on other trial seeds, docs/models.md "Replanning
         # every 3 steps"): GAP 38 -> 58 % on Task 1, 66 -> 94 % on Task 4; Standard no lower
         replan_every=3,
+        # step h of the plan weighted by h (docs/models.md, "The planning cost, not the
+        # init"): at or above the paper's mean over steps in every model and task measured
+        # (Standard Task 4 34 -> 52 %, Task 1 12 -> 29 %; GAP Task 1 44 -> 53 %, Task 4 100
+        # -> 99 %), and the same on other trial seeds (Standard Task 4 27 -> 48 %, GAP Task 1
+        # 43 -> 48 %); the paper preset keeps the paper's
+        cost="latent-ramp",
         # one task per scene: Task 1, and Task 4, where Standard is ahead (its report says
         # why: GAP's cost); about 8 minutes each on the 2-core CPU, replanning at the
         # paper's 15 in every row (at 3 it took 4.1x as long)
@@ -102,9 +109,9 @@ PRESETS = {
         # zero-initialised dynamics GAP's held-out errors at 5,000 block iterations beat
         # those of the He-initialised 8,000, and it planned Task 1 at 15 and 44 % (training
         # seeds 1 and 2). The door keeps 5,000: at 3,000 GAP opened it in 100 % of the
-        # trials but Standard in 16 %. Even at 5,000 the zero init costs Standard the door
-        # (34 % against 100 % with He init, same seed; docs/models.md, "The door at 5,000
-        # iterations, Standard on the blocks, and the init for Standard").
+        # trials but Standard in 16 %. Even at 5,000 Standard opens it in 34 % with the
+        # paper's mean-over-steps cost, and in 93 % with the last step's (docs/models.md,
+        # "The planning cost, not the init").
         scene_budgets={"blocks": (1600, 5000), "door": (1600, 5000)},
     ),
     "paper": ReproducePreset(
@@ -513,6 +520,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "gap,standard,gap-no-goal,gap-no-residual,inverse,rig); rerunning with more models into "
         "the same --out trains and evaluates only the new ones",
     )
+    parser.add_argument(
+        "--cost",
+        choices=COSTS,
+        help="planning cost of every model's evaluations and diagnoses instead of the"
+        " preset's (quick and paper: latent, the paper's; docs/models.md, 'The planning cost,"
+        " not the init'); rerunning into the same --out with another cost plans again"
+        " without retraining",
+    )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument(
         "--ray",
@@ -558,6 +573,8 @@ def run(args: argparse.Namespace) -> int:
     preset = PRESETS[args.preset]
     if args.models:
         preset = replace(preset, models=args.models)
+    if args.cost:
+        preset = replace(preset, cost=args.cost)
     video = None
     if args.video_data or args.video_format:
         if not (args.video_data and args.video_format):
