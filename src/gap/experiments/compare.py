@@ -26,10 +26,6 @@ class Evaluation:
     planner: str
     successes: dict[int, bool]
 
-    @property
-    def rate(self) -> float:
-        return sum(self.successes.values()) / len(self.successes)
-
 
 @dataclass(frozen=True)
 class PairedComparison:
@@ -84,12 +80,12 @@ def comparison_table(evaluations: list[Evaluation]) -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     for evaluation in evaluations:
-        solved = sum(evaluation.successes.values())
-        low, high = wilson_interval(solved, len(evaluation.successes))
+        solved, trials = sum(evaluation.successes.values()), len(evaluation.successes)
+        low, high = wilson_interval(solved, trials)
         cells = [
             str(evaluation.folder),
             evaluation.planner,
-            f"{evaluation.rate:.0%} [{low:.0%}, {high:.0%}]",
+            f"{solved / trials:.0%} [{low:.0%}, {high:.0%}]",
         ]
         if evaluation is reference:
             cells += ["-", "-", "-"]

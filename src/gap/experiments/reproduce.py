@@ -524,9 +524,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--cost",
         choices=COSTS,
         help="planning cost of every model's evaluations and diagnoses instead of the"
-        " preset's (quick and paper: latent, the paper's; docs/models.md, 'The planning cost,"
-        " not the init'); rerunning into the same --out with another cost plans again"
-        " without retraining",
+        " preset's (quick: latent-ramp; paper: latent, the paper's; docs/models.md, 'The"
+        " planning cost, not the init'); rerunning into the same --out with another cost"
+        " plans again without retraining",
     )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument(

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import math
 
-from scipy.stats import binomtest
-
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
     """The Wilson score interval for a binomial rate; ``z = 1.96`` gives 95 %.
@@ -36,6 +34,8 @@ def mcnemar_exact(only_first: int, only_second: int) -> float:
     """
     if only_first < 0 or only_second < 0:
         raise ValueError(f"counts must be non-negative, got {only_first} and {only_second}")
+    from scipy.stats import binomtest  # scipy.stats takes a while to import; only here
+
     discordant = only_first + only_second
     if discordant == 0:
         return 1.0

@@ -227,9 +227,8 @@ class Dynamics(nn.Module):
                 if i < len(rest) - 1:
                     x.relu_()
             z = z + x if self.residual else x
-            if weight:
-                distance = (z - target).square_().mean(dim=-1, dtype=torch.float32)
-                total += distance if weight == 1 else weight * distance
+            if weight:  # an integer weight: 1 * distance is exactly distance
+                total += weight * (z - target).square_().mean(dim=-1, dtype=torch.float32)
         return total / sum(weights)
 
 
