@@ -59,6 +59,30 @@ def test_goal_is_the_last_frame_of_the_chunk(window, seed):
     assert np.all(t + window <= 29) and np.all(c + 29 <= 34)
 
 
+def test_episode_goals_come_from_the_whole_episode_and_zero_keeps_the_papers_stream():
+    dataset = labelled_dataset(steps=49)
+    paper_batch = SubTrajectorySampler(dataset, 30).sample(4000, 15, np.random.default_rng(3))
+    off = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.0)
+    off_batch = off.sample(4000, 15, np.random.default_rng(3))
+    for name in ("frames", "actions", "goal", "start", "offset"):
+        assert np.array_equal(getattr(paper_batch, name), getattr(off_batch, name))
+    mixed = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5)
+    batch = mixed.sample(4000, 15, np.random.default_rng(3))
+    goal_frame = batch.goal[:, 0, 0, 0].astype(int)
+    assert np.array_equal(batch.goal[:, 0, 0, 1], batch.episode)  # the same episode
+    at_chunk_end = goal_frame == batch.chunk_start + 29
+    # half the goals are drawn anywhere (1 in 50 of those lands on the chunk end by chance)
+    assert 0.45 < 1 - at_chunk_end.mean() < 0.54
+    before_window = goal_frame < batch.chunk_start + batch.offset
+    assert before_window.mean() > 0.1 and goal_frame.max() == 49 and goal_frame.min() == 0
+    # the window, start and actions do not depend on where the goal comes from
+    assert np.array_equal(batch.start[:, 0, 0, 0], batch.chunk_start)
+    with pytest.raises(GapError, match="episode_goal_fraction"):
+        SubTrajectorySampler(dataset, 30, episode_goal_fraction=1.5)
+    with pytest.raises(GapError, match="episode_goal_fraction"):
+        replace(smoke("gap"), episode_goal_fraction=-0.1)
+
+
 def test_device_batch_is_float_in_unit_range():
     sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
     batch = to_device(sampler.sample(4, 3, np.random.default_rng(0)), torch.device("cpu"))
@@ -285,7 +309,11 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args = ["train", "--data", str(tiny_blocks_path), "--model", "standard", "--preset", "smoke"]
     args += ["--out", str(run_dir), "--no-progress", "--iterations", "3", "--consistency", "2.5"]
     args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
+    args += ["--episode-goals", "0.25"]
     assert main(args) == 0
+    assert json.loads((run_dir / "config.json").read_text())["config"][
+        "episode_goal_fraction"
+    ] == pytest.approx(0.25)
     stored = json.loads((run_dir / "config.json").read_text())["config"]["model_config"]
     assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0
     assert stored["residual_dynamics"] is True and stored["action_history"] == 2

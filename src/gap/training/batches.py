@@ -7,6 +7,13 @@ chunk's first frame s_c, and its window the frames s_{c+t .. c+t+W} with actions
 a_{c+t .. c+t+W-1}, where W is the number of actions the model needs at the current horizon.
 Start offsets are sampled uniformly from those whose window fits in the chunk (the authors'
 code used every offset of every chunk, 30 times the compute per iteration).
+
+Beyond the paper, a fraction of the samples (`episode_goal_fraction`, 0 in the paper) take
+as goal a frame drawn uniformly from their whole episode, before or after the window. Under
+the chunk-end goal alone a block that moves inside the window nearly always moves toward
+its goal (96 % of the moves on the quick preset's block data), so a goal-conditioned model
+can learn "contact shrinks the residual" without learning the direction of the push
+(docs/models.md, "Goals from anywhere in the episode").
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ class Batch:
 
     frames: np.ndarray  # (B, W + 1, 64, 64, 3) uint8: s_{c+t .. c+t+W}
     actions: np.ndarray  # (B, W, 4) float32
-    goal: np.ndarray  # (B, 64, 64, 3) uint8: s_{c + chunk_length - 1}
+    goal: np.ndarray  # (B, 64, 64, 3) uint8: s_{c + chunk_length - 1} (or an episode frame)
     start: np.ndarray  # (B, 64, 64, 3) uint8: s_c
     episode: np.ndarray  # (B,) int
     chunk_start: np.ndarray  # (B,) int: c
@@ -78,10 +85,19 @@ def validate_dataset(dataset: Dataset, chunk_length: int) -> None:
 class SubTrajectorySampler:
     """Draws relabelled sub-trajectory batches; all randomness comes from the given generator."""
 
-    def __init__(self, dataset: Dataset, chunk_length: int, history: int = 0) -> None:
+    def __init__(
+        self,
+        dataset: Dataset,
+        chunk_length: int,
+        history: int = 0,
+        episode_goal_fraction: float = 0.0,
+    ) -> None:
         validate_dataset(dataset, chunk_length)
+        if not 0.0 <= episode_goal_fraction <= 1.0:
+            raise GapError(f"episode_goal_fraction must be in [0, 1], got {episode_goal_fraction}")
         self.chunk_length = chunk_length
         self.history = history  # actions before the window that each sample also carries
+        self.episode_goal_fraction = episode_goal_fraction
         self.episodes = dataset.num_episodes
         self.frames_per_episode = dataset.steps + 1
         # Flat views (no copy for contiguous arrays): frame index e * (steps + 1) + i.
@@ -100,24 +116,37 @@ class SubTrajectorySampler:
         episode = rng.integers(0, self.episodes, size=batch_size)
         chunk_start = rng.integers(0, self.chunks_per_episode, size=batch_size)
         offset = rng.integers(0, self.chunk_length - window, size=batch_size)
-        return self.gather(episode, chunk_start, offset, window)
+        goal_frame = None
+        if self.episode_goal_fraction > 0:  # no extra draws otherwise: the paper's stream
+            anywhere = rng.random(batch_size) < self.episode_goal_fraction
+            drawn = rng.integers(0, self.frames_per_episode, size=batch_size)
+            goal_frame = np.where(anywhere, drawn, chunk_start + self.chunk_length - 1)
+        return self.gather(episode, chunk_start, offset, window, goal_frame)
 
     def gather(
-        self, episode: np.ndarray, chunk_start: np.ndarray, offset: np.ndarray, window: int
+        self,
+        episode: np.ndarray,
+        chunk_start: np.ndarray,
+        offset: np.ndarray,
+        window: int,
+        goal_frame: np.ndarray | None = None,
     ) -> Batch:
-        """The batch for explicit (episode, chunk start, offset) triples."""
+        """The batch for explicit (episode, chunk start, offset) triples; ``goal_frame``
+        (episode-relative frame indices) overrides the chunk-end goals."""
         first = chunk_start + offset
         steps = np.arange(window + 1)
         frame_index = (episode * self.frames_per_episode + first)[:, None] + steps
         action_index = (episode * self._action_stride + first)[:, None] + steps[:-1]
         base = episode * self.frames_per_episode + chunk_start
+        if goal_frame is None:
+            goal_frame = chunk_start + self.chunk_length - 1
         before = first[:, None] + np.arange(-self.history, 0)  # episode-relative indices
         history = self._actions[episode[:, None] * self._action_stride + np.maximum(before, 0)]
         history = np.where((before >= 0)[..., None], history, 0.0).astype(np.float32)
         return Batch(
             frames=self._frames[frame_index],
             actions=self._actions[action_index].astype(np.float32, copy=False),
-            goal=self._frames[base + self.chunk_length - 1],
+            goal=self._frames[episode * self.frames_per_episode + goal_frame],
             start=self._frames[base],
             episode=episode,
             chunk_start=chunk_start,

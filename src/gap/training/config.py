@@ -30,6 +30,9 @@ class TrainConfig:
     device: str = "auto"
     precision: str = "auto"  # auto: bf16 autocast where the hardware has bf16, else fp32
     chunk_length: int = 30  # sub-trajectory length; its last frame is the relabelled goal
+    # Beyond the paper (0): the fraction of samples whose goal is a frame drawn uniformly from
+    # the whole episode instead of the chunk's last (training/batches.py; docs/models.md)
+    episode_goal_fraction: float = 0.0
     horizon_every: int = 50_000  # K: the horizon grows by one every K iterations ...
     horizon_cap: int = 10  # ... up to this cap: H = min(iteration // K, cap)
     kl_warmup: int = 1_000  # the KL weight ramps linearly from 0 over this many iterations
@@ -69,6 +72,10 @@ class TrainConfig:
             raise GapError("horizon_cap, eval_horizon and kl_warmup must be non-negative")
         if self.chunk_length < 2:
             raise GapError("chunk_length must be at least 2")
+        if not 0.0 <= self.episode_goal_fraction <= 1.0:
+            raise GapError(
+                f"episode_goal_fraction must be in [0, 1], got {self.episode_goal_fraction}"
+            )
         if not 0 < self.held_out_fraction < 1:
             raise GapError("held_out_fraction must be between 0 and 1")
         if self.episodes is not None and self.episodes < 2:

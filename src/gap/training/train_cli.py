@@ -40,6 +40,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, help="train on the first N episodes only")
     parser.add_argument("--beta", type=float, help="KL weight (see docs/models.md)")
     parser.add_argument(
+        "--episode-goals",
+        type=float,
+        metavar="P",
+        help="fraction of samples whose goal is any frame of their episode instead of the"
+        " chunk's last (0: the paper's hindsight relabelling; docs/models.md)",
+    )
+    parser.add_argument(
         "--ema",
         type=float,
         help="decay of a moving average of the weights that evaluation and planning use"
@@ -120,6 +127,7 @@ def build_config(args: argparse.Namespace):
         horizon_cap=args.horizon_cap,
         episodes=args.episodes,
         ema_decay=args.ema,
+        episode_goal_fraction=args.episode_goals,
     )
     model_overrides = {
         "beta": args.beta,

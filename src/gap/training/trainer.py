@@ -142,7 +142,9 @@ class Trainer:
         self.noise = torch.Generator(device=device)
         self.noise.manual_seed(config.seed)
         history = config.model_config.action_history
-        self.sampler = SubTrajectorySampler(train, config.chunk_length, history)
+        self.sampler = SubTrajectorySampler(
+            train, config.chunk_length, history, config.episode_goal_fraction
+        )
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
             held_out,
