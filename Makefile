@@ -21,8 +21,8 @@ demo: $(STAMP)
 	$(VENV)/bin/gap reproduce --preset quick --no-video --out reproduce/quick
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests bench
-	$(VENV)/bin/ruff format --check src tests bench
+	$(VENV)/bin/ruff check src tests bench scripts
+	$(VENV)/bin/ruff format --check src tests bench scripts
 
 test: lint
 	$(PY) -m pytest

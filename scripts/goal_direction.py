@@ -1,0 +1,58 @@
+"""Do relabelled goals tell a model which way a block should move? Over training samples
+drawn as `gap train` draws them (an episode, a 30-frame chunk, a window of W steps inside
+it), the share of block moves in the window that take the block farther from its position
+in the goal frame: with the chunk-end goal (the paper's), with a goal frame drawn from the
+whole episode (`gap train --episode-goals 1`), and with half of each (docs/models.md).
+
+    .venv/bin/python scripts/goal_direction.py --data reproduce/quick/data/blocks
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from gap.data.storage import load
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", required=True, help="a block dataset written by `gap collect`")
+    parser.add_argument("--samples", type=int, default=200_000)
+    parser.add_argument("--window", type=int, default=15, help="actions in the window")
+    parser.add_argument("--chunk-length", type=int, default=30)
+    parser.add_argument("--min-move", type=float, default=0.01, help="metres moved that count")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    blocks = load(args.data).states["block_pos"]  # (episodes, frames, blocks, 2)
+    episodes, frames = blocks.shape[:2]
+    length, window = args.chunk_length, args.window
+    rng = np.random.default_rng(args.seed)
+    n = args.samples
+    episode = rng.integers(0, episodes, n)
+    chunk = rng.integers(0, frames - length + 1, n)
+    first = chunk + rng.integers(0, length - window, n)
+    before, after = blocks[episode, first], blocks[episode, first + window]
+    moved = np.linalg.norm(after - before, axis=-1) > args.min_move
+    chunk_end = chunk + length - 1
+    anywhere = rng.integers(0, frames, n)
+    half = np.where(rng.random(n) < 0.5, anywhere, chunk_end)
+    print(f"a block moves more than {args.min_move} m in {moved.mean():.1%} of (sample, block)")
+    for name, goal_frame in (
+        ("chunk-end goal (the paper's)", chunk_end),
+        ("--episode-goals 0.5", half),
+        ("--episode-goals 1", anywhere),
+    ):
+        goal = blocks[episode, goal_frame]
+        start_gap = np.linalg.norm(before - goal, axis=-1)[moved]
+        end_gap = np.linalg.norm(after - goal, axis=-1)[moved]
+        print(
+            f"{name}: the move takes the block away from its goal position in"
+            f" {(end_gap > start_gap).mean():.1%} of moves"
+            f" (mean change of its distance {np.mean(end_gap - start_gap):+.3f} m)"
+        )
+
+
+if __name__ == "__main__":
+    main()
