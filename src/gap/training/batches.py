@@ -13,7 +13,7 @@ as goal a frame drawn uniformly from their whole episode, before or after the wi
 the chunk-end goal alone a block that moves inside the window nearly always moves toward
 its goal (96 % of the moves on the quick preset's block data), so a goal-conditioned model
 can learn "contact shrinks the residual" without learning the direction of the push
-(docs/models.md, "Goals from anywhere in the episode").
+(docs/models.md, "Hindsight goals let GAP learn that any push helps").
 """
 
 from __future__ import annotations
