@@ -1,5 +1,5 @@
 """Do relabelled goals tell a model which way a block should move? Over training samples
-drawn as `gap train` draws them (an episode, a 30-frame chunk, a window of W steps inside
+drawn by `gap train`'s own sampler (an episode, a 30-frame chunk, a window of W steps inside
 it), the share of block moves in the window that take the block farther from its position
 in the goal frame: with the chunk-end goal (the paper's), with a goal frame drawn from the
 whole episode (`gap train --episode-goals 1`), and with half of each (docs/models.md).
@@ -14,6 +14,7 @@ import argparse
 import numpy as np
 
 from gap.data.storage import load
+from gap.training.batches import SubTrajectorySampler
 
 
 def main() -> None:
@@ -25,28 +26,27 @@ def main() -> None:
     parser.add_argument("--min-move", type=float, default=0.01, help="metres moved that count")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    blocks = load(args.data).states["block_pos"]  # (episodes, frames, blocks, 2)
-    episodes, frames = blocks.shape[:2]
-    length, window = args.chunk_length, args.window
-    rng = np.random.default_rng(args.seed)
-    n = args.samples
-    episode = rng.integers(0, episodes, n)
-    chunk = rng.integers(0, frames - length + 1, n)
-    first = chunk + rng.integers(0, length - window, n)
-    before, after = blocks[episode, first], blocks[episode, first + window]
-    moved = np.linalg.norm(after - before, axis=-1) > args.min_move
-    chunk_end = chunk + length - 1
-    anywhere = rng.integers(0, frames, n)
-    half = np.where(rng.random(n) < 0.5, anywhere, chunk_end)
-    print(f"a block moves more than {args.min_move} m in {moved.mean():.1%} of (sample, block)")
-    for name, goal_frame in (
-        ("chunk-end goal (the paper's)", chunk_end),
-        ("--episode-goals 0.5", half),
-        ("--episode-goals 1", anywhere),
-    ):
+    dataset = load(args.data)
+    blocks = dataset.states["block_pos"]  # (episodes, frames, blocks, 2)
+    for fraction in (0.0, 0.5, 1.0):
+        sampler = SubTrajectorySampler(dataset, args.chunk_length, episode_goal_fraction=fraction)
+        # the same seed for every fraction: the same windows, only the goals differ
+        rng = np.random.default_rng(args.seed)
+        episode, chunk_start, offset, goal_frame = sampler.indices(args.samples, args.window, rng)
+        first = chunk_start + offset
+        before, after = blocks[episode, first], blocks[episode, first + args.window]
         goal = blocks[episode, goal_frame]
+        moved = np.linalg.norm(after - before, axis=-1) > args.min_move
+        if fraction == 0.0:
+            print(
+                f"a block moves more than {args.min_move} m in {moved.mean():.1%} of the"
+                " (sample, block) pairs"
+            )
         start_gap = np.linalg.norm(before - goal, axis=-1)[moved]
         end_gap = np.linalg.norm(after - goal, axis=-1)[moved]
+        name = (
+            "chunk-end goal (the paper's)" if fraction == 0.0 else f"--episode-goals {fraction:g}"
+        )
         print(
             f"{name}: the move takes the block away from its goal position in"
             f" {(end_gap > start_gap).mean():.1%} of moves"

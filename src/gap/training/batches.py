@@ -111,35 +111,39 @@ class SubTrajectorySampler:
 
     def sample(self, batch_size: int, window: int, rng: np.random.Generator) -> Batch:
         """``batch_size`` samples whose window holds ``window`` actions (window + 1 frames)."""
+        return self.gather(*self.indices(batch_size, window, rng), window)
+
+    def indices(
+        self, batch_size: int, window: int, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The (episode, chunk start, offset, goal frame) of each sample that `sample` draws;
+        goal frames are episode-relative."""
         if not 0 <= window <= self.chunk_length - 1:
             raise GapError(f"window {window} does not fit a chunk of {self.chunk_length} frames")
         episode = rng.integers(0, self.episodes, size=batch_size)
         chunk_start = rng.integers(0, self.chunks_per_episode, size=batch_size)
         offset = rng.integers(0, self.chunk_length - window, size=batch_size)
-        goal_frame = None
+        goal_frame = chunk_start + self.chunk_length - 1
         if self.episode_goal_fraction > 0:  # no extra draws otherwise: the paper's stream
             anywhere = rng.random(batch_size) < self.episode_goal_fraction
             drawn = rng.integers(0, self.frames_per_episode, size=batch_size)
-            goal_frame = np.where(anywhere, drawn, chunk_start + self.chunk_length - 1)
-        return self.gather(episode, chunk_start, offset, window, goal_frame)
+            goal_frame = np.where(anywhere, drawn, goal_frame)
+        return episode, chunk_start, offset, goal_frame
 
     def gather(
         self,
         episode: np.ndarray,
         chunk_start: np.ndarray,
         offset: np.ndarray,
+        goal_frame: np.ndarray,
         window: int,
-        goal_frame: np.ndarray | None = None,
     ) -> Batch:
-        """The batch for explicit (episode, chunk start, offset) triples; ``goal_frame``
-        (episode-relative frame indices) overrides the chunk-end goals."""
+        """The batch for explicit (episode, chunk start, offset, episode-relative goal frame)."""
         first = chunk_start + offset
         steps = np.arange(window + 1)
         frame_index = (episode * self.frames_per_episode + first)[:, None] + steps
         action_index = (episode * self._action_stride + first)[:, None] + steps[:-1]
         base = episode * self.frames_per_episode + chunk_start
-        if goal_frame is None:
-            goal_frame = chunk_start + self.chunk_length - 1
         before = first[:, None] + np.arange(-self.history, 0)  # episode-relative indices
         history = self._actions[episode[:, None] * self._action_stride + np.maximum(before, 0)]
         history = np.where((before >= 0)[..., None], history, 0.0).astype(np.float32)
