@@ -409,7 +409,7 @@ def test_fast_rollout_cost_equals_stepping_the_dynamics(residual):
     torch.testing.assert_close(fast, expected, rtol=1e-5, atol=1e-6)
 
 
-def test_report_names_the_dynamics_init_of_new_and_older_run_folders(tmp_path):
+def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(tmp_path):
     from gap.experiments.report import _objective
 
     cases = {
@@ -426,3 +426,8 @@ def test_report_names_the_dynamics_init_of_new_and_older_run_folders(tmp_path):
         run.mkdir(parents=True)
         (run / "config.json").write_text(json.dumps({"config": {"model_config": model_config}}))
         assert _objective(tmp_path, model) == expected
+    run = tmp_path / "runs" / "blocks-e"
+    run.mkdir()
+    config = {"model_config": {}, "episode_goal_fraction": 0.5}
+    (run / "config.json").write_text(json.dumps({"config": config}))
+    assert _objective(tmp_path, "e") == "paper's + 0.5 of the goals from the whole episode"

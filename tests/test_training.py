@@ -113,6 +113,11 @@ def test_presets():
     )
     assert set(PRESETS) == {"paper", "quick", "smoke"}
     assert quick("gap").iterations < p.iterations
+    # episode goals only where a goal image is seen; the others keep the paper's batches
+    assert quick("gap").episode_goal_fraction == quick("gap-no-residual").episode_goal_fraction
+    assert quick("gap").episode_goal_fraction == 0.5
+    for name in ("standard", "gap-no-goal", "inverse", "vae"):
+        assert quick(name).episode_goal_fraction == 0.0
     for preset in PRESETS.values():
         config = preset("gap")
         assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config

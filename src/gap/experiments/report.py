@@ -159,6 +159,9 @@ def _objective(out: Path, model: str) -> str:
         parts.append("rollout from a stop-gradient latent")
     if model_config.action_history > 0:
         parts.append(f"action history {model_config.action_history}")
+    episode_goals = config.get("episode_goal_fraction", 0.0)  # absent in older run folders
+    if episode_goals > 0:
+        parts.append(f"{episode_goals:g} of the goals from the whole episode")
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 

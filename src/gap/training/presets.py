@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from gap.models.config import ModelConfig
+from gap.models.registry import MODELS
 from gap.training.config import TrainConfig
 
 
@@ -64,7 +65,12 @@ def quick(model: str) -> TrainConfig:
     all steps: 17 % on Task 1; 5,000 at 3 steps: see the README). Earlier choices, by the
     held-out image error on 400 block episodes: lr 3e-4 leaves the "mean target" plateau
     after 300-400 iterations; at 1e-3 the encoder's ReLUs died (before He init).
+
+    Models that condition on the goal image take half their goals from anywhere in the
+    episode (`episode_goal_fraction` 0.5; docs/models.md, "Hindsight goals let GAP learn that
+    any push helps"); the others keep 0, so their batches are the paper's sampler's.
     """
+    goal_conditioned = model in MODELS and MODELS[model].conditioning == "goal"
     return TrainConfig(
         model=model,
         preset="quick",
@@ -80,6 +86,7 @@ def quick(model: str) -> TrainConfig:
         checkpoint_every=500,
         log_every=25,
         image_every=1_000,
+        episode_goal_fraction=0.5 if goal_conditioned else 0.0,
         model_config=QUICK_MODEL,
     )
 
