@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -64,6 +66,25 @@ def test_consistency_enters_the_loss_and_its_gradient_reaches_the_dynamics(batch
     assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
     # the target is stop-gradient: the encoder gets gradient only through the rollout's start
     assert with_term.decoder.fc[0][0].weight.grad is None
+
+
+def test_consistency_warmup_scales_only_the_consistency_term(batch):
+    from gap.training.presets import smoke
+
+    frames, actions, goal, start = batch
+    model = _model("gap", 2.0)
+    full = model.loss(frames, actions, goal, start, H, sample=False)
+    half = model.loss(frames, actions, goal, start, H, sample=False, consistency_scale=0.5)
+    off = model.loss(frames, actions, goal, start, H, sample=False, consistency_scale=0.0)
+    term = float(full.terms["consistency"])
+    assert term > 0 and float(half.terms["consistency"]) == pytest.approx(term, rel=1e-6)
+    assert float((full.total - off.total).detach()) == pytest.approx(2.0 * term, rel=1e-4)
+    assert float((half.total - off.total).detach()) == pytest.approx(term, rel=1e-4)
+    config = replace(smoke("gap"), consistency_warmup=100)
+    assert [config.consistency_scale(i) for i in (0, 25, 100, 400)] == [0.0, 0.25, 1.0, 1.0]
+    assert smoke("gap").consistency_scale(0) == 1.0  # no warm-up: full weight from the start
+    with pytest.raises(GapError, match="consistency_warmup"):
+        replace(smoke("gap"), consistency_warmup=-1)
 
 
 def test_pick_steps_takes_distinct_steps_of_each_sample_with_their_frames():

@@ -211,6 +211,7 @@ class LatentModel(nn.Module):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
+        consistency_scale: float = 1.0,
     ) -> LossOutput:
         """Training loss on a batch of sub-trajectories.
 
@@ -219,7 +220,8 @@ class LatentModel(nn.Module):
         actions (B, W, A) hold a_t..a_{t+W-1}; goal and start are the chunk's last and first
         frames, (B, 3, 64, 64). The latent is a reparameterised sample drawn with
         ``generator`` (``sample=False``: the posterior mean, for noise-free comparisons);
-        ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up); ``history``
+        ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up) and
+        ``consistency_scale`` the latent consistency weight (its warm-up); ``history``
         (B, K, A) holds the K actions before a_t (see `rollout`).
         """
         raise NotImplementedError

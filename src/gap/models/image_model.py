@@ -80,6 +80,7 @@ class ImageModel(LatentModel):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
+        consistency_scale: float = 1.0,
     ) -> LossOutput:
         batch = frames.shape[0]
         if not self.has_dynamics:
@@ -114,7 +115,7 @@ class ImageModel(LatentModel):
             if 0 < scored < horizon:
                 rolled, future = pick_steps(rolled, future, scored, generator)
             consistency = self.consistency(rolled, float_images(future), goal, start)
-            total = total + self.config.consistency_weight * consistency
+            total = total + consistency_scale * self.config.consistency_weight * consistency
             terms["consistency"] = consistency.detach()
         return LossOutput(total, terms)
 

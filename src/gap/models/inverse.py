@@ -60,6 +60,7 @@ class Inverse(LatentModel):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
+        consistency_scale: float = 1.0,  # no consistency term here: its latent dynamics
     ) -> LossOutput:
         batch = frames.shape[0]
         transitions = horizon + 1

@@ -36,6 +36,9 @@ class TrainConfig:
     horizon_every: int = 50_000  # K: the horizon grows by one every K iterations ...
     horizon_cap: int = 10  # ... up to this cap: H = min(iteration // K, cap)
     kl_warmup: int = 1_000  # the KL weight ramps linearly from 0 over this many iterations
+    # Beyond the paper (0: full weight from the start): the latent consistency weight ramps
+    # linearly from 0 over this many iterations (docs/models.md, "The goal-image plateau")
+    consistency_warmup: int = 0
     episodes: int | None = None  # use only the first N episodes of the dataset (None: all)
     held_out_fraction: float = 0.1  # episodes kept out of training for the held-out error
     eval_every: int = 2_000
@@ -68,8 +71,11 @@ class TrainConfig:
             raise GapError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.adam_eps <= 0:
             raise GapError("lr and adam_eps must be positive")
-        if self.horizon_cap < 0 or self.eval_horizon < 0 or self.kl_warmup < 0:
-            raise GapError("horizon_cap, eval_horizon and kl_warmup must be non-negative")
+        warmups = (self.horizon_cap, self.eval_horizon, self.kl_warmup, self.consistency_warmup)
+        if min(warmups) < 0:
+            raise GapError(
+                "horizon_cap, eval_horizon, kl_warmup and consistency_warmup must be non-negative"
+            )
         if self.chunk_length < 2:
             raise GapError("chunk_length must be at least 2")
         if not 0.0 <= self.episode_goal_fraction <= 1.0:
@@ -91,9 +97,11 @@ class TrainConfig:
 
     def kl_scale(self, iteration: int) -> float:
         """KL warm-up: the fraction of beta applied at this iteration (0 -> 1)."""
-        if self.kl_warmup == 0:
-            return 1.0
-        return min(1.0, iteration / self.kl_warmup)
+        return _ramp(iteration, self.kl_warmup)
+
+    def consistency_scale(self, iteration: int) -> float:
+        """Consistency warm-up: the fraction of the consistency weight applied (0 -> 1)."""
+        return _ramp(iteration, self.consistency_warmup)
 
     def with_overrides(self, **overrides: Any) -> TrainConfig:
         """A copy with the given non-None fields replaced."""
@@ -133,3 +141,8 @@ def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             flat[f"{prefix}{key}"] = value
     return flat
+
+
+def _ramp(iteration: int, length: int) -> float:
+    """A linear warm-up from 0 at iteration 0 to 1 at ``length`` (1 throughout when 0)."""
+    return 1.0 if length == 0 else min(1.0, iteration / length)

@@ -58,6 +58,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="weight of the latent consistency term (0: the paper's objective; docs/models.md)",
     )
     parser.add_argument(
+        "--consistency-warmup",
+        type=int,
+        metavar="N",
+        help="the consistency weight ramps linearly from 0 over the first N iterations"
+        " (0: full weight from the start; docs/models.md)",
+    )
+    parser.add_argument(
         "--consistency-steps",
         type=int,
         help="rollout steps the consistency term scores per sample, drawn at random (0: all)",
@@ -128,6 +135,7 @@ def build_config(args: argparse.Namespace):
         episodes=args.episodes,
         ema_decay=args.ema,
         episode_goal_fraction=args.episode_goals,
+        consistency_warmup=args.consistency_warmup,
     )
     model_overrides = {
         "beta": args.beta,

@@ -311,6 +311,7 @@ class Trainer:
                 self.noise,
                 kl_scale=config.kl_scale(self.iteration),
                 history=batch.history,
+                consistency_scale=config.consistency_scale(self.iteration),
             )
         total = out.total.detach()
         if not bool(torch.isfinite(total)):
