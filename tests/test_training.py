@@ -316,10 +316,10 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
     args += ["--episode-goals", "0.25", "--consistency-warmup", "2"]
     assert main(args) == 0
-    stored = json.loads((run_dir / "config.json").read_text())["config"]
-    assert stored["episode_goal_fraction"] == pytest.approx(0.25)
-    assert stored["consistency_warmup"] == 2
-    stored = json.loads((run_dir / "config.json").read_text())["config"]["model_config"]
+    config = json.loads((run_dir / "config.json").read_text())["config"]
+    assert config["episode_goal_fraction"] == pytest.approx(0.25)
+    assert config["consistency_warmup"] == 2
+    stored = config["model_config"]
     assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0
     assert stored["residual_dynamics"] is True and stored["action_history"] == 2
     assert load_model(run_dir).config.consistency_weight == 2.5

@@ -60,7 +60,7 @@ class Inverse(LatentModel):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
-        consistency_scale: float = 1.0,  # no consistency term here: its latent dynamics
+        consistency_scale: float = 1.0,  # unused: the inverse model has no consistency term
     ) -> LossOutput:
         batch = frames.shape[0]
         transitions = horizon + 1

@@ -71,8 +71,13 @@ class TrainConfig:
             raise GapError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.adam_eps <= 0:
             raise GapError("lr and adam_eps must be positive")
-        warmups = (self.horizon_cap, self.eval_horizon, self.kl_warmup, self.consistency_warmup)
-        if min(warmups) < 0:
+        non_negative = (
+            self.horizon_cap,
+            self.eval_horizon,
+            self.kl_warmup,
+            self.consistency_warmup,
+        )
+        if min(non_negative) < 0:
             raise GapError(
                 "horizon_cap, eval_horizon, kl_warmup and consistency_warmup must be non-negative"
             )
