@@ -102,6 +102,22 @@ def test_kill_nine_leaves_no_dataset_and_rerun_resumes(tmp_path):
     assert not partial.exists()
 
 
+def test_collection_workers_can_be_terminated_from_a_process_that_ignores_sigterm():
+    """The pool's shutdown terminates its workers with SIGTERM, and an ignored signal is
+    inherited by every process started later: the workers must restore its default."""
+    code = (
+        "import multiprocessing as mp, signal; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+        "from gap.data.collect import _start_worker; "
+        "pool = mp.get_context('spawn').Pool(1, initializer=_start_worker, initargs=(1,)); "
+        "print(pool.apply(signal.getsignal, (signal.SIGTERM,)) == signal.SIG_DFL); "
+        "pool.close(); pool.join()"
+    )
+    finished = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert finished.stdout.strip() == "True"
+
+
 def run_cli(*args):
     return subprocess.run([*GAP, *args], capture_output=True, text=True, timeout=120)
 

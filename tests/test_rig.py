@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import signal
 from dataclasses import replace
 
 import numpy as np
@@ -85,6 +86,14 @@ def test_latent_observation_and_reward_match_a_hand_computation(coder):
         assert infos[b]["latent_distance"] == pytest.approx(-rewards[b])
         assert not np.allclose(observation["desired_goal"][b], goals[b])  # a new imagined goal
     env.close()
+
+
+def test_frame_envs_built_in_this_process_leave_its_signal_handlers_alone():
+    """Ignored signals pass to every process started later (a collection pool's shutdown
+    then waits forever), so only the vector env's worker processes may ignore them."""
+    before = {stop: signal.getsignal(stop) for stop in (signal.SIGINT, signal.SIGTERM)}
+    make_frame_env(ENV_IDS["blocks"], 3).close()
+    assert {stop: signal.getsignal(stop) for stop in before} == before
 
 
 def test_imagined_goals_come_from_the_prior_and_decode_to_frames(coder):

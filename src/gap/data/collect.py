@@ -16,6 +16,7 @@ import json
 import multiprocessing as mp
 import os
 import shutil
+import signal
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -82,6 +83,14 @@ def _flat_state(state: dict) -> dict[str, np.ndarray]:
     """The per-step true state that is stored: hand, blocks and (door scene) the door angle."""
     keep = ("hand_pos", "block_pos", "door_angle")
     return {k: np.asarray(state[k], np.float32) for k in keep if k in state}
+
+
+def _start_worker(workers: int) -> None:
+    """Set up one of ``workers`` pool processes: its share of the cores, and SIGTERM's
+    default action, which the pool's shutdown relies on (a caller that ignores SIGTERM would
+    otherwise pass that on to its workers, and the shutdown would wait for them forever)."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    share_threads(workers)
 
 
 def _collect_shard(job: tuple[str, int, int, int, int, str, str]) -> tuple[int, int]:
@@ -194,7 +203,7 @@ def collect(
         elif jobs:
             context = mp.get_context("spawn")  # no OpenGL state crosses a fork
             workers = min(config.workers, len(jobs))
-            with context.Pool(workers, initializer=share_threads, initargs=(workers,)) as pool:
+            with context.Pool(workers, initializer=_start_worker, initargs=(workers,)) as pool:
                 for _, frames in pool.imap_unordered(_collect_shard, jobs):
                     bar.update(frames)
 

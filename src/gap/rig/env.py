@@ -42,15 +42,20 @@ class FrameEnv(gym.Wrapper):
 
 
 def make_frame_env(env_id: str, steps: int) -> FrameEnv:
-    """Runs in a worker process. Ctrl-C and SIGTERM (which reach the whole process group)
-    are left to the trainer, which checkpoints and then closes the workers; a worker whose
-    trainer died exits when its pipe closes."""
+    """The scene ``env_id`` as a frame env of ``steps``-step episodes, in this process."""
     import gap.envs  # noqa: F401  (registers the scenes in a worker process)
 
+    return FrameEnv(gym.make(env_id).unwrapped, steps)
+
+
+def _make_worker_frame_env(env_id: str, steps: int) -> FrameEnv:
+    """`make_frame_env` in a worker process of its own. Ctrl-C and SIGTERM (which reach the
+    whole process group) are left to the trainer, which checkpoints and then closes the
+    workers; a worker whose trainer died exits when its pipe closes. Only here, never in the
+    caller's process: ignored signals are inherited by every process it starts later."""
     for stop in (signal.SIGINT, signal.SIGTERM):
         signal.signal(stop, signal.SIG_IGN)
-
-    return FrameEnv(gym.make(env_id).unwrapped, steps)
+    return make_frame_env(env_id, steps)
 
 
 class LatentGoalVecEnv(VecEnvWrapper):
@@ -123,7 +128,7 @@ def make_training_env(
 ) -> VecMonitor:
     """``workers`` processes of the scene behind one latent goal env (episode rewards and
     lengths recorded by VecMonitor for TensorBoard)."""
-    factory = functools.partial(make_frame_env, env_id, episode_steps)
+    factory = functools.partial(_make_worker_frame_env, env_id, episode_steps)
     frames = SubprocVecEnv([factory] * workers, start_method="spawn")
     frames.seed(seed)
     return VecMonitor(LatentGoalVecEnv(frames, coder, seed))
