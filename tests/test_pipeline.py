@@ -330,6 +330,33 @@ def test_compare_pairs_two_evaluations_trial_by_trial(smoke_reproduction, tmp_pa
     assert code == 2 and "not a `gap eval` output" in err
 
 
+def test_ensemble_trains_beside_a_run_and_eval_plans_with_its_disagreement(
+    smoke_reproduction, tmp_path, capsys
+):
+    out, _ = smoke_reproduction
+    run = tmp_path / "blocks-gap"
+    shutil.copytree(out / "runs" / "blocks-gap", run)
+    evaluation = ["eval", "--run", str(run), "--task", "1", "--trials", "2", "--samples", "20"]
+    code, err = run_main(capsys, *evaluation, "--disagreement", "1", "--out", str(tmp_path / "e"))
+    assert code == 2 and "gap ensemble --run" in err and not (tmp_path / "e").exists()
+    small = ["--members", "2", "--windows", "8", "--iterations", "5", "--no-progress"]
+    code, err = run_main(capsys, "ensemble", "--run", str(run), *small)
+    assert code == 0, err
+    assert (run / "ensemble.pt").is_file()
+    code, err = run_main(capsys, *evaluation, "--disagreement", "1", "--out", str(tmp_path / "e"))
+    assert code == 0, err
+    summary = json.loads((tmp_path / "e" / "summary.json").read_text())
+    assert summary["config"]["disagreement"] == 1.0 and summary["trials"] == 2
+    code, err = run_main(
+        capsys, *evaluation, "--dynamics", "ensemble", "--out", str(tmp_path / "m")
+    )
+    assert code == 0, err
+    summary = json.loads((tmp_path / "m" / "summary.json").read_text())
+    assert summary["config"]["dynamics"] == "ensemble"
+    code, err = run_main(capsys, "ensemble", "--run", str(run), "--members", "1")
+    assert code == 2 and "--members must be at least 2" in err
+
+
 def test_reproduce_refuses_another_preset_in_the_same_folder(smoke_reproduction):
     out, _ = smoke_reproduction
     result = run_cli("reproduce", "--preset", "quick", "--out", str(out))

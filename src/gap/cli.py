@@ -14,6 +14,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "show": ("gap.viz.tasks_figure", "write a picture of Tasks 1-4 (start, goal, random frames)"),
     "theorem": ("gap.experiments.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
     "train": ("gap.training.train_cli", "train a latent dynamics model (GAP or a baseline)"),
+    "ensemble": (
+        "gap.training.ensemble_cli",
+        "train a dynamics ensemble on a model's encoder, for the planner's disagreement penalty",
+    ),
     "eval": ("gap.experiments.evaluate", "success rate of latent MPC or the oracle on a task"),
     "compare": (
         "gap.experiments.compare",

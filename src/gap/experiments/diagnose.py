@@ -45,6 +45,7 @@ class DiagnoseConfig:
     sequences: int = 300  # random action sequences per start for the probes
     starts: int = 5
     cost: str = "latent"  # the learned row's planning cost (gap.planning.latent_mpc.COSTS)
+    disagreement: float = 0.0  # the learned rows' ensemble-disagreement weight (gap eval's)
     precision: str = "fp32"
     workers: int = 2  # processes that replay candidates in the simulator rows
     replan_every: int = 15  # actions executed per plan in every row (the paper's: 15)
@@ -98,10 +99,16 @@ def _latent_frame_cost(model, device):
 
 
 def _run_row(
-    planner, name: str, config: DiagnoseConfig, out: Path, batch: int, cost: str = "latent"
+    planner,
+    name: str,
+    config: DiagnoseConfig,
+    out: Path,
+    batch: int,
+    cost: str = "latent",
+    disagreement: float = 0.0,
 ) -> dict:
     """Success of one planning row; reuses a finished row with the same settings. ``cost``
-    is recorded for the learned rows (the simulator rows ignore it)."""
+    and ``disagreement`` are recorded for the learned rows (the simulator rows ignore them)."""
     from gap.experiments.evaluate import EvalConfig, evaluate
     from gap.planning.cem import CEMConfig
     from gap.planning.episodes import MPCConfig
@@ -114,6 +121,7 @@ def _run_row(
         batch=batch,
         videos=0,
         cost=cost,
+        disagreement=disagreement,
         cem=cem_config,
         mpc=MPCConfig(replan_every=config.replan_every),
     )
@@ -126,10 +134,12 @@ def _run_row(
     return json.loads(summary_file.read_text())
 
 
-def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> dict[str, dict]:
-    """Row name -> eval summary: the oracle, sim + pixel, and per model its two rows."""
+def planning_rows(
+    models: dict, ensembles: dict, config: DiagnoseConfig, out: Path, device
+) -> dict[str, dict]:
+    """Row name -> eval summary: the oracle, sim + pixel, and per model its two rows
+    (``ensembles``: label -> the model's dynamics ensemble, or None)."""
     from gap.planning.cem import CEMConfig
-    from gap.planning.latent_mpc import LatentPlanner
     from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
 
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
@@ -149,9 +159,20 @@ def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> di
         finally:
             planner.close()
     for label, model in models.items():
-        learned = LatentPlanner(model, cem_config, device, config.precision, config.cost)
-        rows[label] = _run_row(learned, label, config, out / f"learned-{label}", 50, config.cost)
+        learned = learned_planner(model, ensembles[label], cem_config, config, device)
+        folder = out / f"learned-{label}"
+        rows[label] = _run_row(learned, label, config, folder, 50, config.cost, config.disagreement)
     return rows
+
+
+def learned_planner(model, ensemble, cem_config, config: DiagnoseConfig, device):
+    """Latent MPC with the model's dynamics and cost, plus ``config.disagreement`` times its
+    ``ensemble``'s disagreement (None where the weight is 0)."""
+    from gap.planning.latent_mpc import LatentPlanner
+
+    return LatentPlanner(
+        model, cem_config, device, config.precision, config.cost, ensemble, config.disagreement
+    )
 
 
 # ---- dynamics probes ----------------------------------------------------------------------
@@ -167,8 +188,11 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @torch.no_grad()
-def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Probes]:
-    """Run the dynamics probes of every model on the same random sequences and starts."""
+def probe_models(
+    models: dict, ensembles: dict, config: DiagnoseConfig, device
+) -> dict[str, Probes]:
+    """Run the dynamics probes of every model on the same random sequences and starts (its
+    plans scored as `planning_rows` scores them, ``ensembles`` alike)."""
     from gap.envs import make_task_env
     from gap.experiments.evaluate import trial_seed
     from gap.experiments.model_error import true_rollouts
@@ -178,7 +202,6 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
         shuffled_action_errors,
     )
     from gap.planning.cem import CEMConfig, cem, make_generator
-    from gap.planning.latent_mpc import LatentPlanner
 
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
     low = torch.full((4,), -1.0, device=device)
@@ -187,7 +210,7 @@ def probe_models(models: dict, config: DiagnoseConfig, device) -> dict[str, Prob
     horizon = CEMConfig.horizon
     sums: dict[str, dict[str, list]] = {label: {} for label in models}
     planners = {
-        label: LatentPlanner(model, CEMConfig(), device, config.precision, config.cost)
+        label: learned_planner(model, ensembles[label], CEMConfig(), config, device)
         for label, model in models.items()
     }
     try:
@@ -423,7 +446,7 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
 
     config.validate()
     torch_device = resolve_device(device)
-    models = {}
+    models, ensembles = {}, {}
     for run in runs:
         check_run_scene(run, config.task)
         model = load_model(run, torch_device)
@@ -433,8 +456,13 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
         if label in models:
             raise GapError(f"two runs are named {label!r}; give runs distinct folder names")
         models[label] = model
-    rows = planning_rows(models, config, out / "planning", torch_device)
-    probes = probe_models(models, config, torch_device)
+        ensembles[label] = None
+        if config.disagreement > 0:
+            from gap.models.ensemble import load_ensemble
+
+            ensembles[label] = load_ensemble(run, torch_device)
+    rows = planning_rows(models, ensembles, config, out / "planning", torch_device)
+    probes = probe_models(models, ensembles, config, torch_device)
     write_outputs(rows, probes, config, out)
     return verdict(rows, probes)
 
@@ -451,6 +479,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--starts", type=int, default=defaults.starts)
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--cost", default=defaults.cost, choices=COSTS)
+    parser.add_argument(
+        "--disagreement",
+        type=float,
+        default=defaults.disagreement,
+        metavar="WEIGHT",
+        help="the learned rows plan with this ensemble-disagreement weight (see gap eval)",
+    )
     parser.add_argument("--precision", default=defaults.precision, choices=PRECISIONS)
     parser.add_argument("--workers", type=int, default=defaults.workers, help="simulator processes")
     parser.add_argument(
@@ -472,6 +507,7 @@ def run(args: argparse.Namespace) -> int:
         sequences=args.sequences,
         starts=args.starts,
         cost=args.cost,
+        disagreement=args.disagreement,
         precision=args.precision,
         workers=args.workers,
         replan_every=args.replan_every,

@@ -20,7 +20,7 @@ from gap.errors import GapError
 from gap.experiments.stats import wilson_interval
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes
-from gap.planning.latent_mpc import COSTS, PRECISIONS
+from gap.planning.latent_mpc import COSTS, DYNAMICS, PRECISIONS
 from gap.viz.files import temporary_twin
 
 TASKS = (1, 2, 3, 4)
@@ -34,6 +34,8 @@ class EvalConfig:
     batch: int = 50  # episodes planned together
     videos: int = 3
     cost: str = "latent"  # the latent planner's cost (gap.planning.latent_mpc.COSTS)
+    disagreement: float = 0.0  # weight of the ensemble-disagreement penalty (0: none)
+    dynamics: str = "model"  # what the latent cost rolls out (gap.planning.latent_mpc.DYNAMICS)
     cem: CEMConfig = CEMConfig()
     mpc: MPCConfig = MPCConfig()
 
@@ -158,10 +160,13 @@ def build_planner(
     cem_config: CEMConfig,
     precision: str = "fp32",
     cost: str = "latent",
+    disagreement: float = 0.0,
+    dynamics: str = "model",
 ):
     """The oracle, latent MPC with the model trained in ``run`` (rolled out at
-    ``precision``, scored by ``cost``, see `gap.planning.latent_mpc`), or the policy of a
-    RIG run; and its name."""
+    ``precision`` through ``dynamics``, scored by ``cost`` plus ``disagreement`` times its
+    ensemble's disagreement, see `gap.planning.latent_mpc`), or the policy of a RIG run;
+    and its name."""
     from gap.planning.latent_mpc import LatentPlanner
     from gap.planning.oracle import OraclePlanner
 
@@ -178,7 +183,15 @@ def build_planner(
         policy = load_rig_policy(run, torch_device)
         return policy, policy.name
     model = load_model(run, torch_device)
-    return LatentPlanner(model, cem_config, torch_device, precision, cost), model.name
+    ensemble = None
+    if disagreement > 0 or dynamics == "ensemble":
+        from gap.models.ensemble import load_ensemble
+
+        ensemble = load_ensemble(run, torch_device)
+    planner = LatentPlanner(
+        model, cem_config, torch_device, precision, cost, ensemble, disagreement, dynamics
+    )
+    return planner, model.name
 
 
 def check_run_scene(run: str, task: int) -> None:
@@ -238,6 +251,21 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " goal image)",
     )
     parser.add_argument(
+        "--disagreement",
+        type=float,
+        default=0.0,
+        metavar="WEIGHT",
+        help="add WEIGHT times the disagreement of the run's dynamics ensemble (trained by"
+        " `gap ensemble`) to a latent cost (0: off, the paper's planner; docs/models.md)",
+    )
+    parser.add_argument(
+        "--dynamics",
+        default="model",
+        choices=DYNAMICS,
+        help="what a latent cost rolls out: the model's own dynamics (the paper's) or the"
+        " members of the run's dynamics ensemble, their costs averaged (docs/models.md)",
+    )
+    parser.add_argument(
         "--replan-every",
         type=int,
         default=MPCConfig.replan_every,
@@ -281,9 +309,21 @@ def run(args: argparse.Namespace) -> int:
         raise GapError(f"--batch must be at least 1, got {args.batch}")
     check_replan_every(args.replan_every)
     cem_config = cem_from_args(args)
+    if (args.disagreement or args.dynamics != "model") and (args.oracle or args.ray is not None):
+        raise GapError(
+            "--disagreement and --dynamics ensemble plan with a run's ensemble: not with"
+            " --oracle or --ray"
+        )
     if args.ray is None:
         planner, name = build_planner(
-            args.run, args.oracle, args.device, cem_config, args.precision, args.cost
+            args.run,
+            args.oracle,
+            args.device,
+            cem_config,
+            args.precision,
+            args.cost,
+            args.disagreement,
+            args.dynamics,
         )
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
@@ -295,6 +335,8 @@ def run(args: argparse.Namespace) -> int:
         batch=args.batch,
         videos=args.videos,
         cost=args.cost,
+        disagreement=args.disagreement,
+        dynamics=args.dynamics,
         cem=cem_config,
         mpc=MPCConfig(replan_every=args.replan_every),
     )

@@ -149,8 +149,31 @@ def planning_rollout_cost(model: LatentModel, precision: str = "fp32", weighting
     return rollout_cost
 
 
+def penalised_rollout_cost(rollout_cost, ensemble, weight: float, weighting: str = "mean"):
+    """``rollout_cost`` plus ``weight`` times the ensemble's disagreement along the same
+    actions, its steps weighted alike (`gap.models.ensemble.DynamicsEnsemble.disagreement`)."""
+
+    def penalised(z, actions, target, history=None):
+        cost = rollout_cost(z, actions, target, history=history)
+        return cost + weight * ensemble.disagreement(z, actions, weighting, history)
+
+    return penalised
+
+
+# Which dynamics a latent cost rolls out: the model's own, or the members of its dynamics
+# ensemble (`gap ensemble`), each rolled out on its own and their costs averaged.
+DYNAMICS = ("model", "ensemble")
+
+
 class LatentPlanner:
-    """Plans B problems at once: one CEM call over the model's latent dynamics."""
+    """Plans B problems at once: one CEM call over the model's latent dynamics.
+
+    Beyond the paper, with a dynamics ``ensemble`` (`gap.models.ensemble`): a
+    ``disagreement`` weight above 0 charges each candidate the ensemble's disagreement
+    along it, so that CEM keeps to plans whose outcome the members agree on; and
+    ``dynamics="ensemble"`` scores candidates through the members instead of the model's
+    dynamics (the mean of their latent costs).
+    """
 
     def __init__(
         self,
@@ -159,6 +182,9 @@ class LatentPlanner:
         device: torch.device | str = "cpu",
         precision: str = "fp32",
         cost: str = "latent",
+        ensemble=None,
+        disagreement: float = 0.0,
+        dynamics: str = "model",
     ):
         if not model.has_dynamics:
             raise ValueError(f"model {model.name!r} has no latent dynamics to plan with")
@@ -171,9 +197,33 @@ class LatentPlanner:
         self.device = torch.device(device)
         self.precision = precision
         self.cost = cost
-        self.rollout_cost = planning_rollout_cost(
-            self.model, precision, LATENT_WEIGHTINGS.get(cost, "mean")
-        )
+        if disagreement < 0:
+            raise GapError(f"the disagreement weight must be at least 0, got {disagreement}")
+        if dynamics not in DYNAMICS:
+            raise GapError(f"unknown dynamics {dynamics!r}; choose one of {', '.join(DYNAMICS)}")
+        uses_ensemble = disagreement > 0 or dynamics == "ensemble"
+        if uses_ensemble and (ensemble is None or cost == "image-final"):
+            raise GapError(
+                "a disagreement penalty or planning through the ensemble needs a dynamics"
+                " ensemble and a latent cost"
+            )
+        if dynamics == "ensemble" and precision != "fp32":
+            raise GapError("planning through the ensemble runs in fp32 only")
+        self.ensemble = None if ensemble is None else ensemble.to(self.device).eval()
+        self.dynamics = dynamics
+        weighting = LATENT_WEIGHTINGS.get(cost, "mean")
+        if dynamics == "ensemble":
+
+            def through_members(z, actions, target, history=None):
+                return self.ensemble.rollout_cost(z, actions, target, weighting, history)
+
+            self.rollout_cost = through_members
+        else:
+            self.rollout_cost = planning_rollout_cost(self.model, precision, weighting)
+        if disagreement > 0:
+            self.rollout_cost = penalised_rollout_cost(
+                self.rollout_cost, self.ensemble, disagreement, weighting
+            )
 
     @torch.no_grad()
     def latents(self, images: np.ndarray, goals: np.ndarray, starts: np.ndarray):
@@ -254,7 +304,10 @@ class LatentPlanner:
         z = self.model.encode(image, goal, first).mean
         actions_t = torch.as_tensor(actions[None], dtype=torch.float32, device=self.device)
         past = None if history is None else self._history(history[None])
-        latents = self.model.rollout(z, actions_t, past)[0]
+        if self.dynamics == "ensemble":  # what the planner predicted: the members' mean
+            latents = self.ensemble.rollouts(z, actions_t, past).mean(dim=0)[0]
+        else:
+            latents = self.model.rollout(z, actions_t, past)[0]
         decoded = self.model.decode(latents)
         pictures = self.model.prediction_to_image(
             decoded, goal.expand_as(decoded), first.expand_as(decoded)
