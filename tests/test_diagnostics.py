@@ -367,3 +367,37 @@ def test_a_stop_gradient_rollout_trains_the_dynamics_but_not_the_encoder(batch):
     assert not torch.allclose(joint, reconstruction_only)  # the rollout reshapes the encoder
     assert torch.allclose(detached, reconstruction_only)  # ... unless it starts from sg(z)
     assert all(g is not None for g in dynamics) and sum(float(g.abs().sum()) for g in dynamics) > 0
+
+
+def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_path, monkeypatch):
+    import json
+    from dataclasses import asdict
+
+    import gap.experiments.evaluate as evaluate_module
+    from gap.experiments.diagnose import DiagnoseConfig, _run_row
+    from gap.experiments.evaluate import EvalConfig
+    from gap.planning.cem import CEMConfig
+    from gap.planning.episodes import MPCConfig
+
+    config = DiagnoseConfig(task=1, trials=2, samples=20)
+    stored = asdict(
+        EvalConfig(
+            task=1,
+            trials=2,
+            batch=10,
+            videos=0,
+            cem=CEMConfig(samples=20, elites=10),
+            mpc=MPCConfig(replan_every=config.replan_every),
+        )
+    )
+    for field in ("disagreement", "dynamics"):  # a summary from before these existed
+        del stored[field]
+    (tmp_path / "summary.json").write_text(json.dumps({"config": stored, "successes": 1}))
+    evaluated = []
+    monkeypatch.setattr(evaluate_module, "evaluate", lambda *args: evaluated.append(args))
+    assert _run_row(None, "row", config, tmp_path, 10)["successes"] == 1
+    assert not evaluated
+    other = {"config": {**stored, "disagreement": 3.0}, "successes": 1}
+    (tmp_path / "summary.json").write_text(json.dumps(other))
+    _run_row(None, "row", config, tmp_path, 10)  # another weight: planned again
+    assert len(evaluated) == 1

@@ -168,3 +168,11 @@ def test_a_saved_ensemble_loads_back_and_a_missing_one_is_a_clear_error(trained,
     (tmp_path / "broken" / "ensemble.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(GapError, match="cannot read a dynamics ensemble"):
         load_ensemble(tmp_path / "broken")
+
+
+def test_an_ensemble_refuses_data_other_than_the_models(tiny_blocks_dataset):
+    model = build_model("gap", ModelConfig(action_history=2))
+    data = RunData(30, None, 0.2, 0.0, fingerprint="0123456789abcdef")
+    config = EnsembleConfig(members=2, windows=8, iterations=1, batch_size=8, horizon=4)
+    with pytest.raises(GapError, match="not the data the model was trained on"):
+        train_ensemble(model, tiny_blocks_dataset, data, config, torch.device("cpu"), False)

@@ -128,7 +128,9 @@ def _run_row(
     summary_file = out / "summary.json"
     if summary_file.is_file():
         stored = json.loads(summary_file.read_text())
-        if stored.get("config") == json.loads(json.dumps(asdict(eval_config))):
+        # a row stored before a field existed has that field's default
+        defaults = json.loads(json.dumps(asdict(EvalConfig(task=config.task))))
+        if {**defaults, **stored.get("config", {})} == json.loads(json.dumps(asdict(eval_config))):
             return stored
     evaluate(planner, name, eval_config, out)
     return json.loads(summary_file.read_text())

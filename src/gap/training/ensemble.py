@@ -22,9 +22,9 @@ from tqdm import tqdm
 from gap.data.dataset import Dataset
 from gap.errors import GapError
 from gap.models.base import LatentModel
-from gap.models.ensemble import DynamicsEnsemble
+from gap.models.ensemble import DynamicsEnsemble, member_variance
 from gap.training.batches import SubTrajectorySampler, to_device
-from gap.training.trainer import HELD_OUT_SPLIT_SEED
+from gap.training.trainer import HELD_OUT_SPLIT_SEED, dataset_fingerprint
 
 ENCODE_CHUNK = 64  # windows encoded at a time
 
@@ -60,6 +60,7 @@ class RunData:
     episodes: int | None
     held_out_fraction: float
     episode_goal_fraction: float
+    fingerprint: str | None = None  # `dataset_fingerprint` of the episodes it trained on
 
 
 def run_data(config: dict[str, Any]) -> RunData:
@@ -70,6 +71,7 @@ def run_data(config: dict[str, Any]) -> RunData:
         episodes=train.get("episodes"),
         held_out_fraction=train["held_out_fraction"],
         episode_goal_fraction=train.get("episode_goal_fraction", 0.0),
+        fingerprint=config.get("data", {}).get("fingerprint"),
     )
 
 
@@ -109,7 +111,9 @@ def window_errors(ensemble: DynamicsEnsemble, windows: dict[str, torch.Tensor]):
         paths = ensemble.rollouts(z, windows["actions"], windows["history"])
     error = (paths - targets).square().mean(dim=(0, 1, 3))
     copy = (z[:, None] - targets).square().mean(dim=(0, 2))
-    spread = paths.var(dim=0, unbiased=False).mean(dim=(0, 2))
+    members, rows, steps, latent = paths.shape
+    spread = member_variance(paths.transpose(1, 2).reshape(members, steps * rows, latent))
+    spread = spread.reshape(steps, rows).mean(dim=1)
     return {"members": error.tolist(), "copy": copy.tolist(), "disagreement": spread.tolist()}
 
 
@@ -129,6 +133,8 @@ def train_ensemble(
     horizon = min(config.horizon, model.max_horizon(data.chunk_length))
     if data.episodes is not None and data.episodes < dataset.num_episodes:
         dataset = dataset.subset(np.arange(data.episodes))
+    if data.fingerprint is not None and dataset_fingerprint(dataset) != data.fingerprint:
+        raise GapError("this is not the data the model was trained on (its fingerprint differs)")
     train, held_out = dataset.split(data.held_out_fraction, seed=HELD_OUT_SPLIT_SEED)
     history = model.config.action_history
     model.eval().requires_grad_(False)
