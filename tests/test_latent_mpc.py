@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -112,6 +113,57 @@ def test_image_final_cost_is_the_pixel_distance_of_the_predicted_last_frame():
     assert torch.allclose(costs[1], expected, rtol=1e-5, atol=1e-7)
 
 
+def test_gaussian_blur_keeps_constants_and_mass_and_smooths_a_block_push():
+    from gap.planning.blur import blurred_pixel_frame_cost, gaussian_blur, gaussian_kernel
+
+    flat = torch.full((2, 3, 16, 16), 0.3)
+    assert torch.allclose(gaussian_blur(flat, 2.0), flat, atol=1e-6)
+    dot = torch.zeros(1, 1, 32, 32)
+    dot[0, 0, 16, 16] = 1.0
+    spread = gaussian_blur(dot, 2.0)
+    assert spread.sum().item() == pytest.approx(1.0, abs=1e-5)  # away from the edges
+    assert spread.max().item() < 0.05 and spread[0, 0, 16, 18] > 0
+    assert torch.allclose(gaussian_kernel(1.5).sum(), torch.tensor(1.0))
+    with pytest.raises(ValueError, match="sigma must be positive"):
+        gaussian_kernel(0.0)
+
+    # a 4-pixel square whose goal is 8 pixels to the right: the plain pixel distance scores
+    # moving it 4 pixels the right way as moving it 4 the wrong way; the blurred one prefers it
+    def square(column):
+        image = np.zeros((64, 64, 3), np.uint8)
+        image[30:34, column : column + 4] = 255
+        return image
+
+    goal = square(28)
+    frames = np.stack([square(20), square(24), square(16)])[None]  # start, right way, wrong way
+    plain = ((frames.astype(float) - goal.astype(float)) / 255) ** 2
+    plain = plain.sum(axis=(-3, -2, -1))[0]
+    assert plain[1] == pytest.approx(plain[2]) and plain[1] == pytest.approx(plain[0])
+    blurred = blurred_pixel_frame_cost(frames, goal[None], frames[:, 0])[0]
+    assert blurred[1] < blurred[0] < blurred[2]
+
+
+def test_image_blur_cost_is_the_blurred_distance_of_the_predicted_last_frame():
+    from gap.planning.blur import gaussian_blur
+    from gap.planning.latent_mpc import image_cost_fn
+
+    torch.manual_seed(0)
+    gap = build_model("gap").eval()
+    g = torch.Generator().manual_seed(5)
+    image, goal = torch.rand(2, 3, 64, 64, generator=g), torch.rand(2, 3, 64, 64, generator=g)
+    actions = torch.rand(2, 3, 5, 4, generator=g) * 2 - 1
+    with torch.no_grad():
+        z = gap.encode(image, goal).mean
+        costs = image_cost_fn(gap, z, goal, image, chunk_rows=4, blur=2.0)(actions)
+        plain = image_cost_fn(gap, z, goal, image, chunk_rows=4)(actions)
+        last = gap.rollout(z[0:1].expand(3, -1), actions[0])[:, -1]
+        picture = (goal[0:1] - gap.decode(last)).clamp(0, 1)
+        blurred = gaussian_blur(picture, 2.0) - gaussian_blur(goal[0:1], 2.0)
+        expected = blurred.square().mean(dim=(1, 2, 3))
+    assert torch.allclose(costs[0], expected, rtol=1e-4, atol=1e-7)
+    assert (costs < plain).all()  # blurring random residuals averages much of them away
+
+
 def test_unknown_cost_and_image_cost_without_decoder_are_refused():
     from gap.errors import GapError
     from gap.planning.cem import CEMConfig
@@ -119,5 +171,6 @@ def test_unknown_cost_and_image_cost_without_decoder_are_refused():
 
     with pytest.raises(GapError, match="unknown planning cost"):
         LatentPlanner(build_model("gap"), CEMConfig(), cost="reward")
-    with pytest.raises(GapError, match="needs a decoder"):
-        LatentPlanner(build_model("inverse"), CEMConfig(), cost="image-final")
+    for cost in ("image-final", "image-blur"):
+        with pytest.raises(GapError, match=f"the {cost} cost needs a decoder"):
+            LatentPlanner(build_model("inverse"), CEMConfig(), cost=cost)

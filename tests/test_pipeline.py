@@ -99,7 +99,7 @@ def test_smoke_diagnosis_has_every_row_and_probe(smoke_reproduction):
     with open(folder / "diagnose.csv") as file:
         rows = list(csv.DictReader(file))
     planning = {r["name"] for r in rows if r["section"] == "planning"}
-    expected = {"oracle", "sim + pixel"}
+    expected = {"oracle", "sim + pixel", "sim + blurred pixel"}
     for run in ("blocks-gap", "blocks-standard"):
         expected |= {run, f"sim + {run} cost"}
     assert planning == expected
@@ -136,6 +136,7 @@ def test_diagnose_replans_every_row_as_asked(smoke_reproduction, tmp_path):
     assert {row.parent.name for row in rows} == {
         "oracle",
         "sim-pixel",
+        "sim-pixel-blur",
         "sim-blocks-gap",
         "learned-blocks-gap",
     }

@@ -7,6 +7,8 @@ with the same trial seeds and the same CEM settings in every planning row:
 - ``oracle``: the true simulator scored by the true task distance (what the planner can do);
 - ``sim + pixel``: the true simulator scored by the pixel distance of the final frame to
   the goal image (what an image-space cost can do);
+- ``sim + blurred pixel``: the same after a Gaussian blur of both images (`gap.planning.blur`;
+  the true-simulator row of the ``image-blur`` cost);
 - ``sim + <model> cost``: the true simulator scored by the model's encoder on the rendered
   final frame (``|mu(s_H) - z_g|^2``): the model's cost with perfect dynamics;
 - ``<model>``: the model's own dynamics and planning cost (what `gap eval` does).
@@ -141,6 +143,7 @@ def planning_rows(
 ) -> dict[str, dict]:
     """Row name -> eval summary: the oracle, sim + pixel, and per model its two rows
     (``ensembles``: label -> the model's dynamics ensemble, or None)."""
+    from gap.planning.blur import blurred_pixel_frame_cost
     from gap.planning.cem import CEMConfig
     from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
 
@@ -148,6 +151,7 @@ def planning_rows(
     simulated = {
         ("oracle", "oracle"): None,
         ("sim + pixel", "sim-pixel"): pixel_frame_cost,
+        ("sim + blurred pixel", "sim-pixel-blur"): blurred_pixel_frame_cost,
         **{
             (f"sim + {label} cost", f"sim-{label}"): _latent_frame_cost(model, device)
             for label, model in models.items()
@@ -295,13 +299,21 @@ def probe_models(
 # ---- verdict and outputs ------------------------------------------------------------------
 
 
-def verdict(rows: dict[str, dict], probes: dict[str, Probes]) -> list[str]:
-    """A few plain lines per model on which link of its planning loop is weakest."""
+# the true-simulator row that scores final frames as an image planning cost scores predictions
+SIMULATED_IMAGE_COST_ROWS = {"image-final": "sim + pixel", "image-blur": "sim + blurred pixel"}
+
+
+def verdict(rows: dict[str, dict], probes: dict[str, Probes], cost: str = "latent") -> list[str]:
+    """A few plain lines per model on which link of its planning loop is weakest, its
+    learned row (planned with ``cost``) set against the simulator row with the same cost."""
     oracle = rows["oracle"]["rate"]
-    pixel = rows["sim + pixel"]["rate"]
-    lines = [f"oracle {oracle:.0%}, true simulator with the pixel cost {pixel:.0%}"]
+    pixel, blurred = rows["sim + pixel"]["rate"], rows["sim + blurred pixel"]["rate"]
+    lines = [
+        f"oracle {oracle:.0%}, true simulator with the pixel cost {pixel:.0%}"
+        f" ({blurred:.0%} blurred)"
+    ]
     for label, probe in probes.items():
-        simulated = rows[f"sim + {label} cost"]["rate"]
+        simulated = rows[SIMULATED_IMAGE_COST_ROWS.get(cost, f"sim + {label} cost")]["rate"]
         learned = rows[label]["rate"]
         on_manifold = probe.latent_rollout < probe.latent_copy
         gap = (probe.shuffled_actions.mean() - probe.true_actions.mean()) / max(
@@ -313,9 +325,13 @@ def verdict(rows: dict[str, dict], probes: dict[str, Probes]) -> list[str]:
         )
         if oracle - simulated > 0.2:
             lines.append(
-                f"  weak cost: its latent distance on true frames loses {oracle - simulated:.0%}"
-                f" against the oracle (rank correlation with the task distance"
-                f" {probe.encoder_spearman:+.2f})"
+                f"  weak cost: its cost on true frames loses {oracle - simulated:.0%}"
+                " against the oracle"
+                + (
+                    ""
+                    if cost in SIMULATED_IMAGE_COST_ROWS
+                    else f" (rank correlation with the task distance {probe.encoder_spearman:+.2f})"
+                )
             )
         if simulated - learned > 0.2:
             lines.append(
@@ -373,7 +389,7 @@ def write_outputs(rows, probes: dict[str, Probes], config: DiagnoseConfig, out: 
                 ["probe", label, "encoder_spearman", "", f"{probe.encoder_spearman:.4f}"]
             )
     os.replace(temporary, table)
-    lines = verdict(rows, probes)
+    lines = verdict(rows, probes, config.cost)
     for name, text in (
         ("verdict.txt", "\n".join(lines) + "\n"),
         (
@@ -466,7 +482,7 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
     rows = planning_rows(models, ensembles, config, out / "planning", torch_device)
     probes = probe_models(models, ensembles, config, torch_device)
     write_outputs(rows, probes, config, out)
-    return verdict(rows, probes)
+    return verdict(rows, probes, config.cost)
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

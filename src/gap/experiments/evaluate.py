@@ -248,7 +248,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         choices=COSTS,
         help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
         " latent-ramp (step h of H weighted by h), image-final (decoded last frame to the"
-        " goal image)",
+        " goal image), image-blur (the same after a Gaussian blur of both)",
     )
     parser.add_argument(
         "--disagreement",

@@ -6,7 +6,8 @@ The cost of a candidate (``cost="latent"``, the paper's) is the mean over steps 
 dimensions of ``(z_{t+h} - z_g)^2`` (the authors' code; the same ranking as the paper's
 sum). Documented alternatives (see `COSTS`): the last step's latent distance only, the
 steps' latent distances weighted by their step number, and the pixel distance of the
-decoded last frame to the goal image.
+decoded last frame to the goal image, plain or with both images blurred
+(`gap.planning.blur`).
 
 Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
 out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
@@ -26,14 +27,16 @@ import torch
 
 from gap.errors import GapError
 from gap.models.base import LatentModel, images_to_tensor
+from gap.planning.blur import BLUR_SIGMA, gaussian_blur
 from gap.planning.cem import CEMConfig, cem
 
 PRECISIONS = ("fp32", "bf16")
 # Planning costs: "latent" (the paper's: mean over the H steps of the latent distance to the
 # goal latent), "latent-final" (the last step's latent distance), "latent-ramp" (step h of
-# H weighted by h) and "image-final" (the predicted last frame's pixel distance to the goal
-# image; models with a decoder).
-COSTS = ("latent", "latent-final", "latent-ramp", "image-final")
+# H weighted by h), "image-final" (the predicted last frame's pixel distance to the goal
+# image; models with a decoder) and "image-blur" (the same after a Gaussian blur of both).
+COSTS = ("latent", "latent-final", "latent-ramp", "image-final", "image-blur")
+IMAGE_COSTS = {"image-final": None, "image-blur": BLUR_SIGMA}  # cost -> blur sigma (None: none)
 # the step weighting (gap.models.blocks.step_weights) of each latent cost
 LATENT_WEIGHTINGS = {"latent": "mean", "latent-final": "final", "latent-ramp": "ramp"}
 
@@ -84,9 +87,12 @@ def image_cost_fn(
     start: torch.Tensor,
     chunk_rows: int = 512,
     history: torch.Tensor | None = None,
+    blur: float | None = None,
 ):
     """The ``image-final`` cost over candidates (B, N, H, A): the mean squared distance of
-    the predicted last frame (decoded, turned back into an image) to the goal image.
+    the predicted last frame (decoded, turned back into an image) to the goal image; with
+    ``blur`` (a sigma in pixels, the ``image-blur`` cost) the distance of the two after a
+    Gaussian blur of both.
 
     For GAP this is the norm of the predicted goal residual. ``z`` (B, L) are the current
     latents, ``goal`` and ``start`` (B, 3, 64, 64) the images the predictions are undone with.
@@ -103,7 +109,10 @@ def image_cost_fn(
             past = None if history is None else history[problem]
             final = model.rollout(z[problem], flat[rows], past)[:, -1]
             image = model.prediction_to_image(model.decode(final), goal[problem], start[problem])
-            total[rows] = (image.float() - goal[problem]).square().mean(dim=(1, 2, 3))
+            difference = image.float() - goal[problem]
+            if blur is not None:  # the blur is linear: blurring the difference blurs both
+                difference = gaussian_blur(difference, blur)
+            total[rows] = difference.square().mean(dim=(1, 2, 3))
         return total.reshape(batch, samples)
 
     return cost
@@ -190,8 +199,8 @@ class LatentPlanner:
             raise ValueError(f"model {model.name!r} has no latent dynamics to plan with")
         if cost not in COSTS:
             raise GapError(f"unknown planning cost {cost!r}; choose one of {', '.join(COSTS)}")
-        if cost == "image-final" and not model.has_decoder:
-            raise GapError(f"the image-final cost needs a decoder, which {model.name!r} lacks")
+        if cost in IMAGE_COSTS and not model.has_decoder:
+            raise GapError(f"the {cost} cost needs a decoder, which {model.name!r} lacks")
         self.model = model.eval()
         self.config = config
         self.device = torch.device(device)
@@ -202,7 +211,7 @@ class LatentPlanner:
         if dynamics not in DYNAMICS:
             raise GapError(f"unknown dynamics {dynamics!r}; choose one of {', '.join(DYNAMICS)}")
         uses_ensemble = disagreement > 0 or dynamics == "ensemble"
-        if uses_ensemble and (ensemble is None or cost == "image-final"):
+        if uses_ensemble and (ensemble is None or cost in IMAGE_COSTS):
             raise GapError(
                 "a disagreement penalty or planning through the ensemble needs a dynamics"
                 " ensemble and a latent cost"
@@ -245,9 +254,10 @@ class LatentPlanner:
         executed before (B, K, 4) for a model with an action history (None: at rest)."""
         z, z_goal = self.latents(images, goals, starts)
         past = self._history(history)
-        if self.cost == "image-final":
+        if self.cost in IMAGE_COSTS:
             goal, start = (images_to_tensor(x, self.device) for x in (goals, starts))
-            return image_cost_fn(self.model, z, goal, start, history=past)
+            blur = IMAGE_COSTS[self.cost]
+            return image_cost_fn(self.model, z, goal, start, history=past, blur=blur)
         return latent_cost_fn(
             self.rollout_cost, z, z_goal, pad_chunks=self.precision != "fp32", history=past
         )
