@@ -340,7 +340,7 @@ def test_plan_probe_of_a_copying_dynamics_is_the_copy_error_along_its_plan():
     config = ModelConfig(residual_dynamics=True, dynamics_init_scale=0.0)  # z_{t+h} = z_t
     model = build_model("standard", config).eval()
     settings = DiagnoseConfig(task=1, samples=12, sequences=3, starts=1, workers=1)
-    probe = probe_models({"copy": model}, {"copy": None}, settings, "cpu")["copy"]
+    probe = probe_models({"copy": model}, {"copy": {}}, settings, "cpu")["copy"]
     assert probe.plan_rollout.shape == probe.plan_copy.shape == (15,)
     np.testing.assert_allclose(probe.plan_rollout, probe.plan_copy, rtol=1e-6)
     np.testing.assert_allclose(probe.latent_rollout, probe.latent_copy, rtol=1e-6)

@@ -358,6 +358,26 @@ def test_ensemble_trains_beside_a_run_and_eval_plans_with_its_disagreement(
     assert code == 2 and "--members must be at least 2" in err
 
 
+def test_cost_head_trains_beside_a_run_and_eval_plans_with_it(smoke_reproduction, tmp_path, capsys):
+    out, _ = smoke_reproduction
+    run = tmp_path / "blocks-gap"
+    shutil.copytree(out / "runs" / "blocks-gap", run)
+    evaluation = ["eval", "--run", str(run), "--task", "1", "--trials", "2", "--samples", "20"]
+    head_cost = ["--cost", "image-blur-head", "--out", str(tmp_path / "e")]
+    code, err = run_main(capsys, *evaluation, *head_cost)
+    assert code == 2 and "gap cost-head --run" in err and not (tmp_path / "e").exists()
+    small = ["--windows", "4", "--iterations", "5", "--round-starts", "2", "--eval-windows", "2"]
+    code, err = run_main(capsys, "cost-head", "--run", str(run), *small, "--no-progress")
+    assert code == 0, err
+    assert (run / "cost_head.pt").is_file()
+    code, err = run_main(capsys, *evaluation, *head_cost)
+    assert code == 0, err
+    summary = json.loads((tmp_path / "e" / "summary.json").read_text())
+    assert summary["config"]["cost"] == "image-blur-head" and summary["trials"] == 2
+    code, err = run_main(capsys, "cost-head", "--run", str(run), "--blur", "0")
+    assert code == 2 and "--blur must be positive" in err
+
+
 def test_reproduce_refuses_another_preset_in_the_same_folder(smoke_reproduction):
     out, _ = smoke_reproduction
     result = run_cli("reproduce", "--preset", "quick", "--out", str(out))

@@ -18,6 +18,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "gap.training.ensemble_cli",
         "train a dynamics ensemble on a model's encoder, for the planner's disagreement penalty",
     ),
+    "cost-head": (
+        "gap.training.cost_head_cli",
+        "train a head that predicts a model's blurred pixel cost, for --cost image-blur-head",
+    ),
     "eval": ("gap.experiments.evaluate", "success rate of latent MPC or the oracle on a task"),
     "compare": (
         "gap.experiments.compare",

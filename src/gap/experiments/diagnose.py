@@ -139,10 +139,10 @@ def _run_row(
 
 
 def planning_rows(
-    models: dict, ensembles: dict, config: DiagnoseConfig, out: Path, device
+    models: dict, extras: dict, config: DiagnoseConfig, out: Path, device
 ) -> dict[str, dict]:
     """Row name -> eval summary: the oracle, sim + pixel, and per model its two rows
-    (``ensembles``: label -> the model's dynamics ensemble, or None)."""
+    (``extras``: label -> what its planner needs beside it, `evaluate.planner_extras`)."""
     from gap.planning.blur import blurred_pixel_frame_cost
     from gap.planning.cem import CEMConfig
     from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
@@ -165,19 +165,25 @@ def planning_rows(
         finally:
             planner.close()
     for label, model in models.items():
-        learned = learned_planner(model, ensembles[label], cem_config, config, device)
+        learned = learned_planner(model, extras[label], cem_config, config, device)
         folder = out / f"learned-{label}"
         rows[label] = _run_row(learned, label, config, folder, 50, config.cost, config.disagreement)
     return rows
 
 
-def learned_planner(model, ensemble, cem_config, config: DiagnoseConfig, device):
-    """Latent MPC with the model's dynamics and cost, plus ``config.disagreement`` times its
-    ``ensemble``'s disagreement (None where the weight is 0)."""
+def learned_planner(model, extras: dict, cem_config, config: DiagnoseConfig, device):
+    """Latent MPC with the model's dynamics and ``config.cost``, plus ``config.disagreement``
+    times its ensemble's disagreement; ``extras``: its ensemble or cost head where needed."""
     from gap.planning.latent_mpc import LatentPlanner
 
     return LatentPlanner(
-        model, cem_config, device, config.precision, config.cost, ensemble, config.disagreement
+        model,
+        cem_config,
+        device,
+        config.precision,
+        config.cost,
+        disagreement=config.disagreement,
+        **extras,
     )
 
 
@@ -194,11 +200,9 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @torch.no_grad()
-def probe_models(
-    models: dict, ensembles: dict, config: DiagnoseConfig, device
-) -> dict[str, Probes]:
+def probe_models(models: dict, extras: dict, config: DiagnoseConfig, device) -> dict[str, Probes]:
     """Run the dynamics probes of every model on the same random sequences and starts (its
-    plans scored as `planning_rows` scores them, ``ensembles`` alike)."""
+    plans scored as `planning_rows` scores them, ``extras`` alike)."""
     from gap.envs import make_task_env
     from gap.experiments.evaluate import trial_seed
     from gap.experiments.model_error import true_rollouts
@@ -216,7 +220,7 @@ def probe_models(
     horizon = CEMConfig.horizon
     sums: dict[str, dict[str, list]] = {label: {} for label in models}
     planners = {
-        label: learned_planner(model, ensembles[label], CEMConfig(), config, device)
+        label: learned_planner(model, extras[label], CEMConfig(), config, device)
         for label, model in models.items()
     }
     try:
@@ -300,7 +304,11 @@ def probe_models(
 
 
 # the true-simulator row that scores final frames as an image planning cost scores predictions
-SIMULATED_IMAGE_COST_ROWS = {"image-final": "sim + pixel", "image-blur": "sim + blurred pixel"}
+SIMULATED_IMAGE_COST_ROWS = {
+    "image-final": "sim + pixel",
+    "image-blur": "sim + blurred pixel",
+    "image-blur-head": "sim + blurred pixel",  # the head predicts the blurred pixel cost
+}
 
 
 def verdict(rows: dict[str, dict], probes: dict[str, Probes], cost: str = "latent") -> list[str]:
@@ -458,13 +466,13 @@ def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -
 
 def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "auto") -> list:
     """Every row and probe for the models in ``runs``; returns the verdict lines."""
-    from gap.experiments.evaluate import check_run_scene
+    from gap.experiments.evaluate import check_run_scene, planner_extras
     from gap.models.registry import load_model
     from gap.training.runtime import resolve_device
 
     config.validate()
     torch_device = resolve_device(device)
-    models, ensembles = {}, {}
+    models, extras = {}, {}
     for run in runs:
         check_run_scene(run, config.task)
         model = load_model(run, torch_device)
@@ -474,13 +482,9 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
         if label in models:
             raise GapError(f"two runs are named {label!r}; give runs distinct folder names")
         models[label] = model
-        ensembles[label] = None
-        if config.disagreement > 0:
-            from gap.models.ensemble import load_ensemble
-
-            ensembles[label] = load_ensemble(run, torch_device)
-    rows = planning_rows(models, ensembles, config, out / "planning", torch_device)
-    probes = probe_models(models, ensembles, config, torch_device)
+        extras[label] = planner_extras(run, torch_device, config.cost, config.disagreement)
+    rows = planning_rows(models, extras, config, out / "planning", torch_device)
+    probes = probe_models(models, extras, config, torch_device)
     write_outputs(rows, probes, config, out)
     return verdict(rows, probes, config.cost)
 

@@ -183,15 +183,36 @@ def build_planner(
         policy = load_rig_policy(run, torch_device)
         return policy, policy.name
     model = load_model(run, torch_device)
-    ensemble = None
+    extras = planner_extras(run, torch_device, cost, disagreement, dynamics)
+    planner = LatentPlanner(
+        model,
+        cem_config,
+        torch_device,
+        precision,
+        cost,
+        disagreement=disagreement,
+        dynamics=dynamics,
+        **extras,
+    )
+    return planner, model.name
+
+
+def planner_extras(
+    run: str, device, cost: str, disagreement: float = 0.0, dynamics: str = "model"
+) -> dict:
+    """What latent MPC needs from a run directory beside its model, as `LatentPlanner`
+    keywords: its dynamics ensemble (`gap ensemble`) for a disagreement penalty or planning
+    through the members, its cost head (`gap cost-head`) for the ``image-blur-head`` cost."""
+    extras = {}
     if disagreement > 0 or dynamics == "ensemble":
         from gap.models.ensemble import load_ensemble
 
-        ensemble = load_ensemble(run, torch_device)
-    planner = LatentPlanner(
-        model, cem_config, torch_device, precision, cost, ensemble, disagreement, dynamics
-    )
-    return planner, model.name
+        extras["ensemble"] = load_ensemble(run, device)
+    if cost == "image-blur-head":
+        from gap.models.cost_head import load_cost_head
+
+        extras["cost_head"] = load_cost_head(run, device)
+    return extras
 
 
 def check_run_scene(run: str, task: int) -> None:
@@ -248,7 +269,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         choices=COSTS,
         help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
         " latent-ramp (step h of H weighted by h), image-final (decoded last frame to the"
-        " goal image), image-blur (the same after a Gaussian blur of both)",
+        " goal image), image-blur (the same after a Gaussian blur of both), image-blur-head"
+        " (the run's cost head's prediction of image-blur, trained by `gap cost-head`)",
     )
     parser.add_argument(
         "--disagreement",

@@ -522,7 +522,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--cost",
-        choices=COSTS,
+        # image-blur-head plans with a head trained per run (`gap cost-head`): `gap eval` only
+        choices=[cost for cost in COSTS if cost != "image-blur-head"],
         help="planning cost of every model's evaluations and diagnoses instead of the"
         " preset's (quick: latent-ramp; paper: latent, the paper's; docs/models.md, 'The"
         " planning cost, not the init'); rerunning into the same --out with another cost"

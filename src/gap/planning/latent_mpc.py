@@ -7,7 +7,8 @@ dimensions of ``(z_{t+h} - z_g)^2`` (the authors' code; the same ranking as the 
 sum). Documented alternatives (see `COSTS`): the last step's latent distance only, the
 steps' latent distances weighted by their step number, and the pixel distance of the
 decoded last frame to the goal image, plain or with both images blurred
-(`gap.planning.blur`).
+(`gap.planning.blur`), and the blurred one screened by a cost head
+(`gap.models.cost_head`): only the candidates it rates best are decoded.
 
 Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
 out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
@@ -34,9 +35,12 @@ PRECISIONS = ("fp32", "bf16")
 # Planning costs: "latent" (the paper's: mean over the H steps of the latent distance to the
 # goal latent), "latent-final" (the last step's latent distance), "latent-ramp" (step h of
 # H weighted by h), "image-final" (the predicted last frame's pixel distance to the goal
-# image; models with a decoder) and "image-blur" (the same after a Gaussian blur of both).
-COSTS = ("latent", "latent-final", "latent-ramp", "image-final", "image-blur")
+# image; models with a decoder), "image-blur" (the same after a Gaussian blur of both) and
+# "image-blur-head" (the run's cost head's prediction of it: `gap cost-head`).
+COSTS = ("latent", "latent-final", "latent-ramp", "image-final", "image-blur", "image-blur-head")
 IMAGE_COSTS = {"image-final": None, "image-blur": BLUR_SIGMA}  # cost -> blur sigma (None: none)
+# candidates per problem that the image-blur-head cost decodes: the head's best-rated
+HEAD_SCREEN = 300
 # the step weighting (gap.models.blocks.step_weights) of each latent cost
 LATENT_WEIGHTINGS = {"latent": "mean", "latent-final": "final", "latent-ramp": "ramp"}
 
@@ -108,11 +112,70 @@ def image_cost_fn(
             problem = rows // samples
             past = None if history is None else history[problem]
             final = model.rollout(z[problem], flat[rows], past)[:, -1]
-            image = model.prediction_to_image(model.decode(final), goal[problem], start[problem])
-            difference = image.float() - goal[problem]
-            if blur is not None:  # the blur is linear: blurring the difference blurs both
-                difference = gaussian_blur(difference, blur)
-            total[rows] = difference.square().mean(dim=(1, 2, 3))
+            total[rows] = image_costs(model, final, goal[problem], start[problem], blur)
+        return total.reshape(batch, samples)
+
+    return cost
+
+
+def image_costs(
+    model: LatentModel,
+    latents: torch.Tensor,
+    goal: torch.Tensor,
+    start: torch.Tensor,
+    blur: float | None = None,
+) -> torch.Tensor:
+    """The ``image-final`` (``blur`` None) or ``image-blur`` cost of latents (R, L): the mean
+    squared distance of each decoded frame to its goal image (R, 3, 64, 64), float32 (R,)."""
+    image = model.prediction_to_image(model.decode(latents), goal, start)
+    difference = image.float() - goal
+    if blur is not None:  # the blur is linear: blurring the difference blurs both
+        difference = gaussian_blur(difference, blur)
+    return difference.square().mean(dim=(1, 2, 3))
+
+
+def head_cost_fn(
+    model: LatentModel,
+    head,
+    z: torch.Tensor,
+    z_goal: torch.Tensor,
+    goal: torch.Tensor | None = None,
+    start: torch.Tensor | None = None,
+    screen: int = 0,
+    history: torch.Tensor | None = None,
+    chunk_rows: int = 4096,
+):
+    """The ``image-blur-head`` cost over candidates (B, N, H, A), from a `CostHead`'s
+    prediction at each candidate's last latent.
+
+    ``screen`` 0: the head's predicted log cost (the same ranking as the cost it predicts).
+    Otherwise the ``screen`` candidates per problem the head rates best are decoded and get
+    their blurred pixel cost (the head's blur) against ``goal`` and ``start`` (B, 3, 64, 64);
+    the others get infinity, so CEM's elites and its chosen plan are always decoded.
+    """
+    batch = z.shape[0]
+
+    def cost(actions: torch.Tensor) -> torch.Tensor:
+        _, samples, horizon, action_dim = actions.shape
+        flat = actions.reshape(-1, horizon, action_dim)
+        finals, predicted = [], []
+        for first in range(0, flat.shape[0], chunk_rows):
+            rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
+            problem = rows // samples
+            past = None if history is None else history[problem]
+            final = model.rollout(z[problem], flat[rows], past)[:, -1]
+            predicted.append(head(final, z_goal[problem]).float())
+            finals.append(final)
+        predicted = torch.cat(predicted).reshape(batch, samples)
+        if screen == 0:
+            return predicted
+        best = predicted.topk(min(screen, samples), dim=1, largest=False).indices
+        rows = (best + samples * torch.arange(batch, device=z.device)[:, None]).flatten()
+        problem = rows // samples
+        total = torch.full((batch * samples,), torch.inf, device=z.device)
+        total[rows] = image_costs(
+            model, torch.cat(finals)[rows], goal[problem], start[problem], head.blur
+        )
         return total.reshape(batch, samples)
 
     return cost
@@ -194,6 +257,7 @@ class LatentPlanner:
         ensemble=None,
         disagreement: float = 0.0,
         dynamics: str = "model",
+        cost_head=None,
     ):
         if not model.has_dynamics:
             raise ValueError(f"model {model.name!r} has no latent dynamics to plan with")
@@ -201,7 +265,12 @@ class LatentPlanner:
             raise GapError(f"unknown planning cost {cost!r}; choose one of {', '.join(COSTS)}")
         if cost in IMAGE_COSTS and not model.has_decoder:
             raise GapError(f"the {cost} cost needs a decoder, which {model.name!r} lacks")
+        if (cost == "image-blur-head") != (cost_head is not None):
+            raise GapError("the image-blur-head cost, and only it, plans with a cost head")
+        self.cost_head = None if cost_head is None else cost_head.to(device).eval()
         self.model = model.eval()
+        if cost in IMAGE_COSTS or cost == "image-blur-head":  # decodes: 1.5x faster on a CPU
+            self.model.to(memory_format=torch.channels_last)
         self.config = config
         self.device = torch.device(device)
         self.precision = precision
@@ -211,7 +280,7 @@ class LatentPlanner:
         if dynamics not in DYNAMICS:
             raise GapError(f"unknown dynamics {dynamics!r}; choose one of {', '.join(DYNAMICS)}")
         uses_ensemble = disagreement > 0 or dynamics == "ensemble"
-        if uses_ensemble and (ensemble is None or cost in IMAGE_COSTS):
+        if uses_ensemble and (ensemble is None or cost not in LATENT_WEIGHTINGS):
             raise GapError(
                 "a disagreement penalty or planning through the ensemble needs a dynamics"
                 " ensemble and a latent cost"
@@ -258,6 +327,11 @@ class LatentPlanner:
             goal, start = (images_to_tensor(x, self.device) for x in (goals, starts))
             blur = IMAGE_COSTS[self.cost]
             return image_cost_fn(self.model, z, goal, start, history=past, blur=blur)
+        if self.cost_head is not None:
+            goal, start = (images_to_tensor(x, self.device) for x in (goals, starts))
+            return head_cost_fn(
+                self.model, self.cost_head, z, z_goal, goal, start, HEAD_SCREEN, past
+            )
         return latent_cost_fn(
             self.rollout_cost, z, z_goal, pad_chunks=self.precision != "fp32", history=past
         )
