@@ -401,3 +401,12 @@ def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_pat
     (tmp_path / "summary.json").write_text(json.dumps(other))
     _run_row(None, "row", config, tmp_path, 10)  # another weight: planned again
     assert len(evaluated) == 1
+
+
+def test_rank_correlation_skips_candidates_a_screened_cost_left_unscored():
+    from gap.experiments.diagnose import _spearman
+
+    predicted = np.array([0.1, 0.2, np.inf, 0.3, np.inf])
+    true = np.array([1.0, 2.0, 0.0, 3.0, 9.0])
+    assert _spearman(predicted, true) == 1.0
+    assert _spearman(np.array([np.inf, 0.1, np.inf]), true[:3]) == 0.0  # one pair left

@@ -193,7 +193,9 @@ def learned_planner(model, extras: dict, cem_config, config: DiagnoseConfig, dev
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     from scipy.stats import spearmanr
 
-    if np.ptp(a) == 0 or np.ptp(b) == 0:  # a constant input has no rank correlation
+    finite = np.isfinite(a) & np.isfinite(b)  # image-blur-head leaves unscreened ones at inf
+    a, b = a[finite], b[finite]
+    if len(a) < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:  # constant: no rank correlation
         return 0.0
     value = spearmanr(a, b).statistic
     return float(value) if np.isfinite(value) else 0.0

@@ -270,7 +270,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
         " latent-ramp (step h of H weighted by h), image-final (decoded last frame to the"
         " goal image), image-blur (the same after a Gaussian blur of both), image-blur-head"
-        " (the run's cost head's prediction of image-blur, trained by `gap cost-head`)",
+        " (image-blur of only the candidates that the run's cost head, trained by `gap"
+        " cost-head`, rates best)",
     )
     parser.add_argument(
         "--disagreement",
