@@ -26,8 +26,7 @@ from gap.planning.blur import BLUR_SIGMA
 from gap.planning.cem import CEMConfig, cem
 from gap.planning.latent_mpc import head_cost_fn, image_costs
 from gap.training.batches import SubTrajectorySampler, to_device
-from gap.training.ensemble import RunData
-from gap.training.trainer import HELD_OUT_SPLIT_SEED, dataset_fingerprint
+from gap.training.ensemble import RunData, run_episodes
 
 WINDOW_CHUNK = 32  # windows rolled out and decoded at a time
 PLANNED_KEPT = 10  # of each CEM iteration's candidates per start, the best (and as many random)
@@ -250,13 +249,9 @@ def train_cost_head(
     config.validate()
     if model.dynamics is None or not model.has_decoder:
         raise GapError(f"model {model.name!r} needs latent dynamics and a decoder for a cost head")
-    if data.episodes is not None and data.episodes < dataset.num_episodes:
-        dataset = dataset.subset(np.arange(data.episodes))
-    if data.fingerprint is not None and dataset_fingerprint(dataset) != data.fingerprint:
-        raise GapError("this is not the data the model was trained on (its fingerprint differs)")
+    train, held_out = run_episodes(dataset, data)
     horizon = min(config.horizon, model.max_horizon(data.chunk_length))
     config = CostHeadConfig(**(asdict(config) | {"horizon": horizon}))
-    train, held_out = dataset.split(data.held_out_fraction, seed=HELD_OUT_SPLIT_SEED)
     history = model.config.action_history
     goals = max(data.episode_goal_fraction, config.episode_goal_fraction)
     model.eval().requires_grad_(False).to(memory_format=torch.channels_last)  # faster decoding

@@ -66,12 +66,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gap.data.storage import load
     from gap.models.cost_head import COST_HEAD_FILE, save_cost_head
-    from gap.models.registry import load_model
-    from gap.training.checkpoint import CONFIG, git_commit, read_json
+    from gap.training.checkpoint import git_commit
     from gap.training.cost_head import describe, train_cost_head
-    from gap.training.ensemble import default_data_path, run_data
+    from gap.training.ensemble import load_trained_run
     from gap.training.runtime import resolve_device
 
     run_dir = Path(args.run)
@@ -91,12 +89,9 @@ def run(args: argparse.Namespace) -> int:
     )
     config.validate()
     device = resolve_device(args.device)
-    model = load_model(run_dir, device)
-    run_config = read_json(run_dir / CONFIG)
-    data_path = args.data or default_data_path(run_dir, run_config)
-    dataset = load(data_path)
+    model, data, data_path, dataset = load_trained_run(run_dir, args.data, device)
     head, info = train_cost_head(
-        model, dataset, run_data(run_config), config, device, progress=not args.no_progress
+        model, dataset, data, config, device, progress=not args.no_progress
     )
     info |= {"data": data_path, "git_commit": git_commit()}
     save_cost_head(run_dir / COST_HEAD_FILE, head, info)

@@ -75,6 +75,29 @@ def run_data(config: dict[str, Any]) -> RunData:
     )
 
 
+def run_episodes(dataset: Dataset, data: RunData) -> tuple[Dataset, Dataset]:
+    """The (training, held-out) episodes a model was trained and scored on, as its trainer
+    split them; refuses data whose fingerprint is not the run's."""
+    if data.episodes is not None and data.episodes < dataset.num_episodes:
+        dataset = dataset.subset(np.arange(data.episodes))
+    if data.fingerprint is not None and dataset_fingerprint(dataset) != data.fingerprint:
+        raise GapError("this is not the data the model was trained on (its fingerprint differs)")
+    return dataset.split(data.held_out_fraction, seed=HELD_OUT_SPLIT_SEED)
+
+
+def load_trained_run(run: Path, data_path: str | None, device: torch.device):
+    """A run directory's model, the data settings of its training (`RunData`), the path of
+    its dataset (``data_path``, or the one its config.json names) and that dataset."""
+    from gap.data.storage import load
+    from gap.models.registry import load_model
+    from gap.training.checkpoint import CONFIG, read_json
+
+    model = load_model(run, device)
+    config = read_json(run / CONFIG)
+    data_path = data_path or default_data_path(run, config)
+    return model, run_data(config), data_path, load(data_path)
+
+
 def encode_windows(
     model: LatentModel,
     sampler: SubTrajectorySampler,
@@ -131,11 +154,7 @@ def train_ensemble(
     if model.dynamics is None:
         raise GapError(f"model {model.name!r} has no latent dynamics to ensemble")
     horizon = min(config.horizon, model.max_horizon(data.chunk_length))
-    if data.episodes is not None and data.episodes < dataset.num_episodes:
-        dataset = dataset.subset(np.arange(data.episodes))
-    if data.fingerprint is not None and dataset_fingerprint(dataset) != data.fingerprint:
-        raise GapError("this is not the data the model was trained on (its fingerprint differs)")
-    train, held_out = dataset.split(data.held_out_fraction, seed=HELD_OUT_SPLIT_SEED)
+    train, held_out = run_episodes(dataset, data)
     history = model.config.action_history
     model.eval().requires_grad_(False)
     rng = np.random.default_rng(config.seed)

@@ -29,11 +29,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gap.data.storage import load
     from gap.models.ensemble import ENSEMBLE_FILE, save_ensemble
-    from gap.models.registry import load_model
-    from gap.training.checkpoint import CONFIG, git_commit, read_json
-    from gap.training.ensemble import default_data_path, describe, run_data, train_ensemble
+    from gap.training.checkpoint import git_commit
+    from gap.training.ensemble import describe, load_trained_run, train_ensemble
     from gap.training.runtime import resolve_device
 
     run_dir = Path(args.run)
@@ -47,12 +45,9 @@ def run(args: argparse.Namespace) -> int:
     )
     config.validate()
     device = resolve_device(args.device)
-    model = load_model(run_dir, device)
-    run_config = read_json(run_dir / CONFIG)
-    data_path = args.data or default_data_path(run_dir, run_config)
-    dataset = load(data_path)
+    model, data, data_path, dataset = load_trained_run(run_dir, args.data, device)
     ensemble, info = train_ensemble(
-        model, dataset, run_data(run_config), config, device, progress=not args.no_progress
+        model, dataset, data, config, device, progress=not args.no_progress
     )
     info |= {"data": data_path, "git_commit": git_commit()}
     save_ensemble(run_dir / ENSEMBLE_FILE, ensemble, info)
