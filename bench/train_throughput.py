@@ -7,8 +7,9 @@ one real forward + backward, counted by torch's FlopCounterMode), for
 - ``trainer``: what `gap train` runs (`Trainer.train_step`: batch sampling from the
   in-memory dataset, bf16 autocast where the hardware has bf16, channels-last, fused Adam),
 
-with the fp32 and bf16 matmul peaks measured in the same run, the trainer's speed-up over
-the bar (the target is at least 2x), its fraction of the bf16 matmul peak (the aim is 50 %),
+with the matmul peak of the trainer's precision measured in the same run (bf16 only where the
+hardware has it: emulated, one product takes minutes), the trainer's speed-up over the bar
+(the target is at least 2x on bf16 hardware), its fraction of that peak (the aim is 50 %),
 and the share of an iteration spent sampling the batch (the target is under 10 %).
 
     .venv/bin/python bench/train_throughput.py [--model gap] [--horizons 0 5 15] [--device cpu]
@@ -33,6 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from gap.models.registry import MODEL_NAMES, build_model
 from gap.training.batches import to_device
 from gap.training.presets import PRESETS
+from gap.training.runtime import native_bf16
 from gap.training.synthetic import toy_dataset
 from gap.training.trainer import Trainer
 
@@ -120,10 +122,11 @@ def main() -> None:
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
     print(f"machine: {name}")
     fp32_peak = matmul_peak(torch.float32, device, args.matmul_size)
-    bf16_peak = matmul_peak(torch.bfloat16, device, args.matmul_size)
-    print(
-        f"matmul {args.matmul_size}^2: fp32 {fp32_peak:.0f} GFLOP/s, bf16 {bf16_peak:.0f} GFLOP/s"
-    )
+    if native_bf16(device):
+        peak_name, peak = "bf16", matmul_peak(torch.bfloat16, device, args.matmul_size)
+    else:  # emulated bf16 takes minutes per product and is not what the trainer runs
+        peak_name, peak = "fp32", fp32_peak
+    print(f"matmul {args.matmul_size}^2: fp32 {fp32_peak:.0f} GFLOP/s, {peak_name} {peak:.0f}")
 
     dataset = toy_dataset(episodes=40, steps=50, blocks=3)
     config = replace(
@@ -141,7 +144,7 @@ def main() -> None:
         )
         header = (
             f"{'H':>3} {'path':<11} {'ms/it':>8} {'samples/s':>10} {'GFLOP/it':>9}"
-            f" {'GFLOP/s':>8} {'vs bar':>7} {'% bf16 peak':>11} {'sampling':>9}"
+            f" {'GFLOP/s':>8} {'vs bar':>7} {'% ' + peak_name + ' peak':>11} {'sampling':>9}"
         )
         print(header)
         torch.manual_seed(0)
@@ -181,10 +184,11 @@ def main() -> None:
                 print(
                     f"{horizon:>3} {path:<11} {1000 * secs:>8.1f} {args.batch_size / secs:>10.0f}"
                     f" {flops / 1e9:>9.1f} {achieved:>8.0f} {speedup:>7}"
-                    f" {100 * achieved / bf16_peak:>10.0f}% {share:>9}"
+                    f" {100 * achieved / peak:>10.0f}% {share:>9}"
                 )
     print(
-        "targets: trainer >= 2x the fp32 eager bar; aim 50 % of the bf16 matmul peak;"
+        f"targets: trainer >= 2x the fp32 eager bar (bf16 hosts); aim 50 % of the {peak_name}"
+        " matmul peak;"
         " sampling < 10 % of an iteration"
     )
 
