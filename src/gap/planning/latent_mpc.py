@@ -104,18 +104,31 @@ def image_cost_fn(
     batch = z.shape[0]
 
     def cost(actions: torch.Tensor) -> torch.Tensor:
-        _, samples, horizon, action_dim = actions.shape
-        flat = actions.reshape(-1, horizon, action_dim)
-        total = torch.empty(flat.shape[0], device=z.device, dtype=torch.float32)
-        for first in range(0, flat.shape[0], chunk_rows):
-            rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
-            problem = rows // samples
-            past = None if history is None else history[problem]
-            final = model.rollout(z[problem], flat[rows], past)[:, -1]
+        samples = actions.shape[1]
+        total = torch.empty(batch * samples, device=z.device, dtype=torch.float32)
+        for rows, problem, final in final_latents(model, z, actions, history, chunk_rows):
             total[rows] = image_costs(model, final, goal[problem], start[problem], blur)
         return total.reshape(batch, samples)
 
     return cost
+
+
+def final_latents(
+    model: LatentModel,
+    z: torch.Tensor,
+    actions: torch.Tensor,
+    history: torch.Tensor | None,
+    chunk_rows: int,
+):
+    """Roll candidates (B, N, H, A) out from latents ``z`` (B, L), ``chunk_rows`` at a time:
+    yields each chunk's flat candidate rows, their problem index and their last latents."""
+    _, samples, horizon, action_dim = actions.shape
+    flat = actions.reshape(-1, horizon, action_dim)
+    for first in range(0, flat.shape[0], chunk_rows):
+        rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
+        problem = rows // samples
+        past = None if history is None else history[problem]
+        yield rows, problem, model.rollout(z[problem], flat[rows], past)[:, -1]
 
 
 def image_costs(
@@ -156,14 +169,9 @@ def head_cost_fn(
     batch = z.shape[0]
 
     def cost(actions: torch.Tensor) -> torch.Tensor:
-        _, samples, horizon, action_dim = actions.shape
-        flat = actions.reshape(-1, horizon, action_dim)
+        samples = actions.shape[1]
         finals, predicted = [], []
-        for first in range(0, flat.shape[0], chunk_rows):
-            rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
-            problem = rows // samples
-            past = None if history is None else history[problem]
-            final = model.rollout(z[problem], flat[rows], past)[:, -1]
+        for _, problem, final in final_latents(model, z, actions, history, chunk_rows):
             predicted.append(head(final, z_goal[problem]).float())
             finals.append(final)
         predicted = torch.cat(predicted).reshape(batch, samples)
