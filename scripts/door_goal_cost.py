@@ -9,6 +9,7 @@ starts), averaged over the first trials' starts of Task 3 or 4 (docs/models.md).
 from __future__ import annotations
 
 import argparse
+from functools import partial
 
 import mujoco
 import numpy as np
@@ -33,7 +34,7 @@ def main() -> None:
         observation, _ = env.reset(seed=seed)
         goal, start = observation["desired_goal"], env.get_sim_state()
         blocks, angle = env.block_pos, env.door_angle
-        env._drive_hand(env._goal["goal_hand"], angle, blocks)
+        env._drive_hand(env._goal["goal_hand"], partial(env._hold, angle, blocks))
         hand_only = pixel_cost(env.render(), goal)
         env.set_sim_state(start)
         env._set_door_angle(float(env._goal["goal_angle"]))

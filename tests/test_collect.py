@@ -156,11 +156,12 @@ def test_wide_door_layout_is_collected_and_recorded(tmp_path):
     paper = load(collect(CollectConfig("door", episodes=2, steps=3, workers=1), tmp_path / "p"))
     assert np.all(paper.states["door_angle"][:, 0] == pytest.approx(-np.pi / 3))
     assert not np.allclose(dataset.states["door_angle"][:, 0], -np.pi / 3)
-    result = run_cli("collect", "blocks", "--layout", "wide", "--out", str(tmp_path / "b"))
+    result = run_cli("collect", "blocks", "--layout", "tall", "--out", str(tmp_path / "b"))
     assert result.returncode == 2 and result.stderr.strip().splitlines() == [
-        "gap collect: error: --layout 'wide' does not exist in the blocks scene;"
-        " choose one of ['paper']"
+        "gap collect: error: --layout 'tall' does not exist in the blocks scene;"
+        " choose one of ['paper', 'wide']"
     ]
+    assert not (tmp_path / "b").exists()
 
 
 def test_cli_refuses_bad_counts(tmp_path):

@@ -9,8 +9,9 @@ import pytest
 
 import gap.envs  # noqa: F401  (registers the environments)
 from gap.envs import ENV_IDS, make_task_env, sawyer_env
-from gap.envs.door import HAND_CLEARANCE_BLOCK, distance_to_panel, goal_hand_position
+from gap.envs.door import distance_to_panel, goal_hand_position
 from gap.envs.rendering import FrameRenderer
+from gap.envs.sawyer_env import HAND_CLEARANCE_BLOCK
 from gap.envs.scene import DOOR_HINGE, build_model
 
 
@@ -198,9 +199,27 @@ def test_wide_door_reset_starts_anywhere_with_the_hand_clear_of_door_and_blocks(
     paper.close()
 
 
+def test_wide_blocks_reset_puts_the_hand_anywhere_clear_of_the_blocks():
+    env = gym.make(ENV_IDS["blocks"], layout="wide").unwrapped
+    paper = make("blocks")
+    hands, behind = [], 0
+    for seed in range(12):
+        _, info = env.reset(seed=seed)
+        hand = info["state"]["hand_pos"][:2]
+        assert np.all(np.linalg.norm(env.block_pos - hand, axis=1) > HAND_CLEARANCE_BLOCK - 0.02)
+        behind += bool(np.any(env.block_pos[:, 1] < hand[1] - 0.06))  # a block nearer the arm
+        hands.append(hand)
+        _, paper_info = paper.reset(seed=seed)  # the same blocks; the authors' hand start
+        assert np.allclose(paper.block_pos, env.block_pos, atol=1e-3)
+        assert np.allclose(paper_info["state"]["hand_pos"][:2], paper.hand_start[:2], atol=0.02)
+    assert np.std(np.array(hands), axis=0).min() > 0.08 and behind >= 3
+    env.close()
+    paper.close()
+
+
 def test_unknown_or_misplaced_layouts_are_refused():
-    with pytest.raises(ValueError, match="has no layout 'wide'"):
-        gym.make(ENV_IDS["blocks"], layout="wide")
+    with pytest.raises(ValueError, match="has no layout 'tall'"):
+        gym.make(ENV_IDS["blocks"], layout="tall")
     with pytest.raises(ValueError, match="a data reset; Task 3 has its own"):
         gym.make(ENV_IDS["door"], task=3, layout="wide")
 

@@ -39,7 +39,7 @@ class CollectConfig:
     workers: int = 2
     seed: int = 0
     shard_episodes: int = 10  # episodes per resumable unit of work
-    layout: str = "paper"  # the reset: "paper" (the authors') or, in the door scene, "wide"
+    layout: str = "paper"  # the data reset: "paper" (the authors') or "wide" (the hand anywhere)
 
     def validate(self) -> None:
         if self.env not in ENV_IDS:

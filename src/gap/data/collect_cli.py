@@ -17,8 +17,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--layout",
         default=defaults.layout,
-        help="reset: paper (the authors') or, door only, wide (any start angle, the hand"
-        " anywhere clear of the door and blocks; docs/models.md)",
+        help="reset: paper (the authors') or wide (the hand anywhere clear of the blocks and,"
+        " in the door scene, of the door at any start angle; docs/models.md)",
     )
     parser.add_argument("--out", required=True, help="dataset folder to create")
     parser.add_argument("--force", action="store_true", help="replace an existing dataset")

@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
-from gap.envs.sawyer_env import FRAME_SKIP, HAND_QUAT, SETTLE_STEPS, SawyerGoalEnv
+from gap.envs.sawyer_env import SETTLE_STEPS, SawyerGoalEnv
 from gap.envs.scene import BLOCK_CENTRE, DOOR_HALF_LENGTH, DOOR_HINGE
 
 SUCCESS_ANGLE = np.pi / 6
 GOAL_HAND_REACH = 0.8  # where along the panel the goal image's hand rests (0 hinge, 1 end)
 GOAL_HAND_OFFSET = 0.06  # the hand's distance from the panel's midplane in the goal image
-GOAL_HAND_STEPS = 60  # steps for the arm to reach the goal image's hand position
 LAYOUTS = ("paper", "wide")  # data resets: the authors' and one that covers Task 3's states
 HAND_CLEARANCE_PANEL = 0.08  # a wide reset's hand keeps this far from the panel's axis
-HAND_CLEARANCE_BLOCK = 0.1  # and from every block centre (half size 0.06)
 
 
 def goal_hand_position(goal: float, start: float) -> np.ndarray:
@@ -85,7 +82,10 @@ class DoorEnv(SawyerGoalEnv):
         self.set_block_pos(blocks)
         if self.task is None and self.layout == "wide":
             goal, start = rng.uniform(-np.pi / 2, 0.0, size=2)
-            self._drive_hand(self._clear_hand_position(start, blocks), start, blocks)
+            hand = self._clear_hand_position(
+                lambda xy: distance_to_panel(xy, start) > HAND_CLEARANCE_PANEL
+            )
+            self._drive_hand(hand, lambda: self._hold(start, blocks))
         elif self.task is None:
             goal, start = rng.uniform(-np.pi / 2, 0.0), -np.pi / 3
         elif self.task == 3:
@@ -97,34 +97,16 @@ class DoorEnv(SawyerGoalEnv):
         self._set_door_angle(start)  # the settle must not have moved the door
         self._goal = {"goal_angle": np.array(goal), "goal_hand": goal_hand_position(goal, start)}
 
-    def _clear_hand_position(self, angle: float, blocks: np.ndarray) -> np.ndarray:
-        """A hand x, y drawn uniformly from its range, clear of the panel and the blocks."""
-        while True:
-            hand = self.np_random.uniform(self.hand_low[:2], self.hand_high[:2])
-            if distance_to_panel(hand, angle) > HAND_CLEARANCE_PANEL and np.all(
-                np.linalg.norm(blocks - hand, axis=1) > HAND_CLEARANCE_BLOCK
-            ):
-                return hand
-
-    def _drive_hand(self, hand_xy: np.ndarray, angle: float, blocks: np.ndarray) -> None:
-        """Drive the arm (contacts off) to ``hand_xy``, holding the door and the blocks."""
-        hand = np.array([*hand_xy, self.hand_start[2]])
-        contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-        self.model.opt.disableflags |= contact
-        try:
-            for _ in range(GOAL_HAND_STEPS):
-                self.data.mocap_pos[0] = hand
-                self.data.mocap_quat[0] = HAND_QUAT
-                mujoco.mj_step(self.model, self.data, FRAME_SKIP)
-                self._set_door_angle(angle)
-                self.set_block_pos(blocks)
-        finally:
-            self.model.opt.disableflags &= ~contact
+    def _hold(self, angle: float, blocks: np.ndarray) -> None:
+        """Put the door and the blocks back where a hand drive must leave them."""
+        self._set_door_angle(angle)
+        self.set_block_pos(blocks)
 
     def _pose_goal(self) -> None:
         """Door at the goal angle, blocks where they are, the arm driven (contacts off) to
         the goal image's hand position."""
-        self._drive_hand(self._goal["goal_hand"], float(self._goal["goal_angle"]), self.block_pos)
+        angle, blocks = float(self._goal["goal_angle"]), self.block_pos
+        self._drive_hand(self._goal["goal_hand"], lambda: self._hold(angle, blocks))
 
     def _scene_state(self) -> dict[str, np.ndarray]:
         return {"door_angle": np.array(self.door_angle)}

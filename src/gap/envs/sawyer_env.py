@@ -8,6 +8,7 @@ and success rule.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +21,8 @@ from gap.envs.scene import BLOCK_CENTRE, IMAGE_SIZE, Scene, scene_model
 
 FRAME_SKIP = 5
 SETTLE_STEPS = 100
+DRIVE_HAND_STEPS = 60  # steps for the arm, contacts off, to reach a placed hand position
+HAND_CLEARANCE_BLOCK = 0.1  # a placed hand keeps this far from every block centre (half size 0.06)
 HAND_QUAT = np.array([1.0, 0.0, 1.0, 0.0])  # gripper pointing down (Meta-World's)
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # physics, controls, mocap and warm start
 
@@ -112,6 +115,31 @@ class SawyerGoalEnv(gym.Env):
     @property
     def hand_pos(self) -> np.ndarray:
         return self.data.xpos[self.indices.hand_body].copy()
+
+    def _clear_hand_position(self, clear: Callable[[np.ndarray], bool]) -> np.ndarray:
+        """A hand x, y drawn uniformly from its range, clear of the blocks and where
+        ``clear(hand)`` holds (the scene's other objects)."""
+        while True:
+            hand = self.np_random.uniform(self.hand_low[:2], self.hand_high[:2])
+            if clear(hand) and np.all(
+                np.linalg.norm(self.block_pos - hand, axis=1) > HAND_CLEARANCE_BLOCK
+            ):
+                return hand
+
+    def _drive_hand(self, hand_xy: np.ndarray, hold: Callable[[], None]) -> None:
+        """Drive the arm, contacts off, to ``hand_xy`` at the start height; ``hold()`` runs
+        after every step to keep the objects where they were."""
+        hand = np.array([*hand_xy, self.hand_start[2]])
+        contact = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        self.model.opt.disableflags |= contact
+        try:
+            for _ in range(DRIVE_HAND_STEPS):
+                self.data.mocap_pos[0] = hand
+                self.data.mocap_quat[0] = HAND_QUAT
+                mujoco.mj_step(self.model, self.data, FRAME_SKIP)
+                hold()
+        finally:
+            self.model.opt.disableflags &= ~contact
 
     # ----- what subclasses provide -------------------------------------------------------
     def _reset_layout(self) -> None:
