@@ -28,6 +28,11 @@ TASK_NAMES = {
 }
 
 
+def _every(steps: int) -> str:
+    """'after every step' or 'every N steps': how often a protocol replans."""
+    return "after every step" if steps == 1 else f"every {steps} steps"
+
+
 def _rate(summary: dict) -> str:
     return f"{summary['rate']:.0%} [{summary['low']:.0%}, {summary['high']:.0%}]"
 
@@ -119,7 +124,7 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
     config = summary["config"]
     return [
         f"Task {task}, {config['trials']} trials per row, CEM with {config['samples']} samples"
-        f" and replanning every {config.get('replan_every', 15)} steps in every row; probes on"
+        f" and replanning {_every(config.get('replan_every', 15))} in every row; probes on"
         f" {config['sequences']} random sequences from"
         f" {config['starts']} starts. The verdict of `gap diagnose`:",
         "",
@@ -219,7 +224,7 @@ def write_report(
         "",
         f"Success rate with its 95 % Wilson interval. Planning cost: `{preset.cost}`"
         f" (see `gap eval --cost`); CEM {preset.cem.samples} x {preset.cem.iterations},"
-        f" replanning every {preset.replan_every} steps (`gap eval --replan-every`;"
+        f" replanning {_every(preset.replan_every)} (`gap eval --replan-every`;"
         " the paper's: 15).",
         "",
         "| model | objective | " + " | ".join(f"Task {TASK_NAMES[t]}" for t in tasks) + " |",
