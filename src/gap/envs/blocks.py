@@ -52,7 +52,7 @@ class BlocksEnv(SawyerGoalEnv):
             self._settle(SETTLE_STEPS)
             if self.layout == "wide":
                 blocks = self.block_pos
-                hand = self._clear_hand_position(lambda xy: True)
+                hand = self._clear_hand_position()
                 self._drive_hand(hand, lambda: self.set_block_pos(blocks))
             targets = np.array([rng.integers(3)])
             goals = centre + rng.uniform(-BLOCK_SLIDE_RANGE, BLOCK_SLIDE_RANGE, size=(1, 2))

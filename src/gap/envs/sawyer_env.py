@@ -116,12 +116,12 @@ class SawyerGoalEnv(gym.Env):
     def hand_pos(self) -> np.ndarray:
         return self.data.xpos[self.indices.hand_body].copy()
 
-    def _clear_hand_position(self, clear: Callable[[np.ndarray], bool]) -> np.ndarray:
-        """A hand x, y drawn uniformly from its range, clear of the blocks and where
-        ``clear(hand)`` holds (the scene's other objects)."""
+    def _clear_hand_position(self, clear: Callable[[np.ndarray], bool] | None = None) -> np.ndarray:
+        """A hand x, y drawn uniformly from its range, clear of the blocks and, if given,
+        where ``clear(hand)`` holds (the scene's other objects)."""
         while True:
             hand = self.np_random.uniform(self.hand_low[:2], self.hand_high[:2])
-            if clear(hand) and np.all(
+            if (clear is None or clear(hand)) and np.all(
                 np.linalg.norm(self.block_pos - hand, axis=1) > HAND_CLEARANCE_BLOCK
             ):
                 return hand
