@@ -177,3 +177,30 @@ def test_runs_on_cuda_with_a_cuda_generator():
     assert result.actions.device.type == "cuda"
     assert torch.equal(result.actions, again.actions)
     assert torch.all(result.cost < 0.2)
+
+
+def test_initial_sequences_warm_start_the_first_iteration():
+    targets = random_targets()
+    cost = quadratic(targets)
+    config = CEMConfig(horizon=HORIZON, samples=50, elites=5, iterations=1)
+    cold = cem(cost, [-1.0, -1.0], [1.0, 1.0], config, batch=BATCH, generator=0)
+    warm = cem(
+        cost, [-1.0, -1.0], [1.0, 1.0], config, batch=BATCH, generator=0, initial=targets[:, None]
+    )
+    assert torch.all(cold.cost > 0.1)  # 50 uniform draws do not find the optimum
+    assert torch.equal(warm.actions, targets) and torch.all(warm.cost == 0)
+    outside = cem(
+        cost, [-0.5, -0.5], [0.5, 0.5], config, batch=BATCH, generator=0, initial=targets[:, None]
+    )
+    assert outside.actions.abs().max() <= 0.5  # initial sequences are clipped to the box
+    with pytest.raises(ValueError, match="do not fit"):
+        cem(cost, [-1.0, -1.0], [1.0, 1.0], config, batch=BATCH, initial=targets[:2, None])
+    with pytest.raises(ValueError, match="no uniform sample"):
+        cem(
+            cost,
+            [-1.0, -1.0],
+            [1.0, 1.0],
+            config,
+            batch=BATCH,
+            initial=targets[:, None].repeat(1, 50, 1, 1),
+        )

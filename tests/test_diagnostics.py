@@ -178,6 +178,7 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         assert config.model_config.prediction_weight == 1.0
         assert not config.model_config.residual_dynamics
         assert config.model_config.dynamics_init_scale == 1.0
+        assert config.model_config.dynamics_width == 128  # the appendix's FC 128, 128, 128
         assert (config.iterations, config.batch_size, config.lr) == (300_000, 32, 1e-4)
         assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
         assert config.episode_goal_fraction == 0.0  # hindsight goals: the chunk's last frame

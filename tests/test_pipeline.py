@@ -153,6 +153,23 @@ def test_diagnose_refuses_a_replan_interval_outside_the_plan(smoke_reproduction,
     assert "--replan-every must be between 1 and the plan's 15 steps" in capsys.readouterr().err
 
 
+def test_eval_plans_with_a_shorter_horizon_and_refuses_a_longer_interval(
+    smoke_reproduction, tmp_path, capsys
+):
+    from gap.cli import main
+
+    out, _ = smoke_reproduction
+    args = ["eval", "--run", str(out / "runs" / "blocks-gap"), "--task", "1", "--trials", "2"]
+    args += ["--samples", "8", "--elites", "2", "--videos", "0", "--plan-horizon", "4"]
+    assert main([*args, "--replan-every", "4", "--out", str(tmp_path)]) == 0
+    stored = json.loads((tmp_path / "summary.json").read_text())["config"]
+    assert stored["cem"]["horizon"] == 4 and stored["mpc"]["replan_every"] == 4
+    capsys.readouterr()
+    assert main([*args, "--replan-every", "5", "--out", str(tmp_path / "refused")]) == 2
+    assert "--replan-every must be between 1 and the plan's 4 steps" in capsys.readouterr().err
+    assert not (tmp_path / "refused").exists()
+
+
 def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     out, report = smoke_reproduction
     checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"

@@ -36,6 +36,7 @@ class EvalConfig:
     cost: str = "latent"  # the latent planner's cost (gap.planning.latent_mpc.COSTS)
     disagreement: float = 0.0  # weight of the ensemble-disagreement penalty (0: none)
     dynamics: str = "model"  # what the latent cost rolls out (gap.planning.latent_mpc.DYNAMICS)
+    warm_start: bool = False  # CEM starts from the rest of the last plan (not in the paper)
     cem: CEMConfig = CEMConfig()
     mpc: MPCConfig = MPCConfig()
 
@@ -162,11 +163,12 @@ def build_planner(
     cost: str = "latent",
     disagreement: float = 0.0,
     dynamics: str = "model",
+    warm_start: bool = False,
 ):
     """The oracle, latent MPC with the model trained in ``run`` (rolled out at
     ``precision`` through ``dynamics``, scored by ``cost`` plus ``disagreement`` times its
-    ensemble's disagreement, see `gap.planning.latent_mpc`), or the policy of a RIG run;
-    and its name."""
+    ensemble's disagreement, CEM warm-started from the last plan if ``warm_start``, see
+    `gap.planning.latent_mpc`), or the policy of a RIG run; and its name."""
     from gap.planning.latent_mpc import LatentPlanner
     from gap.planning.oracle import OraclePlanner
 
@@ -192,6 +194,7 @@ def build_planner(
         cost,
         disagreement=disagreement,
         dynamics=dynamics,
+        warm_start=warm_start,
         **extras,
     )
     return planner, model.name
@@ -244,6 +247,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
     parser.add_argument("--samples", type=int, default=CEMConfig.samples, help="CEM samples")
     parser.add_argument(
+        "--plan-horizon",
+        type=int,
+        default=CEMConfig.horizon,
+        help="actions in each plan (the paper's 15; at least --replan-every)",
+    )
+    parser.add_argument(
         "--cem-iterations",
         type=int,
         default=CEMConfig.iterations,
@@ -289,6 +298,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " members of the run's dynamics ensemble, their costs averaged (docs/models.md)",
     )
     parser.add_argument(
+        "--warm-start",
+        action="store_true",
+        help="latent MPC: put the rest of the last plan among each replan's first CEM"
+        " samples (not in the paper)",
+    )
+    parser.add_argument(
         "--replan-every",
         type=int,
         default=MPCConfig.replan_every,
@@ -305,33 +320,37 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def check_replan_every(value: int) -> None:
+def check_replan_every(value: int, horizon: int = CEMConfig.horizon) -> None:
     """Refuse a `--replan-every` outside 1 .. the plan's horizon, with one clear line."""
-    if not 1 <= value <= CEMConfig.horizon:
+    if not 1 <= value <= horizon:
         raise GapError(
-            f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"
-            f" got {value}"
+            f"--replan-every must be between 1 and the plan's {horizon} steps, got {value}"
         )
 
 
 def cem_from_args(args: argparse.Namespace) -> CEMConfig:
-    """The planner's CEM settings from `--samples`, `--cem-iterations` and `--elites`."""
+    """The planner's CEM settings from `--plan-horizon`, `--samples`, `--cem-iterations` and
+    `--elites`."""
     try:
         return CEMConfig(
+            horizon=args.plan_horizon,
             samples=args.samples,
             elites=min(args.elites, args.samples),
             iterations=args.cem_iterations,
         )
     except ValueError as error:
         message = str(error).replace("CEMConfig.iterations", "--cem-iterations")
+        message = message.replace("CEMConfig.horizon", "--plan-horizon")
         raise GapError(message.replace("CEMConfig.", "--")) from None
 
 
 def run(args: argparse.Namespace) -> int:
     if args.batch < 1:
         raise GapError(f"--batch must be at least 1, got {args.batch}")
-    check_replan_every(args.replan_every)
     cem_config = cem_from_args(args)
+    check_replan_every(args.replan_every, cem_config.horizon)
+    if args.warm_start and (args.oracle or args.ray is not None):
+        raise GapError("--warm-start is a latent-MPC option: not with --oracle or --ray")
     if (args.disagreement or args.dynamics != "model") and (args.oracle or args.ray is not None):
         raise GapError(
             "--disagreement and --dynamics ensemble plan with a run's ensemble: not with"
@@ -347,6 +366,7 @@ def run(args: argparse.Namespace) -> int:
             args.cost,
             args.disagreement,
             args.dynamics,
+            args.warm_start,
         )
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
@@ -360,6 +380,7 @@ def run(args: argparse.Namespace) -> int:
         cost=args.cost,
         disagreement=args.disagreement,
         dynamics=args.dynamics,
+        warm_start=args.warm_start,
         cem=cem_config,
         mpc=MPCConfig(replan_every=args.replan_every),
     )

@@ -164,6 +164,8 @@ def _objective(out: Path, model: str) -> str:
         parts.append("rollout from a stop-gradient latent")
     if model_config.action_history > 0:
         parts.append(f"action history {model_config.action_history}")
+    if model_config.dynamics_width != ModelConfig.dynamics_width:
+        parts.append(f"dynamics width {model_config.dynamics_width}")
     episode_goals = config.get("episode_goal_fraction", 0.0)  # absent in older run folders
     if episode_goals > 0:
         parts.append(f"{episode_goals:g} of the goals from the whole episode")

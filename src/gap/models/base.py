@@ -96,6 +96,7 @@ class LatentModel(nn.Module):
                 config.residual_dynamics,
                 config.action_history,
                 config.dynamics_init_scale,
+                config.dynamics_width,
             )
 
     # ---- the interface --------------------------------------------------------------------

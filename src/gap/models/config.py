@@ -42,6 +42,9 @@ class ModelConfig:
     # z_{t+1} = f(z_t, a_{t-K..t}). The hand lags its commands, so one frame and one action
     # leave most of the next motion unexplained (docs/models.md).
     action_history: int = 0
+    # Width of the dynamics' three hidden layers (not in the paper beyond 128, its width):
+    # a wider network may model the hand's contacts with the blocks better (docs/models.md).
+    dynamics_width: int = 128
     # Last decoder layer where the target is a residual in [-1, 1]: "linear" (authors' code)
     # or "tanh" (bounded). Image targets always use a sigmoid.
     residual_activation: str = "linear"
@@ -74,6 +77,8 @@ class ModelConfig:
             raise GapError(f"dynamics_init_scale must be in [0, 1], got {self.dynamics_init_scale}")
         if self.action_history < 0:
             raise GapError(f"action_history must be non-negative, got {self.action_history}")
+        if self.dynamics_width < 1:
+            raise GapError(f"dynamics_width must be positive, got {self.dynamics_width}")
         if self.consistency_steps < 0:
             raise GapError(f"consistency_steps must be non-negative, got {self.consistency_steps}")
         if self.latent_dim < 1 or self.action_dim < 1:

@@ -136,12 +136,15 @@ def cem(
     *,
     batch: int = 1,
     generator: torch.Generator | int = 0,
+    initial: Tensor | None = None,
 ) -> CEMResult:
     """Minimise ``cost_fn`` over ``batch`` independent problems with CEM.
 
     ``low``/``high`` give the action box (tensors set the device and dtype). ``config`` defaults
     to ``CEMConfig()``. ``generator`` is a ``torch.Generator`` on the box's device, or an int seed
-    for a fresh one. Runs without gradients.
+    for a fresh one. ``initial`` (``[batch, M, H, A]``, M < samples; not in the paper) replaces
+    the first M uniform samples of the first iteration, clipped to the box: a warm start from
+    an earlier plan. Runs without gradients.
     """
     config = config or CEMConfig()
     lo, hi = action_box(low, high)
@@ -152,6 +155,16 @@ def cem(
     best_actions = torch.zeros((batch, horizon, lo.numel()), device=lo.device, dtype=lo.dtype)
     with torch.no_grad():
         actions = sample_uniform(batch, samples, horizon, lo, hi, generator)
+        if initial is not None:
+            if initial.shape[0] != batch or initial.shape[2:] != actions.shape[2:]:
+                raise ValueError(
+                    f"initial sequences of shape {tuple(initial.shape)} do not fit"
+                    f" {(batch, 'M', *actions.shape[2:])}"
+                )
+            if initial.shape[1] >= samples:
+                raise ValueError(f"{initial.shape[1]} initial sequences leave no uniform sample")
+            warm = torch.clamp(initial.to(actions), min=lo, max=hi)
+            actions = torch.cat([warm, actions[:, warm.shape[1] :]], dim=1)
         for iteration in range(config.iterations):
             costs = cost_fn(actions)
             if costs.shape != (batch, samples):

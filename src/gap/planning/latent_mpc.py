@@ -252,7 +252,9 @@ class LatentPlanner:
     ``disagreement`` weight above 0 charges each candidate the ensemble's disagreement
     along it, so that CEM keeps to plans whose outcome the members agree on; and
     ``dynamics="ensemble"`` scores candidates through the members instead of the model's
-    dynamics (the mean of their latent costs).
+    dynamics (the mean of their latent costs). With ``warm_start``, a plan that continues the
+    last one (its first actions are the ones executed since) starts CEM with the rest of that
+    plan, padded with zeros, among its first samples.
     """
 
     def __init__(
@@ -266,6 +268,7 @@ class LatentPlanner:
         disagreement: float = 0.0,
         dynamics: str = "model",
         cost_head=None,
+        warm_start: bool = False,
     ):
         if not model.has_dynamics:
             raise ValueError(f"model {model.name!r} has no latent dynamics to plan with")
@@ -296,6 +299,8 @@ class LatentPlanner:
         if dynamics == "ensemble" and precision != "fp32":
             raise GapError("planning through the ensemble runs in fp32 only")
         self.ensemble = None if ensemble is None else ensemble.to(self.device).eval()
+        self.warm_start = warm_start
+        self._last_plan: tuple[int, np.ndarray] | None = None  # (actions executed before, plan)
         self.dynamics = dynamics
         weighting = LATENT_WEIGHTINGS.get(cost, "mean")
         if dynamics == "ensemble":
@@ -370,8 +375,28 @@ class LatentPlanner:
         goals = np.stack([o["desired_goal"] for o in observations])
         cost = self.cost_function(images, goals, starts, history)
         low = torch.full((4,), -1.0, device=self.device)
-        result = cem(cost, low, -low, self.config, batch=len(images), generator=generator)
-        return result.actions.cpu().numpy(), result.cost.cpu().numpy()
+        initial = self._continued_plan(history) if self.warm_start else None
+        result = cem(
+            cost, low, -low, self.config, batch=len(images), generator=generator, initial=initial
+        )
+        actions = result.actions.cpu().numpy()
+        executed = 0 if history is None else history.shape[1]
+        self._last_plan = (executed, actions)
+        return actions, result.cost.cpu().numpy()
+
+    def _continued_plan(self, history: np.ndarray | None) -> torch.Tensor | None:
+        """The last plan's unexecuted actions, zero-padded to a full plan (B, 1, H, A), when
+        the actions executed since it was made are its first ones; else None."""
+        if self._last_plan is None or history is None:
+            return None
+        before, plan = self._last_plan
+        done = history.shape[1] - before
+        if plan.shape[0] != history.shape[0] or not 0 < done < plan.shape[1]:
+            return None
+        if not np.array_equal(history[:, before:], plan[:, :done]):
+            return None
+        rest = np.concatenate([plan[:, done:], np.zeros_like(plan[:, :done])], axis=1)
+        return torch.as_tensor(rest[:, None], device=self.device)
 
     @torch.no_grad()
     def predict_images(

@@ -81,6 +81,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="previous actions the dynamics also sees (0: the paper's; docs/models.md)",
     )
     parser.add_argument(
+        "--dynamics-width",
+        type=int,
+        help="units in each of the dynamics' three hidden layers (the paper's 128)",
+    )
+    parser.add_argument(
         "--residual-dynamics",
         choices=("on", "off"),
         help="z_{t+1} = z_t + f(z_t, a_t) (on) or f(z_t, a_t) (off, the paper's)",
@@ -143,6 +148,7 @@ def build_config(args: argparse.Namespace):
         "consistency_steps": args.consistency_steps,
         "prediction_weight": args.prediction_weight,
         "action_history": args.action_history,
+        "dynamics_width": args.dynamics_width,
         "residual_dynamics": None
         if args.residual_dynamics is None
         else args.residual_dynamics == "on",
