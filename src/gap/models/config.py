@@ -42,8 +42,8 @@ class ModelConfig:
     # z_{t+1} = f(z_t, a_{t-K..t}). The hand lags its commands, so one frame and one action
     # leave most of the next motion unexplained (docs/models.md).
     action_history: int = 0
-    # Width of the dynamics' three hidden layers (not in the paper beyond 128, its width):
-    # a wider network may model the hand's contacts with the blocks better (docs/models.md).
+    # Units in each of the dynamics' three hidden layers (128 = the paper's; other widths are
+    # an option, measured in docs/models.md: 64 and 512 planned Task 1 worse).
     dynamics_width: int = 128
     # Last decoder layer where the target is a residual in [-1, 1]: "linear" (authors' code)
     # or "tanh" (bounded). Image targets always use a sigmoid.

@@ -380,8 +380,8 @@ class LatentPlanner:
             cost, low, -low, self.config, batch=len(images), generator=generator, initial=initial
         )
         actions = result.actions.cpu().numpy()
-        executed = 0 if history is None else history.shape[1]
-        self._last_plan = (executed, actions)
+        if self.warm_start:
+            self._last_plan = (0 if history is None else history.shape[1], actions)
         return actions, result.cost.cpu().numpy()
 
     def _continued_plan(self, history: np.ndarray | None) -> torch.Tensor | None:
