@@ -496,3 +496,69 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
     config = {"model_config": {}, "episode_goal_fraction": 0.5}
     (run / "config.json").write_text(json.dumps({"config": config}))
     assert _objective(tmp_path, "e") == "paper's + 0.5 of the goals from the whole episode"
+
+
+def test_collect_plans_episodes_with_a_trained_model_and_merges_them(smoke_reproduction, tmp_path):
+    import gymnasium as gym
+
+    from gap.data import load
+    from gap.data.collect import CollectConfig, collect, episode_seed
+    from gap.data.merge import merge
+    from gap.envs import ENV_IDS
+
+    out, _ = smoke_reproduction
+    run = str(out / "runs" / "blocks-gap")
+    config = CollectConfig("blocks", episodes=2, steps=4, workers=1, seed=3, planner=run)
+    config = replace(config, replan_every=2)
+    planned = load(collect(config, tmp_path / "planned"))
+    again = load(collect(config, tmp_path / "again"))
+    random = load(collect(replace(config, planner=None), tmp_path / "random"))
+    assert planned.frames.shape == random.frames.shape == (2, 5, 64, 64, 3)
+    assert np.array_equal(planned.actions, again.actions)  # seeded: the same plans again
+    assert np.array_equal(planned.frames[:, 0], random.frames[:, 0])  # the same resets
+    assert not np.allclose(planned.actions, random.actions)
+    assert np.all(np.abs(planned.actions) <= 1)
+    metadata = json.loads((tmp_path / "planned" / "metadata.json").read_text())
+    assert metadata["dataset_id"].endswith("-planned") and run in metadata["algorithm_name"]
+    env = gym.make(ENV_IDS["blocks"]).unwrapped  # the goal proposal left no trace: replay
+    for episode in range(2):
+        env.reset(seed=episode_seed(3, episode))
+        for step, action in enumerate(planned.actions[episode]):
+            frame = env.step(action)[0]["observation"]
+            assert np.array_equal(frame, planned.frames[episode, step + 1])
+    merged = load(merge([tmp_path / "random", tmp_path / "planned"], tmp_path / "merged"))
+    assert merged.num_episodes == 4
+    assert np.array_equal(merged.frames[:2], random.frames)
+    assert np.array_equal(merged.actions[2:], planned.actions)
+    for key, value in planned.states.items():
+        assert np.array_equal(merged.states[key][2:], value)
+
+
+def test_planned_collection_and_merge_refuse_bad_input(smoke_reproduction, tmp_path, capsys):
+    from gap.cli import main
+
+    out, _ = smoke_reproduction
+    collect = ["collect", "blocks", "--episodes", "1", "--steps", "2"]
+    cases = [
+        ([*collect, "--planner", str(tmp_path), "--out", str(tmp_path / "a")], "no trained model"),
+        (
+            [*collect, "--planner", str(out / "runs" / "door-gap"), "--out", str(tmp_path / "b")],
+            "was trained on gap/Door-v1 data, not blocks",
+        ),
+        (
+            [*collect, "--planner", str(out / "runs" / "blocks-gap"), "--ray", "local"]
+            + ["--out", str(tmp_path / "c")],
+            "--planner collects in local processes only",
+        ),
+        (
+            ["merge", str(out / "data" / "blocks"), str(out / "data" / "door")]
+            + ["--out", str(tmp_path / "d")],
+            "the datasets come from different scenes",
+        ),
+    ]
+    for argv, message in cases:
+        capsys.readouterr()
+        assert main(argv) == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0], lines
+    assert not any(tmp_path.iterdir())

@@ -10,7 +10,8 @@ from gap.errors import GapError
 
 # subcommand -> module exposing `configure_parser(parser)` and `run(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "collect": ("gap.data.collect_cli", "collect random-policy episodes into a dataset"),
+    "collect": ("gap.data.collect_cli", "collect random-policy or planned episodes"),
+    "merge": ("gap.data.merge", "join datasets of one scene (random and planned episodes)"),
     "show": ("gap.viz.tasks_figure", "write a picture of Tasks 1-4 (start, goal, random frames)"),
     "theorem": ("gap.experiments.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
     "train": ("gap.training.train_cli", "train a latent dynamics model (GAP or a baseline)"),

@@ -1,5 +1,8 @@
 """Random-policy data collection in parallel worker processes, crash-safe and resumable.
 
+With ``CollectConfig.planner`` the episodes are planned by a trained model instead
+(`gap.data.planned`: data aggregation, an option beyond the paper).
+
 Episodes are collected in shards by W worker processes. Each finished shard is written
 atomically into ``<out>.partial/``; when all are done they are packed into a Minari dataset
 at ``<out>.tmp`` which is then renamed to ``<out>``. An interrupted run (Ctrl-C or kill -9)
@@ -24,8 +27,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from gap.data.planned import PlannedPolicy, planned_episodes
 from gap.envs import ENV_IDS, BlocksEnv, DoorEnv
 from gap.errors import GapError
+from gap.planning.cem import CEMConfig
 from gap.scaleout.threads import share_threads
 
 
@@ -40,6 +45,16 @@ class CollectConfig:
     seed: int = 0
     shard_episodes: int = 10  # episodes per resumable unit of work
     layout: str = "paper"  # the data reset: "paper" (the authors') or "wide" (the hand anywhere)
+    planner: str | None = None  # a run directory: its model plans the episodes (None: random)
+    replan_every: int = 3  # the planner's protocol (`gap eval --replan-every`, `--cost`)
+    cost: str = "latent-ramp"
+
+    @property
+    def policy(self) -> PlannedPolicy | None:
+        """How the episodes are planned, or None for the uniform random policy."""
+        if self.planner is None:
+            return None
+        return PlannedPolicy(self.planner, self.replan_every, self.cost)
 
     def validate(self) -> None:
         if self.env not in ENV_IDS:
@@ -53,6 +68,27 @@ class CollectConfig:
         for name in ("episodes", "steps", "workers", "shard_episodes"):
             if getattr(self, name) < 1:
                 raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
+        if self.planner is not None:
+            _check_planner(self)
+
+
+def _check_planner(config: CollectConfig) -> None:
+    """Refuse a planner that cannot plan these episodes, before any episode is collected."""
+    from gap.planning.latent_mpc import COSTS
+
+    run = Path(config.planner)
+    if not (run / "checkpoint.pt").is_file():
+        raise GapError(f"--planner {run}: no trained model there (no checkpoint.pt)")
+    trained_on = json.loads((run / "config.json").read_text()).get("data", {}).get("env_id")
+    if trained_on not in (None, ENV_IDS[config.env]):
+        raise GapError(f"--planner {run} was trained on {trained_on} data, not {config.env}")
+    if not 1 <= config.replan_every <= CEMConfig.horizon:
+        raise GapError(
+            f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"
+            f" got {config.replan_every}"
+        )
+    if config.cost not in COSTS:
+        raise GapError(f"unknown --cost {config.cost!r}; choose one of {', '.join(COSTS)}")
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -93,26 +129,42 @@ def _start_worker(workers: int) -> None:
     share_threads(workers)
 
 
-def _collect_shard(job: tuple[str, int, int, int, int, str, str]) -> tuple[int, int]:
-    env_name, seed, start, stop, steps, layout, shard_dir = job
-    arrays = collect_shard(env_name, seed, start, stop, steps, layout)
+def _collect_shard(job: tuple) -> tuple[int, int]:
+    env_name, seed, start, stop, steps, layout, shard_dir, policy = job
+    arrays = collect_shard(env_name, seed, start, stop, steps, layout, policy)
     write_shard(Path(shard_dir), start, arrays)
     return start, (stop - start) * (steps + 1)
 
 
 def collect_shard(
-    env_name: str, seed: int, start: int, stop: int, steps: int, layout: str = "paper"
+    env_name: str,
+    seed: int,
+    start: int,
+    stop: int,
+    steps: int,
+    layout: str = "paper",
+    policy: PlannedPolicy | None = None,
 ):
-    """Episodes ``start .. stop - 1`` of one run as the arrays of one shard file."""
+    """Episodes ``start .. stop - 1`` of one run as the arrays of one shard file (random
+    actions, or planned by ``policy``'s model, the shard's episodes as one batch)."""
     import gymnasium as gym
 
     import gap.envs  # noqa: F401  (registers the environments in this worker)
 
-    env = gym.make(ENV_IDS[env_name], layout=layout).unwrapped
-    try:
-        episodes = [collect_episode(env, episode_seed(seed, i), steps) for i in range(start, stop)]
-    finally:
-        env.close()
+    seeds = [episode_seed(seed, i) for i in range(start, stop)]
+    if policy is None:
+        env = gym.make(ENV_IDS[env_name], layout=layout).unwrapped
+        try:
+            episodes = [collect_episode(env, s, steps) for s in seeds]
+        finally:
+            env.close()
+    else:
+        envs = [gym.make(ENV_IDS[env_name], layout=layout).unwrapped for _ in seeds]
+        try:
+            episodes = planned_episodes(envs, seeds, steps, policy, _flat_state)
+        finally:
+            for env in envs:
+                env.close()
     arrays = {
         "seed": np.stack([e["seed"] for e in episodes]),
         "frames": np.stack([e["frames"] for e in episodes]),
@@ -154,6 +206,8 @@ def collect(
     from gap.data.storage import write_dataset
 
     config.validate()
+    if ray is not None and config.planner is not None:
+        raise GapError("--planner collects in local processes only; leave out --ray")
     out = Path(out)
     if out.exists():
         if not force:
@@ -174,6 +228,7 @@ def collect(
             config.steps,
             config.layout,
             str(partial),
+            config.policy,
         )
         for a in range(0, config.episodes, config.shard_episodes)
         if not (partial / f"shard_{a:07d}.npz").exists()
@@ -210,11 +265,20 @@ def collect(
     shards = sorted(partial.glob("shard_*.npz"))
     episodes = (episode for shard in shards for episode in _shard_episodes(shard))
     layout = "" if config.layout == "paper" else f", the {config.layout!r} reset"
+    if config.planner is None:
+        algorithm, actions = "uniform random policy", "uniformly random actions"
+    else:
+        algorithm = f"latent MPC with the model in {config.planner}"
+        actions = (
+            f"actions planned by the model in {config.planner} ({config.cost} cost, replanning"
+            f" every {config.replan_every}) toward frames the random policy reached"
+        )
     description = (
-        f"{config.episodes} episodes x {config.steps} uniformly random actions in "
+        f"{config.episodes} episodes x {config.steps} {actions} in "
         f"{ENV_IDS[config.env]} (seed {config.seed}{layout}), collected {time.strftime('%Y-%m-%d')}"
     )
-    write_dataset(temporary, ENV_IDS[config.env], episodes, description)
+    kind = "random" if config.planner is None else "planned"
+    write_dataset(temporary, ENV_IDS[config.env], episodes, description, algorithm, kind)
     (temporary / "collect_config.json").write_text(json.dumps(asdict(config), indent=2))
     if out.exists():  # --force on an existing dataset: replace it only now, when complete
         shutil.rmtree(out)

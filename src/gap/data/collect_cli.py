@@ -1,4 +1,4 @@
-"""`gap collect {blocks,door}`: random-policy episodes into a Minari dataset."""
+"""`gap collect {blocks,door}`: random-policy (or planned) episodes into a Minari dataset."""
 
 from __future__ import annotations
 
@@ -20,6 +20,21 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="reset: paper (the authors') or wide (the hand anywhere clear of the blocks and,"
         " in the door scene, of the door at any start angle; docs/models.md)",
     )
+    parser.add_argument(
+        "--planner",
+        metavar="RUN_DIR",
+        help="plan the episodes with this trained model toward frames the random policy"
+        " reached from each start (data aggregation, beyond the paper; docs/models.md)",
+    )
+    parser.add_argument(
+        "--replan-every",
+        type=int,
+        default=defaults.replan_every,
+        help="with --planner: execute this many actions of each plan (as gap eval)",
+    )
+    parser.add_argument(
+        "--cost", default=defaults.cost, help="with --planner: the planning cost (as gap eval)"
+    )
     parser.add_argument("--out", required=True, help="dataset folder to create")
     parser.add_argument("--force", action="store_true", help="replace an existing dataset")
     parser.add_argument(
@@ -38,6 +53,9 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         seed=args.seed,
         layout=args.layout,
+        planner=args.planner,
+        replan_every=args.replan_every,
+        cost=args.cost,
     )
     path = collect(config, args.out, force=args.force, ray=args.ray)
     print(f"wrote {config.episodes} episodes x {config.steps} steps to {path}")

@@ -24,8 +24,16 @@ ACTION_SPACE = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
 METADATA_FILE = "metadata.json"
 
 
-def write_dataset(path: Path, env_id: str, episodes, description: str) -> None:
-    """Write episodes (dicts of frames, actions, states) as a new Minari dataset at ``path``.
+def write_dataset(
+    path: Path,
+    env_id: str,
+    episodes,
+    description: str,
+    algorithm: str = "uniform random policy",
+    kind: str = "random",
+) -> None:
+    """Write episodes (dicts of frames, actions, states) as a new Minari dataset at ``path``
+    (``algorithm``: what chose the actions; ``kind`` ends the dataset id).
 
     Minari creates the folder and its metadata; the episode groups are written with h5py in
     Minari's own layout, but with one chunk per episode and LZF compression (Minari's
@@ -66,9 +74,9 @@ def write_dataset(path: Path, env_id: str, episodes, description: str) -> None:
             "total_episodes": total_episodes,
             "total_steps": total_steps,
             "dataset_size": storage.get_size(),
-            "dataset_id": f"gap/{env_id.split('/')[-1].lower()}-random",
+            "dataset_id": f"gap/{env_id.split('/')[-1].lower()}-{kind}",
             "env_id": env_id,
-            "algorithm_name": "uniform random policy",
+            "algorithm_name": algorithm,
             "description": description,
             "minari_version": _minari_version(),
         }
