@@ -180,6 +180,11 @@ def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     assert again == report
     assert checkpoint.stat().st_mtime_ns == stamp
     assert (out / "eval" / "gap" / "task3" / "summary.json").read_text() == summary
+    (out / "timings.json").unlink()  # outputs there, but no times: the stages are not timed
+    reproduce(PRESETS["smoke"], out, device="cpu", video=video)
+    table = (out / "report.md").read_text().split("## Time per stage")[1]
+    assert "| train gap on blocks | found done, not timed |" in table
+    assert "| 0.0 |" not in table
 
 
 def test_rerun_with_other_replanning_evaluates_again(smoke_reproduction, tmp_path):

@@ -203,6 +203,15 @@ def _video_rows(out: Path) -> list[str]:
     return lines
 
 
+FOUND_DONE_SECONDS = 1.0  # a stage this quick only found its outputs already written
+
+
+def _stage_minutes(seconds: float) -> str:
+    """A stage's minutes, or that it was found done (its outputs were there, so it was not
+    timed: a reproduction resumed in a folder that held them but no timings.json)."""
+    return f"{seconds / 60:.1f}" if seconds > FOUND_DONE_SECONDS else "found done, not timed"
+
+
 def write_report(
     out: Path,
     preset,
@@ -301,7 +310,7 @@ def write_report(
             "worst deciles hardly at all. Rates: `theorem/theorem.csv`.",
         ]
     lines += ["", "## Time per stage", "", "| stage | minutes |", "|---|---|"]
-    lines += [f"| {name} | {seconds / 60:.1f} |" for name, seconds in timings.items()]
+    lines += [f"| {name} | {_stage_minutes(seconds)} |" for name, seconds in timings.items()]
     report = out / "report.md"
     temporary = temporary_twin(report)
     temporary.write_text("\n".join(lines) + "\n")

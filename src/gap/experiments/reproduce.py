@@ -212,11 +212,13 @@ def _reproduce(
     if video is not None:
         timed("experiment 3: video models", lambda: _video(preset, out, video, device))
     _stage("report")
-    from gap.experiments.report import write_report
+    from gap.experiments.report import FOUND_DONE_SECONDS, write_report
 
     log = out / "timings.json"
     previous = json.loads(log.read_text()) if log.exists() else {}
-    previous.update({k: v for k, v in timings.items() if v > 1.0 or k not in previous})
+    previous.update(
+        {k: v for k, v in timings.items() if v > FOUND_DONE_SECONDS or k not in previous}
+    )
     log.write_text(json.dumps(previous, indent=2))
     return write_report(out, preset, results, previous, diagnoses)
 
