@@ -545,7 +545,10 @@ def test_planned_collection_and_merge_refuse_bad_input(smoke_reproduction, tmp_p
     out, _ = smoke_reproduction
     collect = ["collect", "blocks", "--episodes", "1", "--steps", "2"]
     cases = [
-        ([*collect, "--planner", str(tmp_path), "--out", str(tmp_path / "a")], "no trained model"),
+        (
+            [*collect, "--planner", str(tmp_path), "--out", str(tmp_path / "a")],
+            "no latent model there",
+        ),
         (
             [*collect, "--planner", str(out / "runs" / "door-gap"), "--out", str(tmp_path / "b")],
             "was trained on gap/Door-v1 data, not blocks",
@@ -555,6 +558,7 @@ def test_planned_collection_and_merge_refuse_bad_input(smoke_reproduction, tmp_p
             + ["--out", str(tmp_path / "c")],
             "--planner collects in local processes only",
         ),
+        ([*collect, "--cost", "latent", "--out", str(tmp_path / "e")], "give --planner too"),
         (
             ["merge", str(out / "data" / "blocks"), str(out / "data" / "door")]
             + ["--out", str(tmp_path / "d")],

@@ -74,14 +74,21 @@ class CollectConfig:
 
 def _check_planner(config: CollectConfig) -> None:
     """Refuse a planner that cannot plan these episodes, before any episode is collected."""
+    from gap.models.registry import load_model
     from gap.planning.latent_mpc import COSTS
+    from gap.rig.policy import is_rig_run
 
     run = Path(config.planner)
-    if not (run / "checkpoint.pt").is_file():
-        raise GapError(f"--planner {run}: no trained model there (no checkpoint.pt)")
-    trained_on = json.loads((run / "config.json").read_text()).get("data", {}).get("env_id")
-    if trained_on not in (None, ENV_IDS[config.env]):
-        raise GapError(f"--planner {run} was trained on {trained_on} data, not {config.env}")
+    if is_rig_run(run) or not (run / "checkpoint.pt").is_file():
+        raise GapError(f"--planner {run}: no latent model there (no checkpoint.pt of `gap train`)")
+    if not load_model(run).has_dynamics:
+        raise GapError(f"--planner {run}: its model has no latent dynamics to plan with")
+    stored = run / "config.json"
+    trained_on = json.loads(stored.read_text()).get("data", {}) if stored.is_file() else {}
+    if trained_on.get("env_id", ENV_IDS[config.env]) != ENV_IDS[config.env]:
+        raise GapError(
+            f"--planner {run} was trained on {trained_on['env_id']} data, not {config.env}"
+        )
     if not 1 <= config.replan_every <= CEMConfig.horizon:
         raise GapError(
             f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"

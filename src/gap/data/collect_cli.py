@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from gap.data.collect import CollectConfig, collect
+from gap.errors import GapError
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -29,11 +30,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--replan-every",
         type=int,
-        default=defaults.replan_every,
-        help="with --planner: execute this many actions of each plan (as gap eval)",
+        help="with --planner: execute this many actions of each plan (as gap eval;"
+        f" default {defaults.replan_every})",
     )
     parser.add_argument(
-        "--cost", default=defaults.cost, help="with --planner: the planning cost (as gap eval)"
+        "--cost", help=f"with --planner: the planning cost (as gap eval; default {defaults.cost})"
     )
     parser.add_argument("--out", required=True, help="dataset folder to create")
     parser.add_argument("--force", action="store_true", help="replace an existing dataset")
@@ -46,6 +47,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    planning = {"replan_every": args.replan_every, "cost": args.cost}
+    planning = {k: v for k, v in planning.items() if v is not None}
+    if planning and args.planner is None:
+        raise GapError("--replan-every and --cost set how --planner plans; give --planner too")
     config = CollectConfig(
         env=args.env,
         episodes=args.episodes,
@@ -54,8 +59,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         layout=args.layout,
         planner=args.planner,
-        replan_every=args.replan_every,
-        cost=args.cost,
+        **planning,
     )
     path = collect(config, args.out, force=args.force, ray=args.ray)
     print(f"wrote {config.episodes} episodes x {config.steps} steps to {path}")

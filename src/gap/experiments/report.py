@@ -208,8 +208,11 @@ FOUND_DONE_SECONDS = 1.0  # a stage this quick only found its outputs already wr
 
 def _stage_minutes(seconds: float) -> str:
     """A stage's minutes, or that it was found done (its outputs were there, so it was not
-    timed: a reproduction resumed in a folder that held them but no timings.json)."""
-    return f"{seconds / 60:.1f}" if seconds > FOUND_DONE_SECONDS else "found done, not timed"
+    timed: a reproduction resumed in a folder that held them but no timings.json); a stage
+    that ran for under 3 seconds reads "< 0.1" rather than 0.0."""
+    if seconds <= FOUND_DONE_SECONDS:
+        return "found done, not timed"
+    return f"{seconds / 60:.1f}" if seconds >= 3.0 else "< 0.1"
 
 
 def write_report(
