@@ -22,7 +22,6 @@ only, residual dynamics, 8 past actions) instead of the paper's.
 from __future__ import annotations
 
 import argparse
-import platform
 import tempfile
 import time
 from dataclasses import replace
@@ -34,20 +33,9 @@ from torch.utils.flop_counter import FlopCounterMode
 from gap.models.registry import MODEL_NAMES, build_model
 from gap.training.batches import to_device
 from gap.training.presets import PRESETS
-from gap.training.runtime import native_bf16
+from gap.training.runtime import cpu_name, native_bf16
 from gap.training.synthetic import toy_dataset
 from gap.training.trainer import Trainer
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as file:
-            for line in file:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def synchronize(device: torch.device) -> None:

@@ -15,7 +15,7 @@ from gap.models.diagnostics import (
     shuffle_actions,
     shuffled_action_errors,
 )
-from gap.models.image_model import pick_steps
+from gap.models.image_model import RELATIVE_FLOOR, pick_steps
 
 B, H = 4, 3
 
@@ -66,6 +66,38 @@ def test_consistency_enters_the_loss_and_its_gradient_reaches_the_dynamics(batch
     assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
     # the target is stop-gradient: the encoder gets gradient only through the rollout's start
     assert with_term.decoder.fc[0][0].weight.grad is None
+
+
+def test_relative_consistency_is_the_plain_term_over_the_copying_error(batch):
+    frames, actions, goal, start = batch
+    model = _model("gap")
+    with torch.no_grad():
+        start_mean = model.posterior_means(frames[:, :1], goal, start)[:, 0]
+        means = model.posterior_means(frames[:, 1:], goal, start)
+    rolled = means + 0.1
+    plain = float(model.consistency(rolled, frames[:, 1:], goal, start))
+    relative = float(model.consistency(rolled, frames[:, 1:], goal, start, start_mean))
+    copying = (start_mean.unsqueeze(1) - means).square().sum(-1).mean()
+    assert relative == pytest.approx(plain / (float(copying) + RELATIVE_FLOOR), rel=1e-4)
+    copy = start_mean.unsqueeze(1).expand_as(means)  # copying the start scores about 1
+    ratio = float(model.consistency(copy, frames[:, 1:], goal, start, start_mean))
+    assert ratio == pytest.approx(float(copying) / (float(copying) + RELATIVE_FLOOR), rel=1e-4)
+    # the loss carries the ratio in place of the plain term
+    configs = [ModelConfig(consistency_weight=1.0, consistency_relative=r) for r in (False, True)]
+    outs = []
+    for config in configs:
+        torch.manual_seed(0)
+        outs.append(build_model("gap", config).loss(frames, actions, goal, start, H, sample=False))
+    plain_out, relative_out = outs
+    difference = float((relative_out.total - plain_out.total).detach())
+    terms = float(relative_out.terms["consistency"] - plain_out.terms["consistency"])
+    assert difference == pytest.approx(terms, rel=1e-4, abs=1e-4) and abs(terms) > 1e-3
+    # its gradient reaches the encoder through the start's posterior mean alone
+    model.zero_grad()
+    start_grad = model.encode(frames[:, 0], goal).mean
+    model.consistency(rolled, frames[:, 1:], goal, start, start_grad).backward()
+    grads = [p.grad for p in model.encoder.parameters()]
+    assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
 
 
 def test_consistency_warmup_scales_only_the_consistency_term(batch):

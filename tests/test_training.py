@@ -285,6 +285,8 @@ def test_cli_train_writes_a_complete_run_dir_and_resumes(tmp_path, tiny_blocks_p
     assert info["config"]["iterations"] == 4 and info["config"]["seed"] == 3
     assert info["config"]["model_config"]["latent_dim"] == 256
     assert info["git_commit"] and info["data"]["env_id"] == "gap/Blocks-v0"
+    capability = torch.backends.cpu.get_cpu_capability()
+    assert info["runtime"]["cpu"] and info["runtime"]["cpu_capability"] == capability
     assert (run_dir / "checkpoint.pt").exists() and list((run_dir / "tb").glob("events.*"))
     assert json.loads((run_dir / "metrics.json").read_text())["iteration"] == 4
     model = load_model(run_dir)
@@ -315,6 +317,7 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args += ["--out", str(run_dir), "--no-progress", "--iterations", "3", "--consistency", "2.5"]
     args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
     args += ["--episode-goals", "0.25", "--consistency-warmup", "2", "--dynamics-width", "48"]
+    args += ["--consistency-relative", "on"]
     assert main(args) == 0
     config = json.loads((run_dir / "config.json").read_text())["config"]
     assert config["episode_goal_fraction"] == pytest.approx(0.25)
@@ -322,6 +325,7 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     stored = config["model_config"]
     assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0
     assert stored["residual_dynamics"] is True and stored["action_history"] == 2
+    assert stored["consistency_relative"] is True
     assert load_model(run_dir).config.consistency_weight == 2.5
     widths = [layer.out_features for layer in load_model(run_dir).dynamics.net[:-1:2]]
     assert widths == [48, 48, 48] and stored["dynamics_width"] == 48

@@ -150,7 +150,8 @@ def _objective(out: Path, model: str) -> str:
     if model_config.consistency_weight > 0:
         scored = model_config.consistency_steps
         on = f" on {scored} random steps" if scored else ""
-        parts.append(f"latent consistency {model_config.consistency_weight:g}{on}")
+        relative = " relative to copying z_t" if model_config.consistency_relative else ""
+        parts.append(f"latent consistency {model_config.consistency_weight:g}{on}{relative}")
     if model_config.prediction_weight != 1.0:
         parts.append(f"prediction weight {model_config.prediction_weight:g}")
     if model_config.residual_dynamics:

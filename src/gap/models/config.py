@@ -57,6 +57,12 @@ class ModelConfig:
     # without replacement (0 = all H). The term's target encodings are most of an iteration's
     # cost at H = 15; a random subset keeps the mean over steps unbiased at a fraction of it.
     consistency_steps: int = 0
+    # Whether the consistency term is divided by the same batch's error of copying the start
+    # latent, mean sum_d (mu(s_t) - sg(mu(s_{t+h})))^2 on the scored steps (False = the plain
+    # term; the gradient reaches the encoder through mu(s_t) when the dynamics trains it).
+    # The ratio is scale-free: shrinking every latent, which lowers the plain term and leads
+    # to GAP's goal-image plateau (docs/models.md), does not lower it.
+    consistency_relative: bool = False
     # Whether the rollout's terms (decoded predictions, consistency) train the encoder through
     # the rollout's start latent (True = the paper's joint training). False rolls out from
     # sg(z_t): the encoder then learns from the reconstruction and the KL only, so the

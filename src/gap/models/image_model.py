@@ -11,6 +11,10 @@ from gap.models.base import LatentModel, LossOutput, float_images
 from gap.models.blocks import Decoder, Encoder
 from gap.models.config import ModelConfig
 
+# Added to the copying error that divides the relative consistency term (sum over the latent
+# dimensions): a batch whose frames do not move cannot blow the term up.
+RELATIVE_FLOOR = 1e-4
+
 
 class ImageModel(LatentModel):
     """enc(s_t [, c]) -> z_t; z_{t+h+1} = f(z_{t+h}, a_{t+h}); dec(z_{t+h}) -> target_{t+h}.
@@ -114,7 +118,12 @@ class ImageModel(LatentModel):
             scored = self.config.consistency_steps
             if 0 < scored < horizon:
                 rolled, future = pick_steps(rolled, future, scored, generator)
-            consistency = self.consistency(rolled, float_images(future), goal, start)
+            start_mean = None
+            if self.config.consistency_relative:
+                start_mean = posterior.mean
+                if not self.config.dynamics_trains_encoder:
+                    start_mean = start_mean.detach()
+            consistency = self.consistency(rolled, float_images(future), goal, start, start_mean)
             total = total + consistency_scale * self.config.consistency_weight * consistency
             terms["consistency"] = consistency.detach()
         return LossOutput(total, terms)
@@ -125,17 +134,25 @@ class ImageModel(LatentModel):
         frames: torch.Tensor,
         goal: torch.Tensor | None,
         start: torch.Tensor | None,
+        start_mean: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Latent consistency: mean over samples and steps of sum_d (z_h - sg(mu_h))^2.
 
         ``rolled`` (B, H, L) are rolled-out latents and ``frames`` (B, H, 3, 64, 64) the true
         frames they stand for; mu_h is the encoder's posterior mean of frame h with the same
         conditioning image, computed without gradient (the target does not move toward the
-        rollout, so the encoder cannot collapse to make the term small).
+        rollout, so the encoder cannot collapse to make the term small). With ``start_mean``
+        (B, L), mu of the rollout's start frame, the term is divided by the mean of
+        sum_d (start_mean - mu_h)^2, the error of copying it (`consistency_relative`); its
+        gradient through ``start_mean`` makes the ratio, not only its value, scale-free.
         """
         with torch.no_grad():
             target = self.posterior_means(frames, goal, start)
-        return (rolled.float() - target).square().sum(-1).mean()
+        error = (rolled.float() - target).square().sum(-1).mean()
+        if start_mean is None:
+            return error
+        copying = (start_mean.float().unsqueeze(1) - target).square().sum(-1).mean()
+        return error / (copying + RELATIVE_FLOOR)
 
 
 def pick_steps(

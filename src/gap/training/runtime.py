@@ -9,6 +9,7 @@ where bf16 would be emulated and slower. docs/models.md shows that the loss curv
 from __future__ import annotations
 
 import contextlib
+import platform
 from dataclasses import dataclass
 
 import torch
@@ -36,10 +37,26 @@ class Runtime:
             "precision": self.precision,
             "torch": torch.__version__,
             "threads": torch.get_num_threads(),
+            # the CPU and the kernels torch picks for it: the same seed trains a different
+            # model on another kind of CPU (docs/models.md), so a run says where it ran
+            "cpu": cpu_name(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         }
         if self.device.type == "cuda":
             info["gpu"] = torch.cuda.get_device_name(self.device)
         return info
+
+
+def cpu_name() -> str:
+    """The CPU's model name (from /proc/cpuinfo on Linux)."""
+    try:
+        with open("/proc/cpuinfo") as file:
+            for line in file:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def resolve_device(name: str) -> torch.device:

@@ -70,6 +70,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="rollout steps the consistency term scores per sample, drawn at random (0: all)",
     )
     parser.add_argument(
+        "--consistency-relative",
+        choices=("on", "off"),
+        help="on: divide the consistency term by the batch's error of copying z_t, a"
+        " scale-free term (off: the plain one; docs/models.md)",
+    )
+    parser.add_argument(
         "--prediction-weight",
         type=float,
         help="weight of decoded predictions h >= 1 against the reconstruction (1: the paper's;"
@@ -146,6 +152,9 @@ def build_config(args: argparse.Namespace):
         "beta": args.beta,
         "consistency_weight": args.consistency,
         "consistency_steps": args.consistency_steps,
+        "consistency_relative": None
+        if args.consistency_relative is None
+        else args.consistency_relative == "on",
         "prediction_weight": args.prediction_weight,
         "action_history": args.action_history,
         "dynamics_width": args.dynamics_width,
