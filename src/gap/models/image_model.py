@@ -119,10 +119,9 @@ class ImageModel(LatentModel):
             if 0 < scored < horizon:
                 rolled, future = pick_steps(rolled, future, scored, generator)
             start_mean = None
-            if self.config.consistency_relative:
-                start_mean = posterior.mean
-                if not self.config.dynamics_trains_encoder:
-                    start_mean = start_mean.detach()
+            if self.config.consistency_relative:  # its gradient goes where the rollout's does
+                trains = self.config.dynamics_trains_encoder
+                start_mean = posterior.mean if trains else posterior.mean.detach()
             consistency = self.consistency(rolled, float_images(future), goal, start, start_mean)
             total = total + consistency_scale * self.config.consistency_weight * consistency
             terms["consistency"] = consistency.detach()

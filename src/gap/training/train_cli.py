@@ -129,6 +129,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def switch(value: str | None) -> bool | None:
+    """An on/off flag as a bool; None where it was not given."""
+    return None if value is None else value == "on"
+
+
 def build_config(args: argparse.Namespace):
     """The preset for ``args.model`` with the command-line overrides applied."""
     from dataclasses import replace
@@ -152,19 +157,13 @@ def build_config(args: argparse.Namespace):
         "beta": args.beta,
         "consistency_weight": args.consistency,
         "consistency_steps": args.consistency_steps,
-        "consistency_relative": None
-        if args.consistency_relative is None
-        else args.consistency_relative == "on",
+        "consistency_relative": switch(args.consistency_relative),
         "prediction_weight": args.prediction_weight,
         "action_history": args.action_history,
         "dynamics_width": args.dynamics_width,
-        "residual_dynamics": None
-        if args.residual_dynamics is None
-        else args.residual_dynamics == "on",
+        "residual_dynamics": switch(args.residual_dynamics),
         "dynamics_init_scale": args.dynamics_init_scale,
-        "dynamics_trains_encoder": None
-        if args.dynamics_trains_encoder is None
-        else args.dynamics_trains_encoder == "on",
+        "dynamics_trains_encoder": switch(args.dynamics_trains_encoder),
     }
     model_overrides = {k: v for k, v in model_overrides.items() if v is not None}
     if model_overrides:
