@@ -443,3 +443,34 @@ def test_rank_correlation_skips_candidates_a_screened_cost_left_unscored():
     true = np.array([1.0, 2.0, 0.0, 3.0, 9.0])
     assert _spearman(predicted, true) == 1.0
     assert _spearman(np.array([np.inf, 0.1, np.inf]), true[:3]) == 0.0  # one pair left
+
+
+def test_verdict_names_plans_that_keep_the_scene_still_only_when_they_do():
+    from gap.experiments.diagnose import Probes, verdict
+
+    steps = np.linspace(0.1, 1.0, 15)
+    rows = {
+        "oracle": {"rate": 1.0},
+        "sim + pixel": {"rate": 0.7},
+        "sim + blurred pixel": {"rate": 1.0},
+        "sim + m cost": {"rate": 0.7},
+        "m": {"rate": 0.1},
+    }
+
+    def probe(plan_copy):
+        return Probes(
+            latent_rollout=0.8 * steps,
+            latent_copy=steps,
+            true_actions=steps,
+            shuffled_actions=1.2 * steps,
+            action_space="image",
+            cost_spearman=0.2,
+            encoder_spearman=0.1,
+            plan_rollout=steps,
+            plan_copy=plan_copy,
+        )
+
+    still = verdict(rows, {"m": probe(0.1 * steps)}, "latent-ramp")
+    moving = verdict(rows, {"m": probe(0.9 * steps)}, "latent-ramp")
+    assert any("its plans barely change the true frames: 10.0x" in line for line in still)
+    assert not any("barely change" in line for line in moving)

@@ -69,7 +69,7 @@ def test_quick_and_paper_training_budgets():
     quick, paper = PRESETS["quick"], PRESETS["paper"]
     blocks = train_config(quick, "blocks", "gap")
     door = train_config(quick, "door", "standard")
-    assert (blocks.episodes, blocks.iterations) == (1600, 5000)
+    assert (blocks.episodes, blocks.iterations) == (1600, 10_000)
     assert (door.episodes, door.iterations) == (1600, 5000)
     assert blocks.model_config == door.model_config  # one objective for every scene
     assert blocks.model_config.dynamics_init_scale == 0  # rollouts start as copies of z_t
@@ -571,3 +571,29 @@ def test_planned_collection_and_merge_refuse_bad_input(smoke_reproduction, tmp_p
         lines = capsys.readouterr().err.strip().splitlines()
         assert len(lines) == 1 and message in lines[0], lines
     assert not any(tmp_path.iterdir())
+
+
+def test_rerun_with_a_larger_budget_resumes_training_and_redoes_what_used_the_model(
+    smoke_reproduction, tmp_path
+):
+    import shutil
+    from dataclasses import replace
+
+    source, _ = smoke_reproduction
+    out = tmp_path / "copy"
+    shutil.copytree(source, out)  # copy2: the modification times stay
+    outputs = [
+        out / "eval" / "gap" / "task1" / "summary.json",
+        out / "diagnose" / "task1" / "summary.json",
+        out / "model-error" / "model_error.csv",
+    ]
+    before = [path.stat().st_mtime_ns for path in outputs]
+    door_eval = out / "eval" / "gap" / "task4" / "summary.json"
+    door_before = door_eval.stat().st_mtime_ns
+    budgets = {**PRESETS["smoke"].scene_budgets, "blocks": (5, 6)}  # 4 -> 6 iterations
+    preset = replace(PRESETS["smoke"], tasks=(1, 4), scene_budgets=budgets)
+    reproduce(preset, out, device="cpu")
+    metrics = json.loads((out / "runs" / "blocks-gap" / "metrics.json").read_text())
+    assert metrics["iteration"] == 6  # resumed, not trained again from the start
+    assert all(path.stat().st_mtime_ns > t for path, t in zip(outputs, before, strict=True))
+    assert door_eval.stat().st_mtime_ns == door_before  # the door's models did not change

@@ -313,6 +313,11 @@ SIMULATED_IMAGE_COST_ROWS = {
 }
 
 
+# random sequences change the true frames' latents this many times more than the model's CEM
+# plans do: the plans keep the scene still (a verdict line names it)
+STALLED_PLANS = 2.0
+
+
 def verdict(rows: dict[str, dict], probes: dict[str, Probes], cost: str = "latent") -> list[str]:
     """A few plain lines per model on which link of its planning loop is weakest, its
     learned row (planned with ``cost``) set against the simulator row with the same cost."""
@@ -362,6 +367,13 @@ def verdict(rows: dict[str, dict], probes: dict[str, Probes], cost: str = "laten
             f" {probe.plan_copy.mean():.4f})"
             + (": the planner exploits the dynamics" if exploited > 2 else "")
         )
+        stalled = probe.latent_copy.mean() / max(probe.plan_copy.mean(), 1e-12)
+        if stalled > STALLED_PLANS and probe.plan_rollout.mean() > probe.plan_copy.mean():
+            lines.append(
+                f"  its plans barely change the true frames: {stalled:.1f}x less latent change"
+                " than random sequences, while its rollouts along them move farther than"
+                " that (the planner picks sequences whose predicted progress does not happen)"
+            )
         lines.append(
             f"  shuffled actions raise its {probe.action_space} error by {gap:+.1%}"
             + (" (action-blind)" if gap < 0.02 else "")

@@ -1,12 +1,13 @@
 """`gap reproduce`: the paper's pipeline in one resumable command, ending in a report.
 
-Stages, each skipped when its output exists (so a rerun resumes where it stopped):
-collect the two datasets, train every model of the preset on each scene, the Theorem 1
-study, Experiment 1 (model error on Task 1), Experiment 2 (success on Tasks 1-4; optionally
-the oracle), then ``report.md``. With ``--ray ADDRESS`` the collections run on the cluster,
-every training is a task of its own, and then the theorem study, Experiment 1 and every
-evaluation run side by side (`gap.scaleout.ray_backend`); the diagnosis, Experiment 3 and
-the report run here.
+Stages: collect the two datasets, train every model of the preset on each scene, the
+Theorem 1 study, Experiment 1 (model error on Task 1), Experiment 2 (success on Tasks 1-4;
+optionally the oracle), then ``report.md``. Each is skipped when its output exists, so a
+rerun resumes where it stopped; an output older than the checkpoint of a model it used (a
+larger budget resumed that training) is made again. With ``--ray ADDRESS`` the collections
+run on the cluster, every training is a task of its own, and then the theorem study,
+Experiment 1 and every evaluation run side by side (`gap.scaleout.ray_backend`); the
+diagnosis, Experiment 3 and the report run here.
 """
 
 from __future__ import annotations
@@ -111,8 +112,10 @@ PRESETS = {
         # seeds 1 and 2). The door keeps 5,000: at 3,000 GAP opened it in 100 % of the
         # trials but Standard in 16 %. Even at 5,000 Standard opens it in 34 % with the
         # paper's mean-over-steps cost, and in 93 % with the last step's (docs/models.md,
-        # "The planning cost, not the init").
-        scene_budgets={"blocks": (1600, 5000), "door": (1600, 5000)},
+        # "The planning cost, not the init"). The blocks then doubled to 10,000: GAP's Task 1
+        # went from 22 / 34 / 8 % to 41 / 47 / 47 % on training seeds 0 / 1 / 2 (resumed
+        # from 5,000 on a float32 host; docs/models.md, "The block budget").
+        scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
     ),
     "paper": ReproducePreset(
         name="paper",
@@ -428,7 +431,8 @@ def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) ->
         m: runs["blocks", m] for m in preset.models if ("blocks", m) in runs and m in MODELS
     }
     labels = {model_label(m, run) for m, run in blocks_runs.items() if MODELS[m].has_decoder}
-    if _table_models(target / "model_error.csv") >= labels:
+    table = target / "model_error.csv"
+    if _table_models(table) >= labels and not _trained_since(table, blocks_runs.values()):
         print(f"{target} exists")
         return
     config = ModelErrorConfig(
@@ -441,6 +445,14 @@ def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) ->
     write_outputs(
         run_experiment([str(r) for r in blocks_runs.values()], config, device), config, target
     )
+
+
+def _trained_since(output: Path, runs) -> bool:
+    """Whether a run's checkpoint was written after ``output``: its model trained further
+    (a preset with a larger budget resumes the training), so ``output`` is out of date."""
+    written = output.stat().st_mtime_ns
+    checkpoints = [Path(run) / "checkpoint.pt" for run in runs if run is not None]
+    return any(c.is_file() and c.stat().st_mtime_ns > written for c in checkpoints)
 
 
 def _table_models(table: Path) -> set[str]:
@@ -464,10 +476,11 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
     if summary.is_file():
         stored = json.loads(summary.read_text())
         stored_config = {**asdict(DiagnoseConfig()), **stored.get("config", {})}
-        if sorted(stored["probes"]) == names and stored_config == asdict(config):
+        same = sorted(stored["probes"]) == names and stored_config == asdict(config)
+        if same and not _trained_since(summary, runs):
             print(f"{target} exists")
             return stored["verdict"]
-        print(f"{target}: diagnosed other models or with other settings, diagnosing again")
+        print(f"{target}: other models, settings or checkpoints, diagnosing again")
     return diagnose([str(r) for r in runs], config, target, device)
 
 
@@ -488,10 +501,13 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> 
     )
     if summary_file.is_file():
         stored = json.loads(summary_file.read_text())
-        if _same_protocol(stored.get("config", {}), config):
+        if _trained_since(summary_file, [run_dir]):
+            print(f"{target}: its model trained further since, evaluating again")
+        elif _same_protocol(stored.get("config", {}), config):
             print(f"{target} exists")
             return stored
-        print(f"{target}: planned with other settings, evaluating again")
+        else:
+            print(f"{target}: planned with other settings, evaluating again")
     planner, _ = build_planner(
         None if run_dir is None else str(run_dir),
         name == "oracle",

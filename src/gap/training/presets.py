@@ -65,6 +65,9 @@ def quick(model: str) -> TrainConfig:
     all steps: 17 % on Task 1; 5,000 at 3 steps: see the README). Earlier choices, by the
     held-out image error on 400 block episodes: lr 3e-4 leaves the "mean target" plateau
     after 300-400 iterations; at 1e-3 the encoder's ReLUs died (before He init).
+    `gap reproduce --preset quick` sets its own budget per scene: 1,600 episodes of each, and
+    10,000 iterations on the blocks, where GAP planned Task 1 about twice as often as after
+    5,000 (docs/models.md, "The block budget").
 
     Models that condition on the goal image take half their goals from anywhere in the
     episode (`episode_goal_fraction` 0.5; docs/models.md, "Hindsight goals let GAP learn that
