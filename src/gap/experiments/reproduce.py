@@ -449,7 +449,10 @@ def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) ->
 
 def _trained_since(output: Path, runs) -> bool:
     """Whether a run's checkpoint was written after ``output``: its model trained further
-    (a preset with a larger budget resumes the training), so ``output`` is out of date."""
+    (a preset with a larger budget resumes the training), so ``output`` is out of date.
+    A missing ``output`` is not out of date: there is nothing to redo."""
+    if not output.is_file():
+        return False
     written = output.stat().st_mtime_ns
     checkpoints = [Path(run) / "checkpoint.pt" for run in runs if run is not None]
     return any(c.is_file() and c.stat().st_mtime_ns > written for c in checkpoints)
