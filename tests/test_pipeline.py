@@ -597,3 +597,25 @@ def test_rerun_with_a_larger_budget_resumes_training_and_redoes_what_used_the_mo
     assert metrics["iteration"] == 6  # resumed, not trained again from the start
     assert all(path.stat().st_mtime_ns > t for path, t in zip(outputs, before, strict=True))
     assert door_eval.stat().st_mtime_ns == door_before  # the door's models did not change
+
+
+def test_an_output_is_out_of_date_once_a_latent_or_rig_run_it_used_trained_further(tmp_path):
+    import os
+
+    from gap.experiments.reproduce import _trained_since
+
+    latent, rig = tmp_path / "latent", tmp_path / "rig"
+    (rig / "policy").mkdir(parents=True)
+    latent.mkdir()
+    checkpoint, pointer = latent / "checkpoint.pt", rig / "policy" / "latest.json"
+    output = tmp_path / "summary.json"
+    for path in (checkpoint, pointer, output):
+        path.write_text("{}")
+    os.utime(output, ns=(2_000, 2_000))
+    for run, model_file in ((latent, checkpoint), (rig, pointer)):
+        os.utime(model_file, ns=(1_000, 1_000))
+        assert not _trained_since(output, [run, None])
+        os.utime(model_file, ns=(3_000, 3_000))  # the model trained after the output
+        assert _trained_since(output, [run])
+        os.utime(model_file, ns=(1_000, 1_000))
+    assert not _trained_since(tmp_path / "missing.json", [latent, rig])

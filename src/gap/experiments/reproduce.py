@@ -454,8 +454,17 @@ def _trained_since(output: Path, runs) -> bool:
     if not output.is_file():
         return False
     written = output.stat().st_mtime_ns
-    checkpoints = [Path(run) / "checkpoint.pt" for run in runs if run is not None]
+    checkpoints = [_checkpoint_file(Path(run)) for run in runs if run is not None]
     return any(c.is_file() and c.stat().st_mtime_ns > written for c in checkpoints)
+
+
+def _checkpoint_file(run: Path) -> Path:
+    """The file a run rewrites whenever its model trains further: a latent model's
+    checkpoint, or the pointer to a RIG run's newest policy checkpoint."""
+    from gap.rig.checkpoint import LATEST, POLICY
+
+    checkpoint = run / "checkpoint.pt"
+    return checkpoint if checkpoint.is_file() else run / POLICY / LATEST
 
 
 def _table_models(table: Path) -> set[str]:
