@@ -1,8 +1,11 @@
 """Do relabelled goals tell a model which way a block should move? Over training samples
 drawn by `gap train`'s own sampler (an episode, a 30-frame chunk, a window of W steps inside
 it), the share of block moves in the window that take the block farther from its position
-in the goal frame: with the chunk-end goal (the paper's), with a goal frame drawn from the
-whole episode (`gap train --episode-goals 1`), and with half of each (docs/models.md).
+in the goal frame, and the share of blocks away from their goal position at the window's
+start that end it closer (the arrival a model can predict without reading the actions):
+with the chunk-end goal (the paper's), with goal frames drawn from the whole episode or
+from the window's past (`gap train --episode-goals P --episode-goals-from S`) for all or
+half of the samples (docs/models.md).
 
     .venv/bin/python scripts/goal_direction.py --data reproduce/quick/data/blocks
 """
@@ -28,8 +31,9 @@ def main() -> None:
     args = parser.parse_args()
     dataset = load(args.data)
     blocks = dataset.states["block_pos"]  # (episodes, frames, blocks, 2)
-    for fraction in (0.0, 0.5, 1.0):
-        sampler = SubTrajectorySampler(dataset, args.chunk_length, episode_goal_fraction=fraction)
+    variants = [(0.0, "episode")] + [(p, s) for s in ("episode", "past") for p in (0.5, 1.0)]
+    for fraction, source in variants:
+        sampler = SubTrajectorySampler(dataset, args.chunk_length, 0, fraction, source)
         # the same seed for every fraction: the same windows, only the goals differ
         rng = np.random.default_rng(args.seed)
         episode, chunk_start, offset, goal_frame = sampler.indices(args.samples, args.window, rng)
@@ -42,15 +46,18 @@ def main() -> None:
                 f"a block moves more than {args.min_move} m in {moved.mean():.1%} of the"
                 " (sample, block) pairs"
             )
-        start_gap = np.linalg.norm(before - goal, axis=-1)[moved]
-        end_gap = np.linalg.norm(after - goal, axis=-1)[moved]
-        name = (
-            "chunk-end goal (the paper's)" if fraction == 0.0 else f"--episode-goals {fraction:g}"
-        )
+        start_gap = np.linalg.norm(before - goal, axis=-1)
+        end_gap = np.linalg.norm(after - goal, axis=-1)
+        away = start_gap > args.min_move
+        arrives = end_gap[away] < start_gap[away] - args.min_move
+        name = "chunk-end goal (the paper's)"
+        if fraction > 0:
+            name = f"--episode-goals {fraction:g} --episode-goals-from {source}"
         print(
             f"{name}: the move takes the block away from its goal position in"
-            f" {(end_gap > start_gap).mean():.1%} of moves"
-            f" (mean change of its distance {np.mean(end_gap - start_gap):+.3f} m)"
+            f" {(end_gap[moved] > start_gap[moved]).mean():.1%} of moves"
+            f" (mean change of its distance {np.mean(end_gap[moved] - start_gap[moved]):+.3f} m);"
+            f" {arrives.mean():.1%} of the blocks away from it end the window closer"
         )
 
 

@@ -83,6 +83,27 @@ def test_episode_goals_come_from_the_whole_episode_and_zero_keeps_the_papers_str
         replace(smoke("gap"), episode_goal_fraction=-0.1)
 
 
+def test_past_goals_lie_at_or_before_the_window_and_replace_only_the_drawn_share():
+    dataset = labelled_dataset(steps=49)
+    sampler = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5, goals_from="past")
+    batch = sampler.sample(4000, 15, np.random.default_rng(3))
+    goal_frame = batch.goal[:, 0, 0, 0].astype(int)
+    first = batch.chunk_start + batch.offset
+    at_chunk_end = goal_frame == batch.chunk_start + 29
+    assert 0.45 < 1 - at_chunk_end.mean() < 0.55  # a past goal never reaches the chunk's end
+    past = goal_frame[~at_chunk_end]
+    assert np.all(past <= first[~at_chunk_end]) and past.min() == 0
+    assert np.array_equal(batch.goal[:, 0, 0, 1], batch.episode)  # the same episode
+    anywhere = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5)
+    same_seed = anywhere.sample(4000, 15, np.random.default_rng(3))
+    for name in ("frames", "actions", "start", "offset"):  # only the goals differ
+        assert np.array_equal(getattr(batch, name), getattr(same_seed, name))
+    with pytest.raises(GapError, match="goals_from"):
+        SubTrajectorySampler(dataset, 30, goals_from="future")
+    with pytest.raises(GapError, match="episode_goals_from"):
+        replace(smoke("gap"), episode_goals_from="future")
+
+
 def test_device_batch_is_float_in_unit_range():
     sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
     batch = to_device(sampler.sample(4, 3, np.random.default_rng(0)), torch.device("cpu"))
@@ -317,10 +338,11 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args += ["--out", str(run_dir), "--no-progress", "--iterations", "3", "--consistency", "2.5"]
     args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
     args += ["--episode-goals", "0.25", "--consistency-warmup", "2", "--dynamics-width", "48"]
-    args += ["--consistency-relative", "on"]
+    args += ["--consistency-relative", "on", "--episode-goals-from", "past"]
     assert main(args) == 0
     config = json.loads((run_dir / "config.json").read_text())["config"]
     assert config["episode_goal_fraction"] == pytest.approx(0.25)
+    assert config["episode_goals_from"] == "past"
     assert config["consistency_warmup"] == 2
     stored = config["model_config"]
     assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0

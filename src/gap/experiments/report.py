@@ -169,7 +169,9 @@ def _objective(out: Path, model: str) -> str:
         parts.append(f"dynamics width {model_config.dynamics_width}")
     episode_goals = config.get("episode_goal_fraction", 0.0)  # absent in older run folders
     if episode_goals > 0:
-        parts.append(f"{episode_goals:g} of the goals from the whole episode")
+        source = config.get("episode_goals_from", "episode")
+        where = "the whole episode" if source == "episode" else "the past of their window"
+        parts.append(f"{episode_goals:g} of the goals from {where}")
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 

@@ -9,7 +9,10 @@ Start offsets are sampled uniformly from those whose window fits in the chunk (t
 code used every offset of every chunk, 30 times the compute per iteration).
 
 Beyond the paper, a fraction of the samples (`episode_goal_fraction`, 0 in the paper) take
-as goal a frame drawn uniformly from their whole episode, before or after the window. Under
+as goal a frame drawn uniformly from their whole episode, before or after the window
+(`goals_from="episode"`), or from the frames at or before the window's first (`"past"`):
+a past goal shows where the blocks were, so a residual to it shrinks only if the window's
+actions push a block back, never by itself. Under
 the chunk-end goal alone a block that moves inside the window nearly always moves toward
 its goal (96 % of the moves on the quick preset's block data), so a goal-conditioned model
 can learn "contact shrinks the residual" without learning the direction of the push
@@ -27,6 +30,7 @@ from gap.data.dataset import Dataset
 from gap.errors import GapError
 from gap.models.base import images_to_tensor
 from gap.models.config import IMAGE_CHANNELS, IMAGE_SIZE
+from gap.training.config import GOAL_SOURCES
 
 
 @dataclass(frozen=True)
@@ -91,13 +95,18 @@ class SubTrajectorySampler:
         chunk_length: int,
         history: int = 0,
         episode_goal_fraction: float = 0.0,
+        goals_from: str = "episode",
     ) -> None:
         validate_dataset(dataset, chunk_length)
         if not 0.0 <= episode_goal_fraction <= 1.0:
             raise GapError(f"episode_goal_fraction must be in [0, 1], got {episode_goal_fraction}")
+        if goals_from not in GOAL_SOURCES:
+            choices = ", ".join(GOAL_SOURCES)
+            raise GapError(f"goals_from must be one of {choices}, not {goals_from!r}")
         self.chunk_length = chunk_length
         self.history = history  # actions before the window that each sample also carries
         self.episode_goal_fraction = episode_goal_fraction
+        self.goals_from = goals_from
         self.episodes = dataset.num_episodes
         self.frames_per_episode = dataset.steps + 1
         # Flat views (no copy for contiguous arrays): frame index e * (steps + 1) + i.
@@ -126,7 +135,10 @@ class SubTrajectorySampler:
         goal_frame = chunk_start + self.chunk_length - 1
         if self.episode_goal_fraction > 0:  # no extra draws otherwise: the paper's stream
             anywhere = rng.random(batch_size) < self.episode_goal_fraction
-            drawn = rng.integers(0, self.frames_per_episode, size=batch_size)
+            last = self.frames_per_episode - 1
+            if self.goals_from == "past":
+                last = chunk_start + offset
+            drawn = rng.integers(0, last + 1, size=batch_size)
             goal_frame = np.where(anywhere, drawn, goal_frame)
         return episode, chunk_start, offset, goal_frame
 

@@ -8,6 +8,8 @@ from typing import Any
 from gap.errors import GapError
 from gap.models.config import ModelConfig
 
+GOAL_SOURCES = ("episode", "past")  # where episode goals come from (training/batches.py)
+
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("auto", "fp32", "bf16")
 # Fields a re-run may change on an existing run directory without refusing to resume.
@@ -33,6 +35,9 @@ class TrainConfig:
     # Beyond the paper (0): the fraction of samples whose goal is a frame drawn uniformly from
     # the whole episode instead of the chunk's last (training/batches.py; docs/models.md)
     episode_goal_fraction: float = 0.0
+    # Where those goals come from: "episode" (any frame) or "past" (a frame at or before the
+    # window's first; docs/models.md, "Goals from the past")
+    episode_goals_from: str = "episode"
     horizon_every: int = 50_000  # K: the horizon grows by one every K iterations ...
     horizon_cap: int = 10  # ... up to this cap: H = min(iteration // K, cap)
     kl_warmup: int = 1_000  # the KL weight ramps linearly from 0 over this many iterations
@@ -86,6 +91,11 @@ class TrainConfig:
         if not 0.0 <= self.episode_goal_fraction <= 1.0:
             raise GapError(
                 f"episode_goal_fraction must be in [0, 1], got {self.episode_goal_fraction}"
+            )
+        if self.episode_goals_from not in GOAL_SOURCES:
+            raise GapError(
+                f"episode_goals_from must be one of {', '.join(GOAL_SOURCES)},"
+                f" got {self.episode_goals_from!r}"
             )
         if not 0 < self.held_out_fraction < 1:
             raise GapError("held_out_fraction must be between 0 and 1")

@@ -60,6 +60,7 @@ class RunData:
     episodes: int | None
     held_out_fraction: float
     episode_goal_fraction: float
+    episode_goals_from: str = "episode"
     fingerprint: str | None = None  # `dataset_fingerprint` of the episodes it trained on
 
 
@@ -71,6 +72,7 @@ def run_data(config: dict[str, Any]) -> RunData:
         episodes=train.get("episodes"),
         held_out_fraction=train["held_out_fraction"],
         episode_goal_fraction=train.get("episode_goal_fraction", 0.0),
+        episode_goals_from=train.get("episode_goals_from", "episode"),
         fingerprint=config.get("data", {}).get("fingerprint"),
     )
 
@@ -158,7 +160,9 @@ def train_ensemble(
     history = model.config.action_history
     model.eval().requires_grad_(False)
     rng = np.random.default_rng(config.seed)
-    sampler = SubTrajectorySampler(train, data.chunk_length, history, data.episode_goal_fraction)
+    sampler = SubTrajectorySampler(
+        train, data.chunk_length, history, data.episode_goal_fraction, data.episode_goals_from
+    )
     windows = encode_windows(model, sampler, config.windows, horizon, rng, device, progress)
     held_out_windows = encode_windows(
         model,

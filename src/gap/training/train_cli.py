@@ -8,7 +8,7 @@ import sys
 from gap.env_ids import ENV_IDS
 from gap.errors import GapError
 from gap.models.registry import MODEL_NAMES
-from gap.training.config import DEVICES, PRECISIONS
+from gap.training.config import DEVICES, GOAL_SOURCES, PRECISIONS
 from gap.training.presets import PRESETS
 
 
@@ -45,6 +45,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         metavar="P",
         help="fraction of samples whose goal is any frame of their episode instead of the"
         " chunk's last (0: the paper's hindsight relabelling; docs/models.md)",
+    )
+    parser.add_argument(
+        "--episode-goals-from",
+        choices=GOAL_SOURCES,
+        help="where --episode-goals draws its goals: episode (any frame, the quick preset's) or"
+        " past (a frame at or before the window's first; docs/models.md)",
     )
     parser.add_argument(
         "--ema",
@@ -151,6 +157,7 @@ def build_config(args: argparse.Namespace):
         episodes=args.episodes,
         ema_decay=args.ema,
         episode_goal_fraction=args.episode_goals,
+        episode_goals_from=args.episode_goals_from,
         consistency_warmup=args.consistency_warmup,
     )
     model_overrides = {

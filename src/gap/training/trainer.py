@@ -143,7 +143,11 @@ class Trainer:
         self.noise.manual_seed(config.seed)
         history = config.model_config.action_history
         self.sampler = SubTrajectorySampler(
-            train, config.chunk_length, history, config.episode_goal_fraction
+            train,
+            config.chunk_length,
+            history,
+            config.episode_goal_fraction,
+            config.episode_goals_from,
         )
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
