@@ -18,6 +18,7 @@ import numpy as np
 
 from gap.data.storage import load
 from gap.training.batches import SubTrajectorySampler
+from gap.training.config import GOAL_SOURCES
 
 
 def main() -> None:
@@ -31,7 +32,7 @@ def main() -> None:
     args = parser.parse_args()
     dataset = load(args.data)
     blocks = dataset.states["block_pos"]  # (episodes, frames, blocks, 2)
-    variants = [(0.0, "episode")] + [(p, s) for s in ("episode", "past") for p in (0.5, 1.0)]
+    variants = [(0.0, "episode")] + [(p, s) for s in GOAL_SOURCES for p in (0.5, 1.0)]
     for fraction, source in variants:
         sampler = SubTrajectorySampler(dataset, args.chunk_length, 0, fraction, source)
         # the same seed for every fraction: the same windows, only the goals differ
