@@ -15,7 +15,7 @@ from gap.models.diagnostics import (
     shuffle_actions,
     shuffled_action_errors,
 )
-from gap.models.image_model import RELATIVE_FLOOR, pick_steps
+from gap.models.image_model import RELATIVE_FLOOR, action_contrast, random_steps, take_steps
 
 B, H = 4, 3
 
@@ -119,10 +119,11 @@ def test_consistency_warmup_scales_only_the_consistency_term(batch):
         replace(smoke("gap"), consistency_warmup=-1)
 
 
-def test_pick_steps_takes_distinct_steps_of_each_sample_with_their_frames():
+def test_random_steps_takes_distinct_steps_of_each_sample_with_their_frames():
     latents = torch.arange(5 * 6, dtype=torch.float32).reshape(5, 6, 1)
     frames = latents[..., None, None].expand(5, 6, 3, 2, 2)
-    picked, picked_frames = pick_steps(latents, frames, 4, torch.Generator().manual_seed(0))
+    index = random_steps(5, 6, 4, torch.Generator().manual_seed(0), "cpu")
+    picked, picked_frames = take_steps(latents, index), take_steps(frames, index)
     assert picked.shape == (5, 4, 1) and picked_frames.shape == (5, 4, 3, 2, 2)
     for row in range(5):
         steps = picked[row, :, 0] - 6 * row
@@ -145,6 +146,75 @@ def test_consistency_on_a_step_subset_scores_only_those_steps(batch):
     expected = per_step.gather(1, order).mean()
     assert float(out.terms["consistency"]) == pytest.approx(float(expected), rel=1e-4)
     assert float(out.terms["consistency"]) != pytest.approx(float(per_step.mean()), rel=1e-3)
+
+
+def test_action_contrast_is_log_one_plus_n_when_every_sequence_lands_as_near():
+    g = torch.Generator().manual_seed(0)
+    target = torch.randn(5, 2, 8, generator=g)
+    rolled = target + 0.1 * torch.randn(5, 2, 8, generator=g)
+    negatives = rolled.expand(3, 5, 2, 8)
+    assert float(action_contrast(rolled, negatives, target)) == pytest.approx(np.log(4), rel=1e-6)
+    farther = target + 0.5 * torch.randn(3, 5, 2, 8, generator=g)
+    nearer = target + 0.01 * torch.randn(3, 5, 2, 8, generator=g)
+    assert float(action_contrast(rolled, farther, target)) < 0.1
+    assert float(action_contrast(rolled, nearer, target)) > np.log(4)
+    # scale-free: shrinking every latent does not lower it
+    moderate = target + 0.15 * torch.randn(3, 5, 2, 8, generator=g)
+    value = float(action_contrast(rolled, moderate, target))
+    assert 0.1 < value < np.log(4)
+    shrunk = action_contrast(0.5 * rolled, 0.5 * moderate, 0.5 * target)
+    assert float(shrunk) == pytest.approx(value, rel=0.01)
+
+
+def test_negative_rollouts_use_other_samples_actions_and_each_samples_own_past():
+    torch.manual_seed(0)
+    config = ModelConfig(action_history=2, action_contrast_weight=1.0, action_contrast_negatives=3)
+    model = build_model("standard", config)
+    g = torch.Generator().manual_seed(2)
+    first, actions = torch.randn(5, 256, generator=g), torch.rand(5, H, 4, generator=g)
+    history = torch.rand(5, 2, 4, generator=g)
+    with torch.no_grad():
+        negatives = model.negative_rollouts(first, actions, history, g)
+        assert negatives.shape == (3, 5, H, 256)
+        for b in range(5):
+            used = []
+            for n in range(3):
+                matches = [
+                    j
+                    for j in range(5)
+                    if torch.allclose(
+                        negatives[n, b],
+                        model.rollout(first[b : b + 1], actions[j : j + 1], history[b : b + 1])[0],
+                        rtol=1e-4,
+                        atol=1e-5,
+                    )
+                ]
+                assert len(matches) == 1 and matches[0] != b
+                used.append(matches[0])
+            assert len(set(used)) == 3
+        assert model.negative_rollouts(first[:1], actions[:1], history[:1], g) is None
+
+
+def test_action_contrast_enters_the_loss_and_is_log_one_plus_n_for_an_action_blind_model(batch):
+    frames, actions, goal, start = batch
+    torch.manual_seed(0)
+    # residual dynamics with a zero last layer: every rollout copies z_t, whatever the actions
+    config = ModelConfig(
+        residual_dynamics=True, dynamics_init_scale=0.0, action_contrast_weight=2.0
+    )
+    model = build_model("gap", config)
+    out = model.loss(frames, actions, goal, start, H, sample=False)
+    assert float(out.terms["action_contrast"]) == pytest.approx(np.log(B), rel=1e-5)  # B - 1 others
+    assert "consistency" not in out.terms
+    base = replace(config, action_contrast_weight=0.0)
+    torch.manual_seed(0)
+    plain = build_model("gap", base).loss(frames, actions, goal, start, H, sample=False)
+    assert "action_contrast" not in plain.terms
+    difference = float(out.total.detach() - plain.total)
+    assert difference == pytest.approx(2.0 * float(out.terms["action_contrast"]), rel=1e-4)
+    out.total.backward()
+    last = [p for p in model.dynamics.parameters() if p.dim() == 2][-1]
+    assert last.grad is not None and float(last.grad.abs().sum()) > 0
 
 
 def test_shuffled_actions_do_not_matter_to_a_model_that_ignores_them(batch):
@@ -207,6 +277,7 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         config = paper(name)
         assert config.model_config == ModelConfig()
         assert config.model_config.consistency_weight == 0.0
+        assert config.model_config.action_contrast_weight == 0.0
         assert config.model_config.prediction_weight == 1.0
         assert not config.model_config.residual_dynamics
         assert config.model_config.dynamics_init_scale == 1.0

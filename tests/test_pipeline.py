@@ -490,6 +490,10 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
         ),
         "c": ({"zero_init_dynamics": True}, "paper's + zero-initialised dynamics"),
         "d": ({"zero_init_dynamics": False}, "paper's"),
+        "f": (
+            {"action_contrast_weight": 0.5},
+            "paper's + action contrast 0.5 against 4 other sequences",
+        ),
     }
     for model, (model_config, expected) in cases.items():
         run = tmp_path / "runs" / f"blocks-{model}"

@@ -339,6 +339,7 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
     args += ["--episode-goals", "0.25", "--consistency-warmup", "2", "--dynamics-width", "48"]
     args += ["--consistency-relative", "on", "--episode-goals-from", "past"]
+    args += ["--action-contrast", "0.5", "--action-contrast-negatives", "2"]
     assert main(args) == 0
     config = json.loads((run_dir / "config.json").read_text())["config"]
     assert config["episode_goal_fraction"] == pytest.approx(0.25)
@@ -348,6 +349,7 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0
     assert stored["residual_dynamics"] is True and stored["action_history"] == 2
     assert stored["consistency_relative"] is True
+    assert stored["action_contrast_weight"] == 0.5 and stored["action_contrast_negatives"] == 2
     assert load_model(run_dir).config.consistency_weight == 2.5
     widths = [layer.out_features for layer in load_model(run_dir).dynamics.net[:-1:2]]
     assert widths == [48, 48, 48] and stored["dynamics_width"] == 48

@@ -152,6 +152,11 @@ def _objective(out: Path, model: str) -> str:
         on = f" on {scored} random steps" if scored else ""
         relative = " relative to copying z_t" if model_config.consistency_relative else ""
         parts.append(f"latent consistency {model_config.consistency_weight:g}{on}{relative}")
+    if model_config.action_contrast_weight > 0:
+        parts.append(
+            f"action contrast {model_config.action_contrast_weight:g}"
+            f" against {model_config.action_contrast_negatives} other sequences"
+        )
     if model_config.prediction_weight != 1.0:
         parts.append(f"prediction weight {model_config.prediction_weight:g}")
     if model_config.residual_dynamics:

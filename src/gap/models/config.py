@@ -63,6 +63,14 @@ class ModelConfig:
     # The ratio is scale-free: shrinking every latent, which lowers the plain term and leads
     # to GAP's goal-image plateau (docs/models.md), does not lower it.
     consistency_relative: bool = False
+    # Action contrast (not in the paper; 0 = off): the weight of an InfoNCE term over action
+    # sequences. On the steps the consistency term scores, the rollout under the sample's own
+    # actions must land nearer the encoder's posterior mean of the true frame than rollouts
+    # from the same start under other samples' actions (``action_contrast_negatives`` of
+    # them), with distances in units of the batch's mean own-action distance. A dynamics
+    # that predicts the same future whatever the actions scores log(1 + negatives).
+    action_contrast_weight: float = 0.0
+    action_contrast_negatives: int = 4
     # Whether the rollout's terms (decoded predictions, consistency) train the encoder through
     # the rollout's start latent (True = the paper's joint training). False rolls out from
     # sg(z_t): the encoder then learns from the reconstruction and the KL only, so the
@@ -87,10 +95,15 @@ class ModelConfig:
             raise GapError(f"dynamics_width must be positive, got {self.dynamics_width}")
         if self.consistency_steps < 0:
             raise GapError(f"consistency_steps must be non-negative, got {self.consistency_steps}")
+        if self.action_contrast_negatives < 1:
+            raise GapError(
+                f"action_contrast_negatives must be positive, got {self.action_contrast_negatives}"
+            )
         if self.latent_dim < 1 or self.action_dim < 1:
             raise GapError("latent_dim and action_dim must be positive")
         weights = (self.beta, self.inverse_beta, self.inverse_dynamics_weight)
-        if min(weights) < 0 or min(self.consistency_weight, self.prediction_weight) < 0:
+        loss_weights = (self.consistency_weight, self.prediction_weight)
+        if min(weights) < 0 or min(*loss_weights, self.action_contrast_weight) < 0:
             raise GapError("loss weights must be non-negative")
         if self.residual_activation not in ("linear", "tanh"):
             raise GapError(

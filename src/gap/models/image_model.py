@@ -113,19 +113,61 @@ class ImageModel(LatentModel):
         terms = {"recon": sse[:, 0].mean().detach(), "kl": kl.detach()}
         if horizon > 0 and decoded_steps > 1:
             terms["pred"] = sse[:, 1:].mean().detach()
-        if horizon > 0 and self.config.consistency_weight > 0:
+        consistency_on = self.config.consistency_weight > 0
+        contrast_on = self.config.action_contrast_weight > 0
+        if horizon > 0 and (consistency_on or contrast_on):
             rolled, future = latents[:, 1:], frames[:, 1:steps]
+            index = None
             scored = self.config.consistency_steps
             if 0 < scored < horizon:
-                rolled, future = pick_steps(rolled, future, scored, generator)
-            start_mean = None
-            if self.config.consistency_relative:  # its gradient goes where the rollout's does
-                trains = self.config.dynamics_trains_encoder
-                start_mean = posterior.mean if trains else posterior.mean.detach()
-            consistency = self.consistency(rolled, float_images(future), goal, start, start_mean)
-            total = total + consistency_scale * self.config.consistency_weight * consistency
-            terms["consistency"] = consistency.detach()
+                index = random_steps(batch, horizon, scored, generator, rolled.device)
+                rolled, future = take_steps(rolled, index), take_steps(future, index)
+            with torch.no_grad():
+                target = self.posterior_means(float_images(future), goal, start)
+            if consistency_on:
+                start_mean = None
+                if self.config.consistency_relative:  # its gradient goes where the rollout's
+                    trains = self.config.dynamics_trains_encoder
+                    start_mean = posterior.mean if trains else posterior.mean.detach()
+                consistency = consistency_to(rolled, target, start_mean)
+                total = total + consistency_scale * self.config.consistency_weight * consistency
+                terms["consistency"] = consistency.detach()
+            if contrast_on:
+                negatives = self.negative_rollouts(first, actions[:, :horizon], history, generator)
+                if negatives is not None:
+                    if index is not None:
+                        negatives = take_steps(
+                            negatives.flatten(0, 1), index.repeat(len(negatives), 1)
+                        )
+                        negatives = negatives.reshape(-1, *rolled.shape)
+                    contrast = action_contrast(rolled, negatives, target)
+                    weight = consistency_scale * self.config.action_contrast_weight
+                    total = total + weight * contrast
+                    terms["action_contrast"] = contrast.detach()
         return LossOutput(total, terms)
+
+    def negative_rollouts(
+        self,
+        first: torch.Tensor,
+        actions: torch.Tensor,
+        history: torch.Tensor | None,
+        generator: torch.Generator | None,
+    ) -> torch.Tensor | None:
+        """Rollouts from each sample's start latent ``first`` (B, L) under the action
+        sequences of ``action_contrast_negatives`` other samples of the batch (each a distinct
+        cyclic shift, so no sample gets its own): (N, B, H, L). The ``history`` before the
+        window is the sample's own past, and stays. None for a batch of one."""
+        batch = first.shape[0]
+        count = min(self.config.action_contrast_negatives, batch - 1)
+        if count == 0:
+            return None
+        shifts = torch.randperm(batch - 1, generator=generator, device=first.device)[:count] + 1
+        rows = (torch.arange(batch, device=first.device).unsqueeze(0) + shifts.unsqueeze(1)) % batch
+        others = actions[rows.flatten()]  # (N * B, H, A)
+        starts = first.repeat(count, 1)
+        past = None if history is None else history.repeat(count, 1, 1)
+        rolled = self.rollout(starts, others, past)
+        return rolled.reshape(count, batch, *rolled.shape[1:])
 
     def consistency(
         self,
@@ -147,23 +189,48 @@ class ImageModel(LatentModel):
         """
         with torch.no_grad():
             target = self.posterior_means(frames, goal, start)
-        error = (rolled.float() - target).square().sum(-1).mean()
-        if start_mean is None:
-            return error
-        copying = (start_mean.float().unsqueeze(1) - target).square().sum(-1).mean()
-        return error / (copying + RELATIVE_FLOOR)
+        return consistency_to(rolled, target, start_mean)
 
 
-def pick_steps(
-    latents: torch.Tensor, frames: torch.Tensor, count: int, generator: torch.Generator | None
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``count`` random steps of each sample, without replacement: latents (B, H, L) and
-    frames (B, H, 3, 64, 64) -> (B, count, L) and (B, count, 3, 64, 64)."""
-    batch, steps = latents.shape[:2]
-    order = torch.rand(batch, steps, generator=generator, device=latents.device).argsort(dim=1)
-    index = order[:, :count]
-    rows = torch.arange(batch, device=latents.device).unsqueeze(1)
-    return latents[rows, index], frames[rows, index]
+def consistency_to(
+    rolled: torch.Tensor, target: torch.Tensor, start_mean: torch.Tensor | None = None
+) -> torch.Tensor:
+    """`ImageModel.consistency` given the posterior means ``target`` (B, S, L)."""
+    error = (rolled.float() - target).square().sum(-1).mean()
+    if start_mean is None:
+        return error
+    copying = (start_mean.float().unsqueeze(1) - target).square().sum(-1).mean()
+    return error / (copying + RELATIVE_FLOOR)
+
+
+def action_contrast(
+    rolled: torch.Tensor, negatives: torch.Tensor, target: torch.Tensor
+) -> torch.Tensor:
+    """InfoNCE over action sequences: ``rolled`` (B, S, L) under the samples' own actions,
+    ``negatives`` (N, B, S, L) under other samples' actions, ``target`` (B, S, L) the
+    posterior means of the true frames. Distances are sum_d squared errors divided by the
+    batch's mean own-action distance (without gradient), so the term is scale-free; it is
+    log(1 + N) where every sequence lands as near, and falls toward 0 as the own actions'
+    rollout lands nearer than the others'."""
+    own = (rolled.float() - target).square().sum(-1)  # (B, S)
+    other = (negatives.float() - target).square().sum(-1)  # (N, B, S)
+    scale = own.mean().detach() + RELATIVE_FLOOR
+    logits = -torch.cat([own.unsqueeze(0), other]) / scale
+    return -torch.log_softmax(logits, dim=0)[0].mean()
+
+
+def random_steps(
+    batch: int, steps: int, count: int, generator: torch.Generator | None, device
+) -> torch.Tensor:
+    """``count`` random steps of each of ``batch`` samples, without replacement: (B, count)."""
+    order = torch.rand(batch, steps, generator=generator, device=device).argsort(dim=1)
+    return order[:, :count]
+
+
+def take_steps(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """The steps ``index`` (B, count) of ``values`` (B, S, ...): (B, count, ...)."""
+    rows = torch.arange(values.shape[0], device=values.device).unsqueeze(1)
+    return values[rows, index]
 
 
 def align(reference: torch.Tensor, image: torch.Tensor | None) -> torch.Tensor:

@@ -82,6 +82,20 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " scale-free term (off: the plain one; docs/models.md)",
     )
     parser.add_argument(
+        "--action-contrast",
+        type=float,
+        metavar="W",
+        help="weight of an InfoNCE term: the rollout under a sample's own actions must land"
+        " nearer the encoder's latent of the true frames than under other samples' actions"
+        " (0: off, the paper's; docs/models.md)",
+    )
+    parser.add_argument(
+        "--action-contrast-negatives",
+        type=int,
+        metavar="N",
+        help="other samples' action sequences each sample is contrasted with (default 4)",
+    )
+    parser.add_argument(
         "--prediction-weight",
         type=float,
         help="weight of decoded predictions h >= 1 against the reconstruction (1: the paper's;"
@@ -165,6 +179,8 @@ def build_config(args: argparse.Namespace):
         "consistency_weight": args.consistency,
         "consistency_steps": args.consistency_steps,
         "consistency_relative": switch(args.consistency_relative),
+        "action_contrast_weight": args.action_contrast,
+        "action_contrast_negatives": args.action_contrast_negatives,
         "prediction_weight": args.prediction_weight,
         "action_history": args.action_history,
         "dynamics_width": args.dynamics_width,
