@@ -222,8 +222,8 @@ class LatentModel(nn.Module):
         frames, (B, 3, 64, 64). The latent is a reparameterised sample drawn with
         ``generator`` (``sample=False``: the posterior mean, for noise-free comparisons);
         ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up) and
-        ``consistency_scale`` the latent consistency weight (its warm-up); ``history``
-        (B, K, A) holds the K actions before a_t (see `rollout`).
+        ``consistency_scale`` the latent consistency and action contrast weights (their
+        warm-up); ``history`` (B, K, A) holds the K actions before a_t (see `rollout`).
         """
         raise NotImplementedError
 
