@@ -210,7 +210,7 @@ def test_action_contrast_enters_the_loss_and_is_log_one_plus_n_for_an_action_bli
     torch.manual_seed(0)
     plain = build_model("gap", base).loss(frames, actions, goal, start, H, sample=False)
     assert "action_contrast" not in plain.terms
-    difference = float(out.total.detach() - plain.total)
+    difference = float((out.total - plain.total).detach())
     assert difference == pytest.approx(2.0 * float(out.terms["action_contrast"]), rel=1e-4)
     out.total.backward()
     last = [p for p in model.dynamics.parameters() if p.dim() == 2][-1]
