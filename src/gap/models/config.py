@@ -102,8 +102,8 @@ class ModelConfig:
         if self.latent_dim < 1 or self.action_dim < 1:
             raise GapError("latent_dim and action_dim must be positive")
         weights = (self.beta, self.inverse_beta, self.inverse_dynamics_weight)
-        loss_weights = (self.consistency_weight, self.prediction_weight)
-        if min(weights) < 0 or min(*loss_weights, self.action_contrast_weight) < 0:
+        weights += (self.consistency_weight, self.prediction_weight, self.action_contrast_weight)
+        if min(weights) < 0:
             raise GapError("loss weights must be non-negative")
         if self.residual_activation not in ("linear", "tanh"):
             raise GapError(

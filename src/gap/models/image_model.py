@@ -136,10 +136,7 @@ class ImageModel(LatentModel):
                 negatives = self.negative_rollouts(first, actions[:, :horizon], history, generator)
                 if negatives is not None:
                     if index is not None:
-                        negatives = take_steps(
-                            negatives.flatten(0, 1), index.repeat(len(negatives), 1)
-                        )
-                        negatives = negatives.reshape(-1, *rolled.shape)
+                        negatives = torch.stack([take_steps(n, index) for n in negatives])
                     contrast = action_contrast(rolled, negatives, target)
                     weight = consistency_scale * self.config.action_contrast_weight
                     total = total + weight * contrast
