@@ -37,7 +37,9 @@ def main() -> None:
         sampler = SubTrajectorySampler(dataset, args.chunk_length, 0, fraction, source)
         # the same seed for every fraction: the same windows, only the goals differ
         rng = np.random.default_rng(args.seed)
-        episode, chunk_start, offset, goal_frame = sampler.indices(args.samples, args.window, rng)
+        episode, chunk_start, offset, goal_frame, _ = sampler.indices(
+            args.samples, args.window, rng
+        )
         first = chunk_start + offset
         before, after = blocks[episode, first], blocks[episode, first + args.window]
         goal = blocks[episode, goal_frame]

@@ -164,6 +164,29 @@ def test_wide_door_layout_is_collected_and_recorded(tmp_path):
     assert not (tmp_path / "b").exists()
 
 
+def test_branches_share_a_reset_and_the_first_branch_is_the_unbranched_episode(
+    tiny_blocks_dataset, tmp_path
+):
+    path = collect(
+        CollectConfig("blocks", episodes=4, steps=35, workers=1, branches=2), tmp_path / "b"
+    )
+    branched = load(path)
+    assert json.loads((path / "collect_config.json").read_text())["branches"] == 2
+    unbranched = tiny_blocks_dataset  # the same seed, one episode per reset
+    assert list(branched.reset_seeds) == [episode_seed(0, g) for g in (0, 0, 1, 1)]
+    assert len(set(unbranched.reset_seeds)) == unbranched.num_episodes
+    for group in (0, 1):
+        first, second = 2 * group, 2 * group + 1
+        assert np.array_equal(branched.frames[first], unbranched.frames[group])
+        assert np.array_equal(branched.actions[first], unbranched.actions[group])
+        assert np.array_equal(branched.frames[second, 0], branched.frames[first, 0])
+        assert not np.allclose(branched.actions[second], branched.actions[first])
+        assert not np.array_equal(branched.frames[second, 20], branched.frames[first, 20])
+    result = run_cli("collect", "blocks", "--branches", "0", "--out", str(tmp_path / "z"))
+    assert result.returncode == 2 and "--branches must be at least 1" in result.stderr
+    assert not (tmp_path / "z").exists()
+
+
 def test_cli_refuses_bad_counts(tmp_path):
     result = run_cli("collect", "door", "--episodes", "0", "--out", str(tmp_path / "y"))
     assert result.returncode == 2 and "--episodes must be at least 1" in result.stderr

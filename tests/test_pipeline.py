@@ -315,6 +315,8 @@ def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path
         code, err = run_main(capsys, "eval", *args)
         assert code == 2 and f"{flag} must be a positive integer" in err
         assert len(err.strip().splitlines()) == 1
+    code, err = run_main(capsys, "eval", "--oracle", "--task", "1", "--noise-beta", "9")
+    assert code == 2 and "--noise-beta must be in [0, 4]" in err
     assert not (tmp_path / "e").exists()
 
 

@@ -104,6 +104,36 @@ def test_past_goals_lie_at_or_before_the_window_and_replace_only_the_drawn_share
         replace(smoke("gap"), episode_goals_from="future")
 
 
+def test_sibling_goals_are_another_episode_of_the_same_reset_seen_from_its_start():
+    dataset = labelled_dataset(episodes=5, steps=49)
+    # episodes 0-2 share a reset, 3 and 4 another
+    dataset = replace(dataset, reset_seeds=np.array([7, 7, 7, 9, 9]))
+    sampler = SubTrajectorySampler(
+        dataset, 30, episode_goal_fraction=0.5, sibling_goal_fraction=0.4
+    )
+    batch = sampler.sample(6000, 15, np.random.default_rng(3))
+    from_sibling = batch.goal_episode != batch.episode
+    assert 0.37 < from_sibling.mean() < 0.43
+    group = dataset.reset_seeds
+    assert np.all(group[batch.goal_episode] == group[batch.episode])
+    assert np.array_equal(batch.goal[:, 0, 0, 1], batch.goal_episode)
+    assert np.all(batch.goal[from_sibling, 0, 0, 0] == 29)  # the sibling's chunk end
+    assert np.all(batch.chunk_start[from_sibling] == 0) and np.all(batch.offset[from_sibling] == 0)
+    assert np.all(batch.frames[from_sibling, 0, 0, 0, 0] == 0)  # the window starts the episode
+    pairs = set(zip(batch.episode[from_sibling], batch.goal_episode[from_sibling], strict=True))
+    assert pairs == {(a, b) for a in range(5) for b in range(5) if a != b and group[a] == group[b]}
+    # Without the option the stream is the one before it, episode goals and all.
+    plain = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5)
+    again = plain.sample(6000, 15, np.random.default_rng(3))
+    unchanged = SubTrajectorySampler(dataset, 30, 0, 0.5, "episode", 0.0)
+    same = unchanged.sample(6000, 15, np.random.default_rng(3))
+    assert np.array_equal(again.goal, same.goal) and np.array_equal(again.frames, same.frames)
+    with pytest.raises(GapError, match="share a reset"):
+        SubTrajectorySampler(labelled_dataset(), 30, sibling_goal_fraction=0.5)
+    with pytest.raises(GapError, match="sibling_goal_fraction"):
+        replace(smoke("gap"), sibling_goal_fraction=2.0)
+
+
 def test_device_batch_is_float_in_unit_range():
     sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
     batch = to_device(sampler.sample(4, 3, np.random.default_rng(0)), torch.device("cpu"))

@@ -10,6 +10,12 @@ therefore never leaves a dataset under the final name, and rerunning the same co
 resumes from the shards already written. Episode ``i`` is seeded from (seed, i) alone, so
 the data do not depend on the number of workers, nor on whether Ray tasks collected them
 (``collect(..., ray=ADDRESS)``, `gap.scaleout.ray_backend`).
+
+With ``CollectConfig.branches`` K > 1 (beyond the paper), K consecutive episodes share one
+reset and differ in their random actions: episode i starts from the reset of group i // K,
+whose first branch is episode i // K of the K = 1 data. Such siblings show, side by side,
+what different action sequences do from one start, which is what a planner compares; the
+trainer can then give a sample a sibling's frame as its goal (`TrainConfig.sibling_goal_fraction`).
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ class CollectConfig:
     planner: str | None = None  # a run directory: its model plans the episodes (None: random)
     replan_every: int = 3  # the planner's protocol (`gap eval --replan-every`, `--cost`)
     cost: str = "latent-ramp"
+    branches: int = 1  # episodes per reset, each with its own random actions (1: the paper's)
 
     @property
     def policy(self) -> PlannedPolicy | None:
@@ -65,11 +72,13 @@ class CollectConfig:
                 f"--layout {self.layout!r} does not exist in the {self.env} scene;"
                 f" choose one of {list(layouts)}"
             )
-        for name in ("episodes", "steps", "workers", "shard_episodes"):
+        for name in ("episodes", "steps", "workers", "shard_episodes", "branches"):
             if getattr(self, name) < 1:
                 raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if self.planner is not None:
             _check_planner(self)
+        if self.branches > 1 and self.planner is not None:
+            raise GapError("--branches varies random actions from one reset; not with --planner")
 
 
 def _check_planner(config: CollectConfig) -> None:
@@ -103,9 +112,22 @@ def episode_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
-def collect_episode(env, seed: int, steps: int) -> dict[str, np.ndarray]:
-    """Run one episode of uniformly random actions; frames, actions and per-step states."""
-    rng = np.random.default_rng(seed)
+def branch_seeds(seed: int, index: int, branches: int) -> tuple[int, int]:
+    """(reset seed, action seed) of episode ``index`` when ``branches`` episodes share a
+    reset; a group's first branch is the K = 1 collection's episode of the group's index."""
+    group, branch = divmod(index, branches)
+    reset = episode_seed(seed, group)
+    if branch == 0:
+        return reset, reset
+    return reset, int(np.random.SeedSequence([seed, group, branch]).generate_state(1)[0])
+
+
+def collect_episode(
+    env, seed: int, steps: int, action_seed: int | None = None
+) -> dict[str, np.ndarray]:
+    """Run one episode of uniformly random actions from the reset of ``seed`` (actions drawn
+    from ``action_seed``, by default ``seed`` itself); frames, actions and per-step states."""
+    rng = np.random.default_rng(seed if action_seed is None else action_seed)
     observation, info = env.reset(seed=seed)
     frames = [observation["observation"]]
     states = [_flat_state(info["state"])]
@@ -137,8 +159,8 @@ def _start_worker(workers: int) -> None:
 
 
 def _collect_shard(job: tuple) -> tuple[int, int]:
-    env_name, seed, start, stop, steps, layout, shard_dir, policy = job
-    arrays = collect_shard(env_name, seed, start, stop, steps, layout, policy)
+    env_name, seed, start, stop, steps, layout, shard_dir, policy, branches = job
+    arrays = collect_shard(env_name, seed, start, stop, steps, layout, policy, branches)
     write_shard(Path(shard_dir), start, arrays)
     return start, (stop - start) * (steps + 1)
 
@@ -151,9 +173,11 @@ def collect_shard(
     steps: int,
     layout: str = "paper",
     policy: PlannedPolicy | None = None,
+    branches: int = 1,
 ):
     """Episodes ``start .. stop - 1`` of one run as the arrays of one shard file (random
-    actions, or planned by ``policy``'s model, the shard's episodes as one batch)."""
+    actions, ``branches`` episodes per reset, or planned by ``policy``'s model, the shard's
+    episodes as one batch)."""
     import gymnasium as gym
 
     import gap.envs  # noqa: F401  (registers the environments in this worker)
@@ -161,8 +185,9 @@ def collect_shard(
     seeds = [episode_seed(seed, i) for i in range(start, stop)]
     if policy is None:
         env = gym.make(ENV_IDS[env_name], layout=layout).unwrapped
+        pairs = [branch_seeds(seed, i, branches) for i in range(start, stop)]
         try:
-            episodes = [collect_episode(env, s, steps) for s in seeds]
+            episodes = [collect_episode(env, r, steps, a) for r, a in pairs]
         finally:
             env.close()
     else:
@@ -213,8 +238,8 @@ def collect(
     from gap.data.storage import write_dataset
 
     config.validate()
-    if ray is not None and config.planner is not None:
-        raise GapError("--planner collects in local processes only; leave out --ray")
+    if ray is not None and (config.planner is not None or config.branches > 1):
+        raise GapError("--planner and --branches collect in local processes only; leave out --ray")
     out = Path(out)
     if out.exists():
         if not force:
@@ -236,6 +261,7 @@ def collect(
             config.layout,
             str(partial),
             config.policy,
+            config.branches,
         )
         for a in range(0, config.episodes, config.shard_episodes)
         if not (partial / f"shard_{a:07d}.npz").exists()
@@ -272,6 +298,8 @@ def collect(
     shards = sorted(partial.glob("shard_*.npz"))
     episodes = (episode for shard in shards for episode in _shard_episodes(shard))
     layout = "" if config.layout == "paper" else f", the {config.layout!r} reset"
+    if config.branches > 1:
+        layout += f", {config.branches} action sequences per reset"
     if config.planner is None:
         algorithm, actions = "uniform random policy", "uniformly random actions"
     else:

@@ -22,6 +22,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " in the door scene, of the door at any start angle; docs/models.md)",
     )
     parser.add_argument(
+        "--branches",
+        type=int,
+        default=defaults.branches,
+        help="episodes per reset, each with its own random actions (1: the paper's; K > 1"
+        " gives `gap train --sibling-goals` its siblings; docs/models.md)",
+    )
+    parser.add_argument(
         "--planner",
         metavar="RUN_DIR",
         help="plan the episodes with this trained model toward frames the random policy"
@@ -59,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         layout=args.layout,
         planner=args.planner,
+        branches=args.branches,
         **planning,
     )
     path = collect(config, args.out, force=args.force, ray=args.ray)

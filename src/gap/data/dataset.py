@@ -20,6 +20,7 @@ class Dataset:
     frames: np.ndarray  # (episodes, steps + 1, 64, 64, 3) uint8
     actions: np.ndarray  # (episodes, steps, 4) float32 in [-1, 1]
     states: dict[str, np.ndarray] = field(default_factory=dict)  # each (episodes, steps + 1, ...)
+    reset_seeds: np.ndarray | None = None  # (episodes,) int64; equal seeds: one shared reset
 
     @property
     def num_episodes(self) -> int:
@@ -48,4 +49,5 @@ class Dataset:
             frames=np.ascontiguousarray(self.frames[episodes]),
             actions=np.ascontiguousarray(self.actions[episodes]),
             states={k: np.ascontiguousarray(v[episodes]) for k, v in self.states.items()},
+            reset_seeds=None if self.reset_seeds is None else self.reset_seeds[episodes],
         )

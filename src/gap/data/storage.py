@@ -120,6 +120,7 @@ def _read_episodes(path: Path, env_id: str, total: int) -> Dataset:
         steps = first["actions"].shape[0]
         frames = np.empty((total, steps + 1, IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
         actions = np.empty((total, steps, 4), np.float32)
+        reset_seeds = np.empty(total, np.int64)
         state_keys = list(first["infos"].keys())
         states = {
             k: np.empty((total, *first["infos"][k].shape), first["infos"][k].dtype)
@@ -131,6 +132,7 @@ def _read_episodes(path: Path, env_id: str, total: int) -> Dataset:
                 raise GapError(f"{path}: episode {e} has a different length from episode 0")
             group["observations"].read_direct(frames[e])
             group["actions"].read_direct(actions[e])
+            reset_seeds[e] = int(group.attrs["seed"])
             for k in state_keys:
                 group["infos"][k].read_direct(states[k][e])
-    return Dataset(env_id=env_id, frames=frames, actions=actions, states=states)
+    return Dataset(env_id, frames, actions, states, reset_seeds)

@@ -264,6 +264,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         default=CEMConfig.elites,
         help="CEM elites the Gaussian is refitted to (the paper's 10; at most --samples)",
     )
+    parser.add_argument(
+        "--noise-beta",
+        type=float,
+        default=CEMConfig.noise_beta,
+        metavar="BETA",
+        help="CEM samples coloured noise along the plan with spectrum 1/f^BETA (0: white, the"
+        " paper's; 1 pink, 2 brown: steps that keep pushing one way; docs/models.md)",
+    )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument(
         "--precision",
@@ -329,18 +337,20 @@ def check_replan_every(value: int, horizon: int = CEMConfig.horizon) -> None:
 
 
 def cem_from_args(args: argparse.Namespace) -> CEMConfig:
-    """The planner's CEM settings from `--plan-horizon`, `--samples`, `--cem-iterations` and
-    `--elites`."""
+    """The planner's CEM settings from `--plan-horizon`, `--samples`, `--cem-iterations`,
+    `--elites` and `--noise-beta`."""
     try:
         return CEMConfig(
             horizon=args.plan_horizon,
             samples=args.samples,
             elites=min(args.elites, args.samples),
             iterations=args.cem_iterations,
+            noise_beta=args.noise_beta,
         )
     except ValueError as error:
         message = str(error).replace("CEMConfig.iterations", "--cem-iterations")
         message = message.replace("CEMConfig.horizon", "--plan-horizon")
+        message = message.replace("CEMConfig.noise_beta", "--noise-beta")
         raise GapError(message.replace("CEMConfig.", "--")) from None
 
 

@@ -177,6 +177,9 @@ def _objective(out: Path, model: str) -> str:
         source = config.get("episode_goals_from", "episode")
         where = "the whole episode" if source == "episode" else "the past of their window"
         parts.append(f"{episode_goals:g} of the goals from {where}")
+    sibling_goals = config.get("sibling_goal_fraction", 0.0)
+    if sibling_goals > 0:
+        parts.append(f"{sibling_goals:g} of the goals from an episode of the same reset")
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 

@@ -536,8 +536,10 @@ def _same_protocol(stored: dict, config) -> bool:
     CEM and replanning; a summary from before a field existed has that field's default)."""
     expected = asdict(config)
     stored_mpc = {**asdict(MPCConfig()), **stored.get("mpc", {})}
-    keys = ("task", "trials", "seed", "cost", "cem")
-    return stored_mpc == expected["mpc"] and all(stored.get(k) == expected[k] for k in keys)
+    stored_cem = {**asdict(CEMConfig()), **stored.get("cem", {})}
+    keys = ("task", "trials", "seed", "cost")
+    same_planner = stored_mpc == expected["mpc"] and stored_cem == expected["cem"]
+    return same_planner and all(stored.get(k) == expected[k] for k in keys)
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

@@ -17,6 +17,12 @@ the chunk-end goal alone a block that moves inside the window nearly always move
 its goal (96 % of the moves on the quick preset's block data), so a goal-conditioned model
 can learn "contact shrinks the residual" without learning the direction of the push
 (docs/models.md, "Hindsight goals let GAP learn that any push helps").
+
+On data whose episodes share resets (`gap collect --branches K`), a further fraction
+(`sibling_goal_fraction`) takes its window from the start of such an episode and its goal
+from a sibling: the frame at the chunk's end in another episode of the same reset. That goal
+was reached from the window's start, by other actions than the window's, which is the case
+a planner meets with all but its best candidates.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ class Batch:
     goal: np.ndarray  # (B, 64, 64, 3) uint8: s_{c + chunk_length - 1} (or an episode frame)
     start: np.ndarray  # (B, 64, 64, 3) uint8: s_c
     episode: np.ndarray  # (B,) int
+    goal_episode: np.ndarray  # (B,) int: the episode the goal frame is from (a sibling's)
     chunk_start: np.ndarray  # (B,) int: c
     offset: np.ndarray  # (B,) int: t
     history: np.ndarray  # (B, K, 4) float32: a_{c+t-K .. c+t-1}, zeros before the episode
@@ -96,6 +103,7 @@ class SubTrajectorySampler:
         history: int = 0,
         episode_goal_fraction: float = 0.0,
         goals_from: str = "episode",
+        sibling_goal_fraction: float = 0.0,
     ) -> None:
         validate_dataset(dataset, chunk_length)
         if not 0.0 <= episode_goal_fraction <= 1.0:
@@ -103,6 +111,15 @@ class SubTrajectorySampler:
         if goals_from not in GOAL_SOURCES:
             choices = ", ".join(GOAL_SOURCES)
             raise GapError(f"goals_from must be one of {choices}, not {goals_from!r}")
+        if not 0.0 <= sibling_goal_fraction <= 1.0:
+            raise GapError(f"sibling_goal_fraction must be in [0, 1], got {sibling_goal_fraction}")
+        self.siblings = SiblingEpisodes(dataset.reset_seeds, dataset.num_episodes)
+        if sibling_goal_fraction > 0 and self.siblings.eligible.size == 0:
+            raise GapError(
+                "sibling goals need episodes that share a reset: collect the data with"
+                " `gap collect --branches 2` or more"
+            )
+        self.sibling_goal_fraction = sibling_goal_fraction
         self.chunk_length = chunk_length
         self.history = history  # actions before the window that each sample also carries
         self.episode_goal_fraction = episode_goal_fraction
@@ -124,9 +141,9 @@ class SubTrajectorySampler:
 
     def indices(
         self, batch_size: int, window: int, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The (episode, chunk start, offset, goal frame) of each sample that `sample` draws;
-        goal frames are episode-relative."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The (episode, chunk start, offset, goal frame, goal episode) of each sample that
+        `sample` draws; goal frames are relative to the goal's episode."""
         if not 0 <= window <= self.chunk_length - 1:
             raise GapError(f"window {window} does not fit a chunk of {self.chunk_length} frames")
         episode = rng.integers(0, self.episodes, size=batch_size)
@@ -140,7 +157,16 @@ class SubTrajectorySampler:
                 last = chunk_start + offset
             drawn = rng.integers(0, last + 1, size=batch_size)
             goal_frame = np.where(anywhere, drawn, goal_frame)
-        return episode, chunk_start, offset, goal_frame
+        goal_episode = episode
+        if self.sibling_goal_fraction > 0:  # no extra draws otherwise, as above
+            from_sibling = rng.random(batch_size) < self.sibling_goal_fraction
+            own, other = self.siblings.draw(batch_size, rng)
+            episode = np.where(from_sibling, own, episode)
+            goal_episode = np.where(from_sibling, other, episode)
+            chunk_start = np.where(from_sibling, 0, chunk_start)
+            offset = np.where(from_sibling, 0, offset)
+            goal_frame = np.where(from_sibling, self.chunk_length - 1, goal_frame)
+        return episode, chunk_start, offset, goal_frame, goal_episode
 
     def gather(
         self,
@@ -148,9 +174,10 @@ class SubTrajectorySampler:
         chunk_start: np.ndarray,
         offset: np.ndarray,
         goal_frame: np.ndarray,
+        goal_episode: np.ndarray,
         window: int,
     ) -> Batch:
-        """The batch for explicit (episode, chunk start, offset, episode-relative goal frame)."""
+        """The batch for explicit (episode, chunk start, offset, goal frame, goal episode)."""
         first = chunk_start + offset
         steps = np.arange(window + 1)
         frame_index = (episode * self.frames_per_episode + first)[:, None] + steps
@@ -162,13 +189,38 @@ class SubTrajectorySampler:
         return Batch(
             frames=self._frames[frame_index],
             actions=self._actions[action_index].astype(np.float32, copy=False),
-            goal=self._frames[episode * self.frames_per_episode + goal_frame],
+            goal=self._frames[goal_episode * self.frames_per_episode + goal_frame],
             start=self._frames[base],
             episode=episode,
+            goal_episode=goal_episode,
             chunk_start=chunk_start,
             offset=offset,
             history=history,
         )
+
+
+class SiblingEpisodes:
+    """The episodes that share a reset with another one, and draws of (episode, sibling)."""
+
+    def __init__(self, reset_seeds: np.ndarray | None, episodes: int) -> None:
+        seeds = np.arange(episodes) if reset_seeds is None else np.asarray(reset_seeds)
+        _, group, size = np.unique(seeds, return_inverse=True, return_counts=True)
+        self.order = np.argsort(group, kind="stable")  # the episodes, group by group
+        self.group_start = np.concatenate([[0], np.cumsum(size)[:-1]])[group]
+        self.group_size = size[group]
+        self.rank = np.empty(episodes, np.int64)  # each episode's place in its group
+        self.rank[self.order] = np.arange(episodes) - self.group_start[self.order]
+        self.eligible = np.flatnonzero(self.group_size > 1)
+
+    def draw(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``count`` episodes that have siblings, uniformly, and one other member of each's
+        group, uniformly."""
+        if self.eligible.size == 0:
+            return np.zeros(count, np.int64), np.zeros(count, np.int64)
+        own = self.eligible[rng.integers(0, self.eligible.size, size=count)]
+        pick = rng.integers(0, self.group_size[own] - 1)  # one of the size - 1 others
+        pick = pick + (pick >= self.rank[own])
+        return own, self.order[self.group_start[own] + pick]
 
 
 def to_device(batch: Batch, device: torch.device, float_frames: bool = True) -> TensorBatch:

@@ -38,6 +38,9 @@ class TrainConfig:
     # Where those goals come from: "episode" (any frame) or "past" (a frame at or before the
     # window's first; docs/models.md, "Goals from the past")
     episode_goals_from: str = "episode"
+    # Beyond the paper (0): the fraction of samples that start an episode sharing its reset
+    # with others (`gap collect --branches`) and take a sibling's chunk-end frame as the goal
+    sibling_goal_fraction: float = 0.0
     horizon_every: int = 50_000  # K: the horizon grows by one every K iterations ...
     horizon_cap: int = 10  # ... up to this cap: H = min(iteration // K, cap)
     kl_warmup: int = 1_000  # the KL weight ramps linearly from 0 over this many iterations
@@ -91,6 +94,10 @@ class TrainConfig:
         if not 0.0 <= self.episode_goal_fraction <= 1.0:
             raise GapError(
                 f"episode_goal_fraction must be in [0, 1], got {self.episode_goal_fraction}"
+            )
+        if not 0.0 <= self.sibling_goal_fraction <= 1.0:
+            raise GapError(
+                f"sibling_goal_fraction must be in [0, 1], got {self.sibling_goal_fraction}"
             )
         if self.episode_goals_from not in GOAL_SOURCES:
             raise GapError(

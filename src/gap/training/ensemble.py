@@ -61,6 +61,7 @@ class RunData:
     held_out_fraction: float
     episode_goal_fraction: float
     episode_goals_from: str = "episode"
+    sibling_goal_fraction: float = 0.0
     fingerprint: str | None = None  # `dataset_fingerprint` of the episodes it trained on
 
 
@@ -73,6 +74,7 @@ def run_data(config: dict[str, Any]) -> RunData:
         held_out_fraction=train["held_out_fraction"],
         episode_goal_fraction=train.get("episode_goal_fraction", 0.0),
         episode_goals_from=train.get("episode_goals_from", "episode"),
+        sibling_goal_fraction=train.get("sibling_goal_fraction", 0.0),
         fingerprint=config.get("data", {}).get("fingerprint"),
     )
 
@@ -161,7 +163,12 @@ def train_ensemble(
     model.eval().requires_grad_(False)
     rng = np.random.default_rng(config.seed)
     sampler = SubTrajectorySampler(
-        train, data.chunk_length, history, data.episode_goal_fraction, data.episode_goals_from
+        train,
+        data.chunk_length,
+        history,
+        data.episode_goal_fraction,
+        data.episode_goals_from,
+        data.sibling_goal_fraction,
     )
     windows = encode_windows(model, sampler, config.windows, horizon, rng, device, progress)
     held_out_windows = encode_windows(

@@ -53,6 +53,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " past (a frame at or before the window's first; docs/models.md)",
     )
     parser.add_argument(
+        "--sibling-goals",
+        type=float,
+        metavar="Q",
+        help="fraction of samples that start an episode sharing its reset with others (data"
+        " of `gap collect --branches K`) and take a sibling's chunk-end frame as the goal"
+        " (0: the paper's; docs/models.md)",
+    )
+    parser.add_argument(
         "--ema",
         type=float,
         help="decay of a moving average of the weights that evaluation and planning use"
@@ -172,6 +180,7 @@ def build_config(args: argparse.Namespace):
         ema_decay=args.ema,
         episode_goal_fraction=args.episode_goals,
         episode_goals_from=args.episode_goals_from,
+        sibling_goal_fraction=args.sibling_goals,
         consistency_warmup=args.consistency_warmup,
     )
     model_overrides = {

@@ -148,6 +148,7 @@ class Trainer:
             history,
             config.episode_goal_fraction,
             config.episode_goals_from,
+            config.sibling_goal_fraction,
         )
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
