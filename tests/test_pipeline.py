@@ -510,6 +510,11 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
     config["episode_goals_from"] = "past"
     (run / "config.json").write_text(json.dumps({"config": config}))
     assert _objective(tmp_path, "e") == "paper's + 0.5 of the goals from the past of their window"
+    config["sibling_goal_fraction"] = 0.25
+    (run / "config.json").write_text(json.dumps({"config": config}))
+    assert _objective(tmp_path, "e").endswith(
+        "window, 0.25 of the goals from an episode of the same reset"
+    )
 
 
 def test_collect_plans_episodes_with_a_trained_model_and_merges_them(smoke_reproduction, tmp_path):
