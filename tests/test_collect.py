@@ -182,6 +182,8 @@ def test_branches_share_a_reset_and_the_first_branch_is_the_unbranched_episode(
         assert np.array_equal(branched.frames[second, 0], branched.frames[first, 0])
         assert not np.allclose(branched.actions[second], branched.actions[first])
         assert not np.array_equal(branched.frames[second, 20], branched.frames[first, 20])
+    with pytest.raises(GapError, match="--branches collects in local processes only"):
+        collect(CollectConfig("blocks", episodes=2, branches=2), tmp_path / "r", ray="local")
     result = run_cli("collect", "blocks", "--branches", "0", "--out", str(tmp_path / "z"))
     assert result.returncode == 2 and "--branches must be at least 1" in result.stderr
     assert not (tmp_path / "z").exists()

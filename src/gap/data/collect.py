@@ -238,8 +238,10 @@ def collect(
     from gap.data.storage import write_dataset
 
     config.validate()
-    if ray is not None and (config.planner is not None or config.branches > 1):
-        raise GapError("--planner and --branches collect in local processes only; leave out --ray")
+    if ray is not None and config.planner is not None:
+        raise GapError("--planner collects in local processes only; leave out --ray")
+    if ray is not None and config.branches > 1:
+        raise GapError("--branches collects in local processes only; leave out --ray")
     out = Path(out)
     if out.exists():
         if not force:
