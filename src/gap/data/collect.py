@@ -182,7 +182,6 @@ def collect_shard(
 
     import gap.envs  # noqa: F401  (registers the environments in this worker)
 
-    seeds = [episode_seed(seed, i) for i in range(start, stop)]
     if policy is None:
         env = gym.make(ENV_IDS[env_name], layout=layout).unwrapped
         pairs = [branch_seeds(seed, i, branches) for i in range(start, stop)]
@@ -191,6 +190,7 @@ def collect_shard(
         finally:
             env.close()
     else:
+        seeds = [episode_seed(seed, i) for i in range(start, stop)]
         envs = [gym.make(ENV_IDS[env_name], layout=layout).unwrapped for _ in seeds]
         try:
             episodes = planned_episodes(envs, seeds, steps, policy, _flat_state)

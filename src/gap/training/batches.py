@@ -113,8 +113,10 @@ class SubTrajectorySampler:
             raise GapError(f"goals_from must be one of {choices}, not {goals_from!r}")
         if not 0.0 <= sibling_goal_fraction <= 1.0:
             raise GapError(f"sibling_goal_fraction must be in [0, 1], got {sibling_goal_fraction}")
-        self.siblings = SiblingEpisodes(dataset.reset_seeds, dataset.num_episodes)
-        if sibling_goal_fraction > 0 and self.siblings.eligible.size == 0:
+        self.siblings = None
+        if sibling_goal_fraction > 0:
+            self.siblings = SiblingEpisodes(dataset.reset_seeds, dataset.num_episodes)
+        if self.siblings is not None and self.siblings.eligible.size == 0:
             raise GapError(
                 "sibling goals need episodes that share a reset: collect the data with"
                 " `gap collect --branches 2` or more"
@@ -215,8 +217,6 @@ class SiblingEpisodes:
     def draw(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """``count`` episodes that have siblings, uniformly, and one other member of each's
         group, uniformly."""
-        if self.eligible.size == 0:
-            return np.zeros(count, np.int64), np.zeros(count, np.int64)
         own = self.eligible[rng.integers(0, self.eligible.size, size=count)]
         pick = rng.integers(0, self.group_size[own] - 1)  # one of the size - 1 others
         pick = pick + (pick >= self.rank[own])
