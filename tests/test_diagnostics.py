@@ -286,6 +286,7 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
         assert config.episode_goal_fraction == 0.0  # hindsight goals: the chunk's last frame
         assert config.sibling_goal_fraction == 0.0
+        assert config.start_window_fraction == 0.0
         assert config.consistency_warmup == 0
     preset = REPRODUCE["paper"]
     assert preset.cost == "latent" and preset.cem == CEMConfig() and preset.replan_every == 15

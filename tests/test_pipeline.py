@@ -515,6 +515,9 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
     assert _objective(tmp_path, "e").endswith(
         "window, 0.25 of the goals from an episode of the same reset"
     )
+    config["start_window_fraction"] = 0.3
+    (run / "config.json").write_text(json.dumps({"config": config}))
+    assert _objective(tmp_path, "e").endswith("reset, 0.3 of the windows at the episode's start")
 
 
 def test_collect_plans_episodes_with_a_trained_model_and_merges_them(smoke_reproduction, tmp_path):

@@ -134,6 +134,30 @@ def test_sibling_goals_are_another_episode_of_the_same_reset_seen_from_its_start
         replace(smoke("gap"), sibling_goal_fraction=2.0)
 
 
+def test_start_windows_begin_the_episode_with_the_chunk_end_goal_and_leave_the_rest_alone():
+    dataset = labelled_dataset(episodes=5, steps=49)
+    plain = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5)
+    sampler = SubTrajectorySampler(
+        dataset, 30, episode_goal_fraction=0.5, start_window_fraction=0.3
+    )
+    before = plain.sample(6000, 15, np.random.default_rng(3))
+    batch = sampler.sample(6000, 15, np.random.default_rng(3))
+    at_start = (batch.chunk_start == 0) & (batch.offset == 0)
+    assert 0.27 < at_start.mean() < 0.33  # the uniform sampler alone: 1 in 330
+    assert np.all(batch.frames[at_start, 0, 0, 0, 0] == 0)  # the window starts the episode
+    moved = at_start & ((before.chunk_start > 0) | (before.offset > 0))
+    assert np.all(batch.goal[moved, 0, 0, 0] == 29)  # the chunk-end goal, never an episode one
+    assert np.array_equal(batch.goal[:, 0, 0, 1], batch.episode)  # from the own episode
+    # the other samples are the plain sampler's, drawn from the same stream
+    rest = ~at_start
+    for name in ("frames", "actions", "goal", "start", "history"):
+        assert np.array_equal(getattr(batch, name)[rest], getattr(before, name)[rest])
+    with pytest.raises(GapError, match="start_window_fraction"):
+        SubTrajectorySampler(dataset, 30, start_window_fraction=1.5)
+    with pytest.raises(GapError, match="start_window_fraction"):
+        replace(smoke("gap"), start_window_fraction=-0.1)
+
+
 def test_device_batch_is_float_in_unit_range():
     sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
     batch = to_device(sampler.sample(4, 3, np.random.default_rng(0)), torch.device("cpu"))

@@ -180,6 +180,9 @@ def _objective(out: Path, model: str) -> str:
     sibling_goals = config.get("sibling_goal_fraction", 0.0)
     if sibling_goals > 0:
         parts.append(f"{sibling_goals:g} of the goals from an episode of the same reset")
+    start_windows = config.get("start_window_fraction", 0.0)
+    if start_windows > 0:
+        parts.append(f"{start_windows:g} of the windows at the episode's start")
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 

@@ -23,6 +23,11 @@ On data whose episodes share resets (`gap collect --branches K`), a further frac
 from a sibling: the frame at the chunk's end in another episode of the same reset. That goal
 was reached from the window's start, by other actions than the window's, which is the case
 a planner meets with all but its best candidates.
+
+A fraction `start_window_fraction` of the samples is the relabelled sample of an episode's
+first frame: chunk 0, offset 0, the chunk-end goal (whatever goal the sample had drawn). The
+uniform sampler starts one window in 330 there at horizon 15 (22 chunks x 15 offsets), yet
+every trial of a task starts from a reset (docs/models.md, "Windows at the episode's start").
 """
 
 from __future__ import annotations
@@ -104,6 +109,7 @@ class SubTrajectorySampler:
         episode_goal_fraction: float = 0.0,
         goals_from: str = "episode",
         sibling_goal_fraction: float = 0.0,
+        start_window_fraction: float = 0.0,
     ) -> None:
         validate_dataset(dataset, chunk_length)
         if not 0.0 <= episode_goal_fraction <= 1.0:
@@ -113,6 +119,8 @@ class SubTrajectorySampler:
             raise GapError(f"goals_from must be one of {choices}, not {goals_from!r}")
         if not 0.0 <= sibling_goal_fraction <= 1.0:
             raise GapError(f"sibling_goal_fraction must be in [0, 1], got {sibling_goal_fraction}")
+        if not 0.0 <= start_window_fraction <= 1.0:
+            raise GapError(f"start_window_fraction must be in [0, 1], got {start_window_fraction}")
         self.siblings = None
         if sibling_goal_fraction > 0:
             self.siblings = SiblingEpisodes(dataset.reset_seeds, dataset.num_episodes)
@@ -122,6 +130,7 @@ class SubTrajectorySampler:
                 " `gap collect --branches 2` or more"
             )
         self.sibling_goal_fraction = sibling_goal_fraction
+        self.start_window_fraction = start_window_fraction
         self.chunk_length = chunk_length
         self.history = history  # actions before the window that each sample also carries
         self.episode_goal_fraction = episode_goal_fraction
@@ -159,6 +168,11 @@ class SubTrajectorySampler:
                 last = chunk_start + offset
             drawn = rng.integers(0, last + 1, size=batch_size)
             goal_frame = np.where(anywhere, drawn, goal_frame)
+        if self.start_window_fraction > 0:  # no extra draws otherwise, as above
+            at_start = rng.random(batch_size) < self.start_window_fraction
+            chunk_start = np.where(at_start, 0, chunk_start)
+            offset = np.where(at_start, 0, offset)
+            goal_frame = np.where(at_start, self.chunk_length - 1, goal_frame)
         goal_episode = episode
         if self.sibling_goal_fraction > 0:  # no extra draws otherwise, as above
             from_sibling = rng.random(batch_size) < self.sibling_goal_fraction

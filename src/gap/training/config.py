@@ -41,6 +41,9 @@ class TrainConfig:
     # Beyond the paper (0): the fraction of samples that start an episode sharing its reset
     # with others (`gap collect --branches`) and take a sibling's chunk-end frame as the goal
     sibling_goal_fraction: float = 0.0
+    # Beyond the paper (0): the fraction of samples whose window starts the episode (chunk 0,
+    # offset 0) with the chunk-end goal, the relabelled sample of the states planning starts in
+    start_window_fraction: float = 0.0
     horizon_every: int = 50_000  # K: the horizon grows by one every K iterations ...
     horizon_cap: int = 10  # ... up to this cap: H = min(iteration // K, cap)
     kl_warmup: int = 1_000  # the KL weight ramps linearly from 0 over this many iterations
@@ -98,6 +101,10 @@ class TrainConfig:
         if not 0.0 <= self.sibling_goal_fraction <= 1.0:
             raise GapError(
                 f"sibling_goal_fraction must be in [0, 1], got {self.sibling_goal_fraction}"
+            )
+        if not 0.0 <= self.start_window_fraction <= 1.0:
+            raise GapError(
+                f"start_window_fraction must be in [0, 1], got {self.start_window_fraction}"
             )
         if self.episode_goals_from not in GOAL_SOURCES:
             raise GapError(

@@ -62,6 +62,7 @@ class RunData:
     episode_goal_fraction: float
     episode_goals_from: str = "episode"
     sibling_goal_fraction: float = 0.0
+    start_window_fraction: float = 0.0
     fingerprint: str | None = None  # `dataset_fingerprint` of the episodes it trained on
 
 
@@ -75,6 +76,7 @@ def run_data(config: dict[str, Any]) -> RunData:
         episode_goal_fraction=train.get("episode_goal_fraction", 0.0),
         episode_goals_from=train.get("episode_goals_from", "episode"),
         sibling_goal_fraction=train.get("sibling_goal_fraction", 0.0),
+        start_window_fraction=train.get("start_window_fraction", 0.0),
         fingerprint=config.get("data", {}).get("fingerprint"),
     )
 
@@ -169,6 +171,7 @@ def train_ensemble(
         data.episode_goal_fraction,
         data.episode_goals_from,
         data.sibling_goal_fraction,
+        data.start_window_fraction,
     )
     windows = encode_windows(model, sampler, config.windows, horizon, rng, device, progress)
     held_out_windows = encode_windows(

@@ -61,6 +61,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " (0: the paper's; docs/models.md)",
     )
     parser.add_argument(
+        "--start-windows",
+        type=float,
+        metavar="F",
+        help="fraction of samples whose window starts the episode, with the chunk-end goal:"
+        " the states planning starts from (0: the paper's sampler; docs/models.md)",
+    )
+    parser.add_argument(
         "--ema",
         type=float,
         help="decay of a moving average of the weights that evaluation and planning use"
@@ -181,6 +188,7 @@ def build_config(args: argparse.Namespace):
         episode_goal_fraction=args.episode_goals,
         episode_goals_from=args.episode_goals_from,
         sibling_goal_fraction=args.sibling_goals,
+        start_window_fraction=args.start_windows,
         consistency_warmup=args.consistency_warmup,
     )
     model_overrides = {

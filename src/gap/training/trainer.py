@@ -149,6 +149,7 @@ class Trainer:
             config.episode_goal_fraction,
             config.episode_goals_from,
             config.sibling_goal_fraction,
+            config.start_window_fraction,
         )
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
