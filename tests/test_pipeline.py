@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -339,20 +340,56 @@ def test_compare_pairs_two_evaluations_trial_by_trial(smoke_reproduction, tmp_pa
     assert verdict in report.read_text()  # the report's verdict pairs the same trials
     code, err = run_main(capsys, "compare", str(gap_eval), str(out / "eval" / "gap" / "task4"))
     assert code == 2 and "different tasks" in err
-    other = tmp_path / "other-trials"  # the same evaluation, as if run with another --seed
-    shutil.copytree(standard_eval, other)
-    with open(standard_eval / "trials.csv") as file:
-        rows = list(csv.DictReader(file))
-    for row in rows:
-        row["seed"] = str(int(row["seed"]) + 1)
-    with open(other / "trials.csv", "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    # the same evaluation, as if run with another --seed
+    other_seeds = [seed + 1 for seed in standard_solved]  # in the file's row order
+    other = copy_evaluation(standard_eval, tmp_path / "other-trials", "seed", other_seeds)
     code, err = run_main(capsys, "compare", str(gap_eval), str(other))
     assert code == 2 and "different trials" in err and len(err.strip().splitlines()) == 1
     code, err = run_main(capsys, "compare", str(gap_eval), str(tmp_path))
     assert code == 2 and "not a `gap eval` output" in err
+
+
+def copy_evaluation(evaluation: Path, folder: Path, column: str, values: list) -> Path:
+    """A copy of a `gap eval` folder with one column of its trials.csv replaced."""
+    shutil.copytree(evaluation, folder)
+    with open(evaluation / "trials.csv") as file:
+        rows = list(csv.DictReader(file))
+    for row, value in zip(rows, values, strict=True):
+        row[column] = str(value)
+    with open(folder / "trials.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    return folder
+
+
+def test_compare_against_tests_two_groups_of_runs(smoke_reproduction, tmp_path, capsys):
+    from gap.experiments.stats import compare_runs
+
+    out, _ = smoke_reproduction
+    source = out / "eval" / "standard" / "task1"
+    solved = {"a1": [1, 1], "a2": [1, 0], "a3": [1, 1], "b1": [0, 0], "b2": [0, 1]}
+    runs = {
+        name: copy_evaluation(source, tmp_path / name, "success", s) for name, s in solved.items()
+    }
+    first, second = [str(runs[n]) for n in ("a1", "a2", "a3")], [str(runs["b1"]), str(runs["b2"])]
+    from gap.cli import main
+
+    assert main(["compare", *first, "--against", *second]) == 0
+    table = capsys.readouterr().out
+    assert "| first | 3 | 100%, 50%, 100% | 83.3% |" in table
+    assert "| --against | 2 | 0%, 50% | 25.0% |" in table
+    expected = compare_runs([1, 0.5, 1], [0, 0.5])
+    assert (
+        f"p = {expected.p_value:.2g} " in table and f"can give: {expected.smallest_p:.2g})" in table
+    )
+    code, err = run_main(capsys, "compare", first[0], "--against", *second)
+    assert code == 2 and "at least two training runs each" in err
+    code, err = run_main(capsys, "compare", first[0], first[0], "--against", *second)
+    assert code == 2 and "given twice" in err
+    door = str(out / "eval" / "standard" / "task4")
+    code, err = run_main(capsys, "compare", *first, "--against", second[0], door)
+    assert code == 2 and "different tasks" in err and len(err.strip().splitlines()) == 1
 
 
 def test_ensemble_trains_beside_a_run_and_eval_plans_with_its_disagreement(

@@ -26,7 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("gap.experiments.evaluate", "success rate of latent MPC or the oracle on a task"),
     "compare": (
         "gap.experiments.compare",
-        "success of `gap eval` runs on the same trials, with the paired McNemar test",
+        "success of `gap eval` runs: paired on the same trials (McNemar), or over training runs",
     ),
     "model-error": ("gap.experiments.model_error", "Experiment 1: model error by true-cost group"),
     "diagnose": (

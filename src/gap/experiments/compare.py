@@ -3,6 +3,11 @@
 Two `gap eval` runs with the same task, ``--trials`` and ``--seed`` plan from the same start
 states and goals, so they are compared trial by trial: the exact McNemar test on the trials
 that only one of them solved says whether a difference in success rate is more than chance.
+
+That test sees the trials' noise only. Two trainings of one configuration with other seeds
+plan differently too, so ``--against`` compares two configurations over several training
+runs each: every run's success rate is one observation, with an exact permutation test and
+a bootstrap interval over the runs.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gap.errors import GapError
-from gap.experiments.stats import mcnemar_exact, wilson_interval
+from gap.experiments.stats import compare_runs, mcnemar_exact, wilson_interval
 
 
 @dataclass(frozen=True)
@@ -96,6 +101,47 @@ def comparison_table(evaluations: list[Evaluation]) -> list[str]:
     return lines
 
 
+def runs_table(first: list[Evaluation], second: list[Evaluation]) -> list[str]:
+    """Markdown: two groups of training runs (one evaluation each, the same trials), their
+    success per run and mean, and the test of the difference over the runs."""
+    everything = first + second
+    folders = [e.folder.resolve() for e in everything]
+    if len(set(folders)) < len(folders):
+        raise GapError("an evaluation is given twice: each run counts once")
+    if len({e.task for e in everything}) > 1:
+        raise GapError("the evaluations are of different tasks: pick one task")
+    if any(e.successes.keys() != everything[0].successes.keys() for e in everything):
+        raise GapError(
+            "the evaluations ran different trials (their trial seeds differ): "
+            "evaluate every run with the same --trials and --seed"
+        )
+    rates = [[sum(e.successes.values()) / len(e.successes) for e in g] for g in (first, second)]
+    result = compare_runs(*rates)
+    low, high = result.interval
+    lines = [
+        f"Task {everything[0].task}, {len(everything[0].successes)} trials per run; "
+        f"{len(first)} training runs against {len(second)}, each run's success rate one "
+        "observation.",
+        "",
+        "| configuration | runs | success per run | mean |",
+        "|---|---|---|---|",
+    ]
+    for name, group, group_rates, mean in (
+        ("first", first, rates[0], result.mean_first),
+        ("--against", second, rates[1], result.mean_second),
+    ):
+        per_run = ", ".join(f"{rate:.0%}" for rate in group_rates)
+        lines.append(f"| {name} | {len(group)} | {per_run} | {mean:.1%} |")
+    lines += [
+        "",
+        f"Difference of the means {100 * result.difference:+.1f} points, 95 % bootstrap "
+        f"interval over the runs [{100 * low:+.1f}, {100 * high:+.1f}]; exact permutation "
+        f"test over the runs p = {result.p_value:.2g} (the smallest p that "
+        f"{len(first)} runs against {len(second)} can give: {result.smallest_p:.2g}).",
+    ]
+    return lines
+
+
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "evaluations",
@@ -105,9 +151,23 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="`gap eval --out` folders of one task, run with the same --trials and --seed; "
         "each is compared with the first",
     )
+    parser.add_argument(
+        "--against",
+        nargs="+",
+        type=Path,
+        metavar="EVAL",
+        help="evaluations of a second configuration's training runs (other seeds); EVAL "
+        "are then the first configuration's runs, and the two are compared over the runs",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.against is not None:
+        if len(args.evaluations) < 2 or len(args.against) < 2:
+            raise GapError("--against compares two groups of at least two training runs each")
+        first, second = ([load_evaluation(f) for f in g] for g in (args.evaluations, args.against))
+        print("\n".join(runs_table(first, second)))
+        return 0
     if len(args.evaluations) < 2:
         raise GapError("give at least two `gap eval` output folders to compare")
     evaluations = [load_evaluation(folder) for folder in args.evaluations]
