@@ -555,6 +555,11 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
     config["start_window_fraction"] = 0.3
     (run / "config.json").write_text(json.dumps({"config": config}))
     assert _objective(tmp_path, "e").endswith("reset, 0.3 of the windows at the episode's start")
+    config["lr_decay_iterations"] = 2000
+    (run / "config.json").write_text(json.dumps({"config": config}))
+    assert _objective(tmp_path, "e").endswith(
+        "start, learning rate decayed over the last 2000 iterations"
+    )
 
 
 def test_collect_plans_episodes_with_a_trained_model_and_merges_them(smoke_reproduction, tmp_path):

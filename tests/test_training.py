@@ -177,6 +177,41 @@ def test_curriculum():
     assert replace(config, kl_warmup=0).kl_scale(0) == 1.0
 
 
+def test_learning_rate_stays_constant_then_falls_along_a_half_cosine():
+    constant = replace(smoke("gap"), iterations=100, lr=1e-3)
+    assert {constant.learning_rate(i) for i in (0, 50, 99)} == {1e-3}
+    decayed = replace(constant, lr_decay_iterations=40)
+    assert decayed.learning_rate(0) == decayed.learning_rate(60) == 1e-3
+    assert decayed.learning_rate(80) == pytest.approx(0.5e-3)  # half-way through the decay
+    rates = [decayed.learning_rate(i) for i in range(60, 100)]
+    assert all(a > b for a, b in zip(rates, rates[1:], strict=False)) and 0 < rates[-1] < 1e-5
+    for bad in (-1, 101):
+        with pytest.raises(GapError, match="lr_decay_iterations"):
+            replace(constant, lr_decay_iterations=bad)
+
+
+def test_a_decay_branched_off_a_constant_rate_run_is_the_decayed_run(tmp_path):
+    """Training 3 iterations at a constant rate, then resuming to 6 with a decay over the
+    last 3, gives the weights of a run trained 6 iterations with that decay from the start;
+    the rate reaches the optimiser at every step."""
+    data = labelled_dataset(episodes=4)
+    config = replace(smoke("gap"), iterations=6, lr_decay_iterations=3)
+    straight = Trainer(config, data, tmp_path / "straight", progress=False)
+    seen: list[float] = []
+    straight.run(on_iteration=lambda t: seen.append(t.optimizer.param_groups[0]["lr"]))
+    assert seen == [config.learning_rate(i) for i in range(6)] and seen[-1] < seen[0]
+    trunk = replace(config, iterations=3, lr_decay_iterations=0)
+    Trainer(trunk, data, tmp_path / "branched", progress=False).run()
+    branched = Trainer(config, data, tmp_path / "branched", progress=False)
+    assert branched.resumed_from == 3
+    branched.run()
+    a, b = _parameters(straight.model), _parameters(branched.model)
+    assert all(torch.equal(a[key], b[key]) for key in a)
+    constant = Trainer(replace(config, lr_decay_iterations=0), data, tmp_path / "c", progress=False)
+    constant.run()
+    assert any(not torch.equal(a[k], v) for k, v in _parameters(constant.model).items())
+
+
 def test_presets():
     p = paper("gap")
     assert (p.iterations, p.batch_size, p.lr, p.horizon_every, p.chunk_length) == (
@@ -393,9 +428,10 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
     args += ["--episode-goals", "0.25", "--consistency-warmup", "2", "--dynamics-width", "48"]
     args += ["--consistency-relative", "on", "--episode-goals-from", "past"]
-    args += ["--action-contrast", "0.5", "--action-contrast-negatives", "2"]
+    args += ["--action-contrast", "0.5", "--action-contrast-negatives", "2", "--lr-decay", "2"]
     assert main(args) == 0
     config = json.loads((run_dir / "config.json").read_text())["config"]
+    assert config["lr_decay_iterations"] == 2
     assert config["episode_goal_fraction"] == pytest.approx(0.25)
     assert config["episode_goals_from"] == "past"
     assert config["consistency_warmup"] == 2

@@ -183,6 +183,9 @@ def _objective(out: Path, model: str) -> str:
     start_windows = config.get("start_window_fraction", 0.0)
     if start_windows > 0:
         parts.append(f"{start_windows:g} of the windows at the episode's start")
+    decay = config.get("lr_decay_iterations", 0)
+    if decay > 0:
+        parts.append(f"learning rate decayed over the last {decay} iterations")
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 

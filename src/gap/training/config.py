@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
@@ -13,8 +14,18 @@ GOAL_SOURCES = ("episode", "past")  # where episode goals come from (training/ba
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("auto", "fp32", "bf16")
 # Fields a re-run may change on an existing run directory without refusing to resume.
+# The learning-rate decay is one of them, so that a decay can branch off any checkpoint of a
+# run trained at a constant rate (docs/models.md, "A learning-rate decay at the end").
 RESUMABLE_FIELDS = frozenset(
-    {"iterations", "device", "checkpoint_every", "log_every", "image_every", "eval_every"}
+    {
+        "iterations",
+        "device",
+        "checkpoint_every",
+        "log_every",
+        "image_every",
+        "eval_every",
+        "lr_decay_iterations",
+    }
 )
 
 
@@ -61,6 +72,9 @@ class TrainConfig:
     # Exponential moving average of the weights (not in the paper; 0 = off): the held-out
     # metrics, the images and every planner use the average, training the raw weights.
     ema_decay: float = 0.0
+    # Beyond the paper (0: a constant rate): the learning rate falls from lr to 0 along a
+    # half cosine over the last N of the run's iterations
+    lr_decay_iterations: int = 0
     model_config: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
@@ -82,6 +96,11 @@ class TrainConfig:
             raise GapError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.adam_eps <= 0:
             raise GapError("lr and adam_eps must be positive")
+        if not 0 <= self.lr_decay_iterations <= self.iterations:
+            raise GapError(
+                f"lr_decay_iterations must be in [0, iterations = {self.iterations}],"
+                f" got {self.lr_decay_iterations}"
+            )
         non_negative = (
             self.horizon_cap,
             self.eval_horizon,
@@ -123,6 +142,15 @@ class TrainConfig:
     def horizon(self, iteration: int, max_horizon: int) -> int:
         """The curriculum: H = min(iteration // K, cap), never beyond what the model allows."""
         return min(iteration // self.horizon_every, self.horizon_cap, max_horizon)
+
+    def learning_rate(self, iteration: int) -> float:
+        """The rate of the step from ``iteration``: lr, then a half cosine to 0 over the last
+        ``lr_decay_iterations`` of the run."""
+        start = self.iterations - self.lr_decay_iterations
+        if self.lr_decay_iterations == 0 or iteration < start:
+            return self.lr
+        progress = (iteration - start) / self.lr_decay_iterations
+        return self.lr * 0.5 * (1.0 + math.cos(math.pi * progress))
 
     def kl_scale(self, iteration: int) -> float:
         """KL warm-up: the fraction of beta applied at this iteration (0 -> 1)."""

@@ -68,6 +68,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " the states planning starts from (0: the paper's sampler; docs/models.md)",
     )
     parser.add_argument(
+        "--lr-decay",
+        type=int,
+        metavar="N",
+        help="the learning rate falls to 0 along a half cosine over the last N iterations"
+        " (0: constant, the paper's); may change when a run resumes, so a decay can branch"
+        " off a constant-rate run's checkpoint",
+    )
+    parser.add_argument(
         "--ema",
         type=float,
         help="decay of a moving average of the weights that evaluation and planning use"
@@ -185,6 +193,7 @@ def build_config(args: argparse.Namespace):
         horizon_cap=args.horizon_cap,
         episodes=args.episodes,
         ema_decay=args.ema,
+        lr_decay_iterations=args.lr_decay,
         episode_goal_fraction=args.episode_goals,
         episode_goals_from=args.episode_goals_from,
         sibling_goal_fraction=args.sibling_goals,

@@ -328,6 +328,8 @@ class Trainer:
             )
         self.optimizer.zero_grad(set_to_none=True)
         out.total.backward()
+        for group in self.optimizer.param_groups:
+            group["lr"] = config.learning_rate(self.iteration)
         self.optimizer.step()
         if self.average is not None:
             self.average.update_parameters(self.model)
@@ -394,6 +396,8 @@ class Trainer:
                         rate = count / max(train_seconds, 1e-9)
                         writer.add_scalar("perf/iterations_per_s", rate, self.iteration)
                         writer.add_scalar("curriculum/horizon", horizon, self.iteration)
+                        learning_rate = config.learning_rate(self.iteration - 1)
+                        writer.add_scalar("train/learning_rate", learning_rate, self.iteration)
                         bar.set_postfix(loss=f"{means['total']:.4g}", H=horizon, refresh=False)
                         sums, count, train_seconds = {}, 0, 0.0
                     self._periodic(writer)
