@@ -392,6 +392,65 @@ def test_compare_against_tests_two_groups_of_runs(smoke_reproduction, tmp_path, 
     assert code == 2 and "different tasks" in err and len(err.strip().splitlines()) == 1
 
 
+def test_eval_plans_with_weight_snapshots_and_compare_averages_them_per_run(
+    tiny_blocks_path, tmp_path, capsys
+):
+    from gap.cli import main
+
+    run = tmp_path / "run"
+    training = ["train", "--data", str(tiny_blocks_path), "--model", "standard"]
+    training += ["--preset", "smoke", "--out", str(run), "--no-progress", "--iterations", "4"]
+    assert main([*training, "--snapshot-every", "2"]) == 0
+    evaluation = ["eval", "--run", str(run), "--task", "1", "--trials", "2", "--samples", "20"]
+    evaluation += ["--videos", "0"]
+    code, err = run_main(capsys, *evaluation, "--iteration", "3")
+    assert code == 2 and "no weight snapshot of iteration 3; it has 2, 4" in err
+    code, err = run_main(capsys, *evaluation, "--oracle", "--iteration", "2")
+    assert code == 2 and "give --run" in err
+    assert main([*evaluation, "--iteration", "2", "4"]) == 0
+    printed = capsys.readouterr().out
+    assert "at iteration 2" in printed and "mean over the 2 snapshots" in printed
+    folders = [run / "eval" / f"task1-iter{i}" for i in (2, 4)]
+    for iteration, folder in zip((2, 4), folders, strict=True):
+        summary = json.loads((folder / "summary.json").read_text())
+        assert summary["model"] == {"run": str(run.resolve()), "iteration": iteration}
+    # the snapshot of the last iteration is the checkpoint's model: the same plans
+    assert main([*evaluation, "--out", str(tmp_path / "latest")]) == 0
+
+    def outcomes(folder: Path) -> list[dict]:
+        with open(folder / "trials.csv") as file:
+            rows = list(csv.DictReader(file))
+        return [{k: v for k, v in row.items() if k != "planning_seconds"} for row in rows]
+
+    assert outcomes(folders[1]) == outcomes(tmp_path / "latest")
+    assert outcomes(folders[0]) != outcomes(folders[1])  # another model, other final distances
+
+    # two snapshots of one run are one observation, their mean; other runs count once each
+    solved = {"x2": [1, 1], "x4": [1, 0], "y": [0, 0], "z": [1, 1], "w": [0, 1]}
+    copies = {
+        name: copy_evaluation(folders[0], tmp_path / name, "success", s)
+        for name, s in solved.items()
+    }
+    for name in ("y", "z", "w"):  # other training runs
+        summary_file = copies[name] / "summary.json"
+        summary = json.loads(summary_file.read_text())
+        summary["model"] = {"run": str(tmp_path / f"run-{name}"), "iteration": 2}
+        summary_file.write_text(json.dumps(summary))
+    first = [str(copies[n]) for n in ("x2", "x4", "y")]
+    assert main(["compare", *first, "--against", str(copies["z"]), str(copies["w"])]) == 0
+    table = capsys.readouterr().out
+    assert "| first | 2 | 75% (2 snapshots, 50%-100%), 0% | 37.5% |" in table
+    assert "2 training runs against 2" in table
+    code, err = run_main(
+        capsys, "compare", *first[:2], "--against", str(copies["z"]), str(copies["w"])
+    )
+    assert code == 2 and "at least two training runs each" in err
+    code, err = run_main(
+        capsys, "compare", first[0], first[2], "--against", first[1], str(copies["z"])
+    )
+    assert code == 2 and "evaluated on both sides" in err
+
+
 def test_ensemble_trains_beside_a_run_and_eval_plans_with_its_disagreement(
     smoke_reproduction, tmp_path, capsys
 ):

@@ -367,6 +367,44 @@ def test_weight_average_is_an_ema_that_the_planners_load(tmp_path, tiny_blocks_d
         replace(config, ema_decay=1.0)
 
 
+def test_snapshots_keep_each_iterations_planning_weights_and_change_nothing_else(
+    tmp_path, tiny_blocks_dataset
+):
+    from gap.training.checkpoint import model_file, snapshot_iterations
+
+    config = replace(smoke("gap"), iterations=6, ema_decay=0.5)
+    plain = Trainer(config, tiny_blocks_dataset, tmp_path / "plain", progress=False)
+    plain.run()
+    run_dir = tmp_path / "snapshots"
+    seen: dict[int, dict[str, torch.Tensor]] = {}
+
+    def remember(trainer: Trainer) -> None:
+        seen[trainer.iteration] = _parameters(trainer.evaluated_model)
+
+    snapshotting = replace(config, iterations=4, snapshot_every=2)
+    Trainer(snapshotting, tiny_blocks_dataset, run_dir, progress=False).run(on_iteration=remember)
+    # resuming may change the interval: 6 is a multiple of 3, 5 is of neither
+    resumed = Trainer(
+        replace(config, snapshot_every=3), tiny_blocks_dataset, run_dir, progress=False
+    )
+    resumed.run(on_iteration=remember)
+    assert snapshot_iterations(run_dir) == [2, 4, 6]
+    for iteration in (2, 4, 6):
+        loaded = _parameters(load_model(model_file(run_dir, iteration)))
+        assert all(torch.equal(loaded[k], seen[iteration][k].cpu()) for k in loaded), iteration
+    first, last = (_parameters(load_model(model_file(run_dir, i))) for i in (2, 6))
+    assert any(not torch.equal(first[k], last[k]) for k in first)
+    # writing snapshots consumes no randomness: the same weights as the run without them
+    a, b = _parameters(plain.model), _parameters(resumed.model)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(GapError, match=r"no weight snapshot of iteration 5; it has 2, 4, 6"):
+        model_file(run_dir, 5)
+    with pytest.raises(GapError, match="train with --snapshot-every"):
+        model_file(tmp_path / "plain", 2)
+    with pytest.raises(GapError, match="snapshot_every"):
+        replace(config, snapshot_every=-1)
+
+
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, tiny_blocks_dataset):
     config = replace(smoke("standard"), iterations=6)
     trainer = Trainer(config, tiny_blocks_dataset, tmp_path / "run", progress=False)

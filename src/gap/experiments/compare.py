@@ -7,7 +7,9 @@ that only one of them solved says whether a difference in success rate is more t
 That test sees the trials' noise only. Two trainings of one configuration with other seeds
 plan differently too, so ``--against`` compares two configurations over several training
 runs each: every run's success rate is one observation, with an exact permutation test and
-a bootstrap interval over the runs.
+a bootstrap interval over the runs. Evaluations of several weight snapshots of one run
+(`gap eval --iteration`) count as that run's one observation, the mean of their rates:
+one checkpoint's success rate moves by up to 20 points from the next one's.
 """
 
 from __future__ import annotations
@@ -30,6 +32,11 @@ class Evaluation:
     task: int
     planner: str
     successes: dict[int, bool]
+    run: Path | None = None  # the training run planned with, where summary.json records it
+
+    @property
+    def rate(self) -> float:
+        return sum(self.successes.values()) / len(self.successes)
 
 
 @dataclass(frozen=True)
@@ -56,7 +63,24 @@ def load_evaluation(folder: Path) -> Evaluation:
     successes = read_successes(table)
     if not successes:
         raise GapError(f"{table} has no trials")
-    return Evaluation(folder, int(summary["task"]), str(summary["planner"]), successes)
+    run = summary.get("model", {}).get("run")
+    return Evaluation(
+        folder,
+        int(summary["task"]),
+        str(summary["planner"]),
+        successes,
+        None if run is None else Path(run),
+    )
+
+
+def by_run(evaluations: list[Evaluation]) -> dict[Path, list[Evaluation]]:
+    """Evaluations grouped by their training run (an evaluation that records none is a run
+    of its own), in the order given."""
+    groups: dict[Path, list[Evaluation]] = {}
+    for evaluation in evaluations:
+        key = evaluation.run if evaluation.run is not None else evaluation.folder.resolve()
+        groups.setdefault(key, []).append(evaluation)
+    return groups
 
 
 def paired(first: dict[int, bool], second: dict[int, bool]) -> PairedComparison:
@@ -102,8 +126,9 @@ def comparison_table(evaluations: list[Evaluation]) -> list[str]:
 
 
 def runs_table(first: list[Evaluation], second: list[Evaluation]) -> list[str]:
-    """Markdown: two groups of training runs (one evaluation each, the same trials), their
-    success per run and mean, and the test of the difference over the runs."""
+    """Markdown: two groups of training runs (one evaluation each, or several of one run's
+    snapshots, averaged; the same trials), their success per run and mean, and the test of
+    the difference over the runs."""
     everything = first + second
     folders = [e.folder.resolve() for e in everything]
     if len(set(folders)) < len(folders):
@@ -115,31 +140,47 @@ def runs_table(first: list[Evaluation], second: list[Evaluation]) -> list[str]:
             "the evaluations ran different trials (their trial seeds differ): "
             "evaluate every run with the same --trials and --seed"
         )
-    rates = [[sum(e.successes.values()) / len(e.successes) for e in g] for g in (first, second)]
+    runs = [by_run(first), by_run(second)]
+    shared = runs[0].keys() & runs[1].keys()
+    if shared:
+        raise GapError(f"{sorted(shared)[0]} is evaluated on both sides: each run counts once")
+    rates = [[sum(e.rate for e in g) / len(g) for g in side.values()] for side in runs]
+    if min(len(r) for r in rates) < 2:
+        raise GapError("--against compares two groups of at least two training runs each")
     result = compare_runs(*rates)
     low, high = result.interval
     lines = [
         f"Task {everything[0].task}, {len(everything[0].successes)} trials per run; "
-        f"{len(first)} training runs against {len(second)}, each run's success rate one "
-        "observation.",
+        f"{len(rates[0])} training runs against {len(rates[1])}, each run's success rate "
+        "(the mean over its snapshots where several are given) one observation.",
         "",
         "| configuration | runs | success per run | mean |",
         "|---|---|---|---|",
     ]
-    for name, group, group_rates, mean in (
-        ("first", first, rates[0], result.mean_first),
-        ("--against", second, rates[1], result.mean_second),
+    for name, side, mean in (
+        ("first", runs[0], result.mean_first),
+        ("--against", runs[1], result.mean_second),
     ):
-        per_run = ", ".join(f"{rate:.0%}" for rate in group_rates)
-        lines.append(f"| {name} | {len(group)} | {per_run} | {mean:.1%} |")
+        per_run = ", ".join(_run_cell(group) for group in side.values())
+        lines.append(f"| {name} | {len(side)} | {per_run} | {mean:.1%} |")
     lines += [
         "",
         f"Difference of the means {100 * result.difference:+.1f} points, 95 % bootstrap "
         f"interval over the runs [{100 * low:+.1f}, {100 * high:+.1f}]; exact permutation "
         f"test over the runs p = {result.p_value:.2g} (the smallest p that "
-        f"{len(first)} runs against {len(second)} can give: {result.smallest_p:.2g}).",
+        f"{len(rates[0])} runs against {len(rates[1])} can give: {result.smallest_p:.2g}).",
     ]
     return lines
+
+
+def _run_cell(group: list[Evaluation]) -> str:
+    """One run's success: its rate, or the mean and range of its snapshots' rates."""
+    rates = [e.rate for e in group]
+    if len(rates) == 1:
+        return f"{rates[0]:.0%}"
+    return (
+        f"{sum(rates) / len(rates):.0%} ({len(rates)} snapshots, {min(rates):.0%}-{max(rates):.0%})"
+    )
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -157,14 +198,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="EVAL",
         help="evaluations of a second configuration's training runs (other seeds); EVAL "
-        "are then the first configuration's runs, and the two are compared over the runs",
+        "are then the first configuration's runs, and the two are compared over the runs (the "
+        "evaluations of one run's snapshots, `gap eval --iteration`, averaged into one)",
     )
 
 
 def run(args: argparse.Namespace) -> int:
     if args.against is not None:
-        if len(args.evaluations) < 2 or len(args.against) < 2:
-            raise GapError("--against compares two groups of at least two training runs each")
         first, second = ([load_evaluation(f) for f in g] for g in (args.evaluations, args.against))
         print("\n".join(runs_table(first, second)))
         return 0

@@ -67,8 +67,16 @@ def validate(config: EvalConfig) -> None:
         raise GapError(f"--trials must be at least 1, got {config.trials}")
 
 
-def evaluate(planner, planner_name: str, config: EvalConfig, out: Path, progress: bool = True):
-    """Run ``config.trials`` episodes of ``config.task``; write CSV, JSON and GIF into ``out``."""
+def evaluate(
+    planner,
+    planner_name: str,
+    config: EvalConfig,
+    out: Path,
+    progress: bool = True,
+    source: dict | None = None,
+):
+    """Run ``config.trials`` episodes of ``config.task``; write CSV, JSON and GIF into ``out``
+    (the JSON records ``source``, the model's run and iteration, when given)."""
     from gap.envs import make_task_env
 
     validate(config)
@@ -101,7 +109,7 @@ def evaluate(planner, planner_name: str, config: EvalConfig, out: Path, progress
         for env in envs:
             env.close()
     summary = summarise(records, config.task, planner_name)
-    write_outputs(records, summary, config, out)
+    write_outputs(records, summary, config, out, source)
     return summary
 
 
@@ -121,7 +129,18 @@ def summarise(records: list[EpisodeRecord], task: int, planner_name: str) -> Eva
     )
 
 
-def write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path) -> None:
+def model_source(run: str | None, oracle: bool, iteration: int | None) -> dict | None:
+    """What summary.json records of the model planned with: its run directory (resolved) and
+    the snapshot iteration (None: the run's checkpoint); `gap compare --against` averages
+    the evaluations of one run's snapshots into one observation."""
+    if run is None or oracle:
+        return None
+    return {"run": str(Path(run).resolve()), "iteration": iteration}
+
+
+def write_outputs(
+    records, summary: EvalSummary, config: EvalConfig, out: Path, source: dict | None = None
+) -> None:
     import imageio.v2 as imageio
 
     table = out / "trials.csv"
@@ -144,7 +163,10 @@ def write_outputs(records, summary: EvalSummary, config: EvalConfig, out: Path) 
     os.replace(temporary, table)
     summary_file = out / "summary.json"
     temporary = temporary_twin(summary_file)
-    temporary.write_text(json.dumps({**asdict(summary), "config": asdict(config)}, indent=2))
+    values = {**asdict(summary), "config": asdict(config)}
+    if source is not None:
+        values["model"] = source
+    temporary.write_text(json.dumps(values, indent=2))
     os.replace(temporary, summary_file)
     frames = [np.kron(f, np.ones((3, 3, 1), np.uint8)) for r in records for f in r.frames]
     if frames:
@@ -164,11 +186,13 @@ def build_planner(
     disagreement: float = 0.0,
     dynamics: str = "model",
     warm_start: bool = False,
+    iteration: int | None = None,
 ):
-    """The oracle, latent MPC with the model trained in ``run`` (rolled out at
-    ``precision`` through ``dynamics``, scored by ``cost`` plus ``disagreement`` times its
-    ensemble's disagreement, CEM warm-started from the last plan if ``warm_start``, see
-    `gap.planning.latent_mpc`), or the policy of a RIG run; and its name."""
+    """The oracle, latent MPC with the model trained in ``run`` (its checkpoint, or the
+    weight snapshot of ``iteration``; rolled out at ``precision`` through ``dynamics``,
+    scored by ``cost`` plus ``disagreement`` times its ensemble's disagreement, CEM
+    warm-started from the last plan if ``warm_start``, see `gap.planning.latent_mpc`), or
+    the policy of a RIG run; and its name."""
     from gap.planning.latent_mpc import LatentPlanner
     from gap.planning.oracle import OraclePlanner
 
@@ -178,13 +202,21 @@ def build_planner(
         raise GapError("give --run RUN_DIR (a trained model) or --oracle")
     from gap.models.registry import load_model
     from gap.rig.policy import is_rig_run, load_rig_policy
+    from gap.training.checkpoint import model_file
     from gap.training.runtime import resolve_device
 
     torch_device = resolve_device(device)
     if is_rig_run(run):  # a policy, not a model to plan with: acts on every step
+        if iteration is not None:
+            raise GapError(f"{run} is a RIG run: --iteration plans with a model's snapshots")
         policy = load_rig_policy(run, torch_device)
         return policy, policy.name
-    model = load_model(run, torch_device)
+    if iteration is not None and (cost == "image-blur-head" or disagreement or dynamics != "model"):
+        raise GapError(
+            "--iteration plans with a snapshot's model alone: the run's cost head and dynamics"
+            " ensemble were trained on its final checkpoint"
+        )
+    model = load_model(run if iteration is None else model_file(run, iteration), torch_device)
     extras = planner_extras(run, torch_device, cost, disagreement, dynamics)
     planner = LatentPlanner(
         model,
@@ -231,11 +263,24 @@ def check_run_scene(run: str, task: int) -> None:
         raise GapError(f"{run} was trained on {env_id} data; task {task} needs {expected}")
 
 
-def default_output(run: str | None, oracle: bool, task: int) -> Path:
-    """RUN_DIR/eval/taskN for a model, .../taskN-oracle or out/oracle/taskN for the oracle."""
+def default_output(run: str | None, oracle: bool, task: int, iteration: int | None = None) -> Path:
+    """RUN_DIR/eval/taskN for a model (taskN-iterI for its snapshot of iteration I),
+    .../taskN-oracle or out/oracle/taskN for the oracle."""
     if run is None:
         return Path("out") / "oracle" / f"task{task}"
-    return Path(run) / "eval" / (f"task{task}-oracle" if oracle else f"task{task}")
+    if oracle:
+        return Path(run) / "eval" / f"task{task}-oracle"
+    return (
+        Path(run) / "eval" / (f"task{task}" if iteration is None else f"task{task}-iter{iteration}")
+    )
+
+
+def output_folder(args: argparse.Namespace, iteration: int | None) -> Path:
+    """--out, or OUT/iterI when several iterations are evaluated, or the default."""
+    if not args.out:
+        return default_output(args.run, args.oracle, args.task, iteration)
+    several = args.iteration is not None and len(args.iteration) > 1
+    return Path(args.out) / f"iter{iteration}" if several else Path(args.out)
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -319,7 +364,19 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "replan once per 30-step episode; smaller is receding-horizon MPC)",
     )
     parser.add_argument("--videos", type=int, default=3, help="episodes in the GIF")
-    parser.add_argument("--out", help="output folder (default RUN_DIR/eval/taskN)")
+    parser.add_argument(
+        "--iteration",
+        type=int,
+        nargs="+",
+        metavar="I",
+        help="plan with the run's weight snapshots of these iterations (`gap train"
+        " --snapshot-every`), each evaluated on the same trials, instead of its checkpoint",
+    )
+    parser.add_argument(
+        "--out",
+        help="output folder (default RUN_DIR/eval/taskN, or taskN-iterI; with several"
+        " --iteration, OUT/iterI each)",
+    )
     parser.add_argument(
         "--ray",
         metavar="ADDRESS",
@@ -366,21 +423,13 @@ def run(args: argparse.Namespace) -> int:
             "--disagreement and --dynamics ensemble plan with a run's ensemble: not with"
             " --oracle or --ray"
         )
-    if args.ray is None:
-        planner, name = build_planner(
-            args.run,
-            args.oracle,
-            args.device,
-            cem_config,
-            args.precision,
-            args.cost,
-            args.disagreement,
-            args.dynamics,
-            args.warm_start,
-        )
+    if args.iteration is not None:
+        if args.oracle or args.run is None:
+            raise GapError("--iteration picks a trained run's weight snapshots: give --run")
+        if len(set(args.iteration)) < len(args.iteration):
+            raise GapError("--iteration lists an iteration twice")
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
-    out = Path(args.out) if args.out else default_output(args.run, args.oracle, args.task)
     config = EvalConfig(
         task=args.task,
         trials=args.trials,
@@ -394,18 +443,48 @@ def run(args: argparse.Namespace) -> int:
         cem=cem_config,
         mpc=MPCConfig(replan_every=args.replan_every),
     )
-    if args.ray is None:
-        summary = evaluate(planner, name, config, out)
-    else:
+    rates = []
+    for iteration in args.iteration or [None]:
+        out = output_folder(args, iteration)
+        summary = evaluate_source(args, config, iteration, out)
+        rates.append(summary.rate)
+        at = "" if iteration is None else f" at iteration {iteration}"
+        print(
+            f"task {summary.task} {summary.planner}{at}: success {summary.successes}/"
+            f"{summary.trials} = {summary.rate:.1%} (95% CI {summary.low:.1%}-{summary.high:.1%}),"
+            f" planning {summary.mean_planning_seconds:.2f} s/trial; wrote {out}"
+        )
+    if len(rates) > 1:
+        print(
+            f"mean over the {len(rates)} snapshots: {np.mean(rates):.1%}"
+            f" (from {min(rates):.0%} to {max(rates):.0%})"
+        )
+    return 0
+
+
+def evaluate_source(
+    args: argparse.Namespace, config: EvalConfig, iteration: int | None, out: Path
+) -> EvalSummary:
+    """One evaluation of the planner that ``args`` name, with the run's checkpoint or its
+    snapshot of ``iteration``, locally or on a Ray cluster."""
+    source = model_source(args.run, args.oracle, iteration)
+    if args.ray is not None:
         from gap.scaleout import ray_backend
 
         spec = ray_backend.PlannerSpec(
-            args.run, args.oracle, args.device, args.precision, args.cost
+            args.run, args.oracle, args.device, args.precision, args.cost, iteration
         )
-        summary = ray_backend.evaluate(args.ray, spec, config, out)
-    print(
-        f"task {summary.task} {summary.planner}: success {summary.successes}/{summary.trials}"
-        f" = {summary.rate:.1%} (95% CI {summary.low:.1%}-{summary.high:.1%}),"
-        f" planning {summary.mean_planning_seconds:.2f} s/trial; wrote {out}"
+        return ray_backend.evaluate(args.ray, spec, config, out, source=source)
+    planner, name = build_planner(
+        args.run,
+        args.oracle,
+        args.device,
+        config.cem,
+        args.precision,
+        args.cost,
+        args.disagreement,
+        args.dynamics,
+        args.warm_start,
+        iteration,
     )
-    return 0
+    return evaluate(planner, name, config, out, source=source)

@@ -134,6 +134,7 @@ class PlannerSpec:
     device: str = "auto"
     precision: str = "fp32"
     cost: str = "latent"
+    iteration: int | None = None  # the run's weight snapshot to plan with (None: its checkpoint)
 
 
 class _EvalWorker:
@@ -206,7 +207,14 @@ def batch_generator_states(config, oracle: bool) -> list:
     return states
 
 
-def evaluate(address: str, spec: PlannerSpec, config, out: Path, progress: bool = True):
+def evaluate(
+    address: str,
+    spec: PlannerSpec,
+    config,
+    out: Path,
+    progress: bool = True,
+    source: dict | None = None,
+):
     """`gap.experiments.evaluate.evaluate` with the batches spread over Ray actors: the same
     trials, seeds and outputs (only the planning times differ)."""
     from gap.experiments.evaluate import summarise, trial_seed, validate, write_outputs
@@ -221,7 +229,9 @@ def evaluate(address: str, spec: PlannerSpec, config, out: Path, progress: bool 
 
         if is_rig_run(spec.run):  # its policy is a folder of SB3 files, not one checkpoint
             raise GapError(f"{spec.run} is a RIG run: evaluate it without --ray")
-        file = Path(spec.run) / "checkpoint.pt"
+        from gap.training.checkpoint import model_file
+
+        file = model_file(Path(spec.run), spec.iteration)  # the worker's copy is its checkpoint
         if not file.is_file():
             raise GapError(f"no checkpoint at {file}")
         checkpoint = file.read_bytes()
@@ -262,7 +272,7 @@ def evaluate(address: str, spec: PlannerSpec, config, out: Path, progress: bool 
             ray.kill(actor)
     records = [record for index in sorted(results) for record in results[index]]
     summary = summarise(records, config.task, name)
-    write_outputs(records, summary, config, out)
+    write_outputs(records, summary, config, out, source)
     return summary
 
 

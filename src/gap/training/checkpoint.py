@@ -1,4 +1,5 @@
-"""Atomic checkpoint files and the run directory's metadata (resolved config, git commit)."""
+"""Atomic checkpoint files, weight snapshots and the run directory's metadata (resolved
+config, git commit)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,9 @@ from gap.errors import GapError
 
 CHECKPOINT = "checkpoint.pt"
 CONFIG = "config.json"
+SNAPSHOTS = (
+    "snapshots"  # weights only, one file per snapshot iteration (TrainConfig.snapshot_every)
+)
 
 
 def atomic_write_bytes(path: Path, write: Any) -> None:
@@ -42,6 +46,39 @@ def load_checkpoint(path: Path, device: torch.device) -> dict[str, Any]:
         return torch.load(path, map_location=device, weights_only=False)
     except Exception as error:  # truncated, foreign or from an incompatible version
         raise GapError(f"cannot read checkpoint {path}: {error}") from error
+
+
+def snapshot_path(run_dir: Path, iteration: int) -> Path:
+    """The weights-only file of ``iteration`` in a run directory (it may not exist)."""
+    return Path(run_dir) / SNAPSHOTS / f"iter-{iteration:07d}.pt"
+
+
+def snapshot_iterations(run_dir: Path) -> list[int]:
+    """The iterations of a run directory's weight snapshots, ascending."""
+    folder = Path(run_dir) / SNAPSHOTS
+    if not folder.is_dir():
+        return []
+    return sorted(
+        int(file.stem.removeprefix("iter-"))
+        for file in folder.glob("iter-*.pt")
+        if file.stem.removeprefix("iter-").isdigit()
+    )
+
+
+def model_file(run_dir: Path, iteration: int | None = None) -> Path:
+    """The file a planner loads: the run's checkpoint, or the snapshot of ``iteration``
+    (a clear error naming the snapshots there are when it has none of that iteration)."""
+    run_dir = Path(run_dir)
+    if iteration is None:
+        return run_dir / CHECKPOINT
+    file = snapshot_path(run_dir, iteration)
+    if not file.is_file():
+        have = snapshot_iterations(run_dir)
+        listed = ", ".join(map(str, have)) if have else "none (train with --snapshot-every N)"
+        raise GapError(
+            f"{run_dir} has no weight snapshot of iteration {iteration}; it has {listed}"
+        )
+    return file
 
 
 def write_json(path: Path, values: dict[str, Any]) -> None:

@@ -25,6 +25,7 @@ RESUMABLE_FIELDS = frozenset(
         "image_every",
         "eval_every",
         "lr_decay_iterations",
+        "snapshot_every",
     }
 )
 
@@ -67,6 +68,9 @@ class TrainConfig:
     eval_samples: int = 64
     eval_horizon: int = 15  # held-out error is measured over this many predicted steps
     checkpoint_every: int = 5_000
+    # Every N iterations a weights-only file snapshots/iter-NNNNNNN.pt that `gap eval
+    # --iteration` plans with (0: none, every preset's), kept beside the one checkpoint
+    snapshot_every: int = 0
     log_every: int = 50
     image_every: int = 5_000
     # Exponential moving average of the weights (not in the paper; 0 = off): the held-out
@@ -92,6 +96,8 @@ class TrainConfig:
         for name in positive:
             if getattr(self, name) < 1:
                 raise GapError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.snapshot_every < 0:
+            raise GapError(f"snapshot_every must be at least 0, got {self.snapshot_every}")
         if not 0.0 <= self.ema_decay < 1.0:
             raise GapError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         if self.lr <= 0 or self.adam_eps <= 0:

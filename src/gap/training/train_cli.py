@@ -76,6 +76,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " off a constant-rate run's checkpoint",
     )
     parser.add_argument(
+        "--snapshot-every",
+        type=int,
+        metavar="N",
+        help="also keep the planning weights of every N-th iteration in RUN/snapshots/, for"
+        " `gap eval --iteration` (0: none); may change when a run resumes",
+    )
+    parser.add_argument(
         "--ema",
         type=float,
         help="decay of a moving average of the weights that evaluation and planning use"
@@ -194,6 +201,7 @@ def build_config(args: argparse.Namespace):
         episodes=args.episodes,
         ema_decay=args.ema,
         lr_decay_iterations=args.lr_decay,
+        snapshot_every=args.snapshot_every,
         episode_goal_fraction=args.episode_goals,
         episode_goals_from=args.episode_goals_from,
         sibling_goal_fraction=args.sibling_goals,

@@ -5,6 +5,8 @@ A run directory holds:
 - ``config.json``: the resolved TrainConfig, the git commit, the runtime and the data;
 - ``checkpoint.pt``: model, optimiser and every RNG state, written atomically every
   ``checkpoint_every`` iterations and on exit (Ctrl-C and SIGTERM included);
+- ``snapshots/iter-NNNNNNN.pt``: with ``snapshot_every``, the weights a planner uses at
+  every multiple of it, each file written once and kept (`gap eval --iteration`);
 - ``tb/``: TensorBoard scalars (each loss term, iterations/s, the horizon, held-out errors)
   and image grids (true vs predicted frames, and residuals, over the horizon);
 - ``metrics.jsonl``: one line per held-out evaluation; ``metrics.json`` the latest.
@@ -274,6 +276,16 @@ class Trainer:
     def save(self) -> None:
         ckpt.save_checkpoint(self.run_dir / ckpt.CHECKPOINT, self._state())
 
+    def save_snapshot(self) -> None:
+        """The planning weights of this iteration, alone: what `registry.load_model` reads."""
+        snapshot = {
+            "iteration": self.iteration,
+            "model_name": self.config.model,
+            "model_config": self.config.model_config.to_dict(),
+            "model": self.evaluated_model.state_dict(),
+        }
+        ckpt.save_checkpoint(ckpt.snapshot_path(self.run_dir, self.iteration), snapshot)
+
     def _load(self, path: Path) -> None:
         state = ckpt.load_checkpoint(path, self.runtime.device)
         self.model.load_state_dict(state["model"])
@@ -422,6 +434,8 @@ class Trainer:
             self._evaluate(writer)
         if it % config.image_every == 0:
             self._images(writer)
+        if config.snapshot_every and it % config.snapshot_every == 0:
+            self.save_snapshot()
         if it % config.checkpoint_every == 0:
             self.save()
             self._saved_iteration = it
