@@ -141,6 +141,32 @@ def test_ray_evaluation_matches_local(ray_cluster, smoke_run, tmp_path):
     assert (tmp_path / "ray" / "episodes.gif").stat().st_size > 0
 
 
+def test_ray_evaluation_of_a_weight_snapshot_matches_local(ray_cluster, smoke_run, tmp_path):
+    import shutil
+
+    from gap.models.config import ModelConfig
+    from gap.models.registry import build_model
+    from gap.training.checkpoint import save_checkpoint, snapshot_path
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    payload = torch.load(run / "checkpoint.pt", weights_only=True)
+    torch.manual_seed(1)  # a snapshot whose weights are not the checkpoint's
+    other = build_model(payload["model_name"], ModelConfig.from_dict(payload["model_config"]))
+    snapshot = {key: payload[key] for key in ("model_name", "model_config")}
+    save_checkpoint(
+        snapshot_path(run, 1), {**snapshot, "iteration": 1, "model": other.state_dict()}
+    )
+    config = EvalConfig(task=1, trials=2, batch=2, videos=0, cem=CEM)
+    for name, iteration in (("checkpoint", None), ("local", 1)):
+        planner, planner_name = build_planner(str(run), False, "cpu", CEM, iteration=iteration)
+        evaluate(planner, planner_name, config, tmp_path / name, progress=False)
+    spec = ray_backend.PlannerSpec(str(run), oracle=False, device="cpu", iteration=1)
+    ray_backend.evaluate("local", spec, config, tmp_path / "ray", progress=False)
+    assert trials(tmp_path / "ray") == trials(tmp_path / "local")
+    assert trials(tmp_path / "local") != trials(tmp_path / "checkpoint")
+
+
 def _ray_worker_pids(name: str) -> list[int]:
     """Ray workers titled ``ray::<name>`` while they run that task."""
     pids = []
