@@ -403,8 +403,9 @@ def test_eval_plans_with_weight_snapshots_and_compare_averages_them_per_run(
     assert main([*training, "--snapshot-every", "2"]) == 0
     evaluation = ["eval", "--run", str(run), "--task", "1", "--trials", "2", "--samples", "20"]
     evaluation += ["--videos", "0"]
-    code, err = run_main(capsys, *evaluation, "--iteration", "3")
+    code, err = run_main(capsys, *evaluation, "--iteration", "2", "3")
     assert code == 2 and "no weight snapshot of iteration 3; it has 2, 4" in err
+    assert not (run / "eval").exists()  # refused before the first snapshot is planned with
     code, err = run_main(capsys, *evaluation, "--oracle", "--iteration", "2")
     assert code == 2 and "give --run" in err
     assert main([*evaluation, "--iteration", "2", "4"]) == 0

@@ -428,6 +428,10 @@ def run(args: argparse.Namespace) -> int:
             raise GapError("--iteration picks a trained run's weight snapshots: give --run")
         if len(set(args.iteration)) < len(args.iteration):
             raise GapError("--iteration lists an iteration twice")
+        from gap.training.checkpoint import model_file
+
+        for iteration in args.iteration:  # every snapshot is there before any is planned with
+            model_file(args.run, iteration)
     if args.run and not args.oracle:
         check_run_scene(args.run, args.task)
     config = EvalConfig(
