@@ -16,9 +16,8 @@ from gap.errors import GapError
 
 CHECKPOINT = "checkpoint.pt"
 CONFIG = "config.json"
-SNAPSHOTS = (
-    "snapshots"  # weights only, one file per snapshot iteration (TrainConfig.snapshot_every)
-)
+# weights only, one file per snapshot iteration (TrainConfig.snapshot_every)
+SNAPSHOTS = "snapshots"
 
 
 def atomic_write_bytes(path: Path, write: Any) -> None:

@@ -262,9 +262,7 @@ class Trainer:
                 "planning_model": self.average.module.state_dict(),
             }
         return {
-            "iteration": self.iteration,
-            "model_name": self.config.model,
-            "model_config": self.config.model_config.to_dict(),
+            **self._model_header(),
             "model": self.model.state_dict(),
             **average,
             "optimizer": self.optimizer.state_dict(),
@@ -278,13 +276,16 @@ class Trainer:
 
     def save_snapshot(self) -> None:
         """The planning weights of this iteration, alone: what `registry.load_model` reads."""
-        snapshot = {
+        snapshot = {**self._model_header(), "model": self.evaluated_model.state_dict()}
+        ckpt.save_checkpoint(ckpt.snapshot_path(self.run_dir, self.iteration), snapshot)
+
+    def _model_header(self) -> dict[str, Any]:
+        """What a checkpoint and a snapshot both say of their model besides its weights."""
+        return {
             "iteration": self.iteration,
             "model_name": self.config.model,
             "model_config": self.config.model_config.to_dict(),
-            "model": self.evaluated_model.state_dict(),
         }
-        ckpt.save_checkpoint(ckpt.snapshot_path(self.run_dir, self.iteration), snapshot)
 
     def _load(self, path: Path) -> None:
         state = ckpt.load_checkpoint(path, self.runtime.device)
