@@ -183,6 +183,10 @@ def _objective(out: Path, model: str) -> str:
     start_windows = config.get("start_window_fraction", 0.0)
     if start_windows > 0:
         parts.append(f"{start_windows:g} of the windows at the episode's start")
+    push_windows = config.get("push_window_fraction", 0.0)
+    if push_windows > 0:
+        threshold = config.get("push_threshold", 0.1)
+        parts.append(f"{push_windows:g} of the windows pushing a block over {threshold:g}")
     decay = config.get("lr_decay_iterations", 0)
     if decay > 0:
         parts.append(f"learning rate decayed over the last {decay} iterations")

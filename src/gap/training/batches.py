@@ -28,6 +28,10 @@ A fraction `start_window_fraction` of the samples is the relabelled sample of an
 first frame: chunk 0, offset 0, the chunk-end goal (whatever goal the sample had drawn). The
 uniform sampler starts one window in 330 there at horizon 15 (22 chunks x 15 offsets), yet
 every trial of a task starts from a reset (docs/models.md, "Windows at the episode's start").
+
+A fraction `push_window_fraction` of the samples takes its window from the push windows of
+training/push_windows.py, the four directions of a push equally often, with an offset drawn
+uniformly among those that place the window in a chunk; its goal is drawn as any sample's.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from gap.errors import GapError
 from gap.models.base import images_to_tensor
 from gap.models.config import IMAGE_CHANNELS, IMAGE_SIZE
 from gap.training.config import GOAL_SOURCES
+from gap.training.push_windows import PushWindows
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,8 @@ class SubTrajectorySampler:
         goals_from: str = "episode",
         sibling_goal_fraction: float = 0.0,
         start_window_fraction: float = 0.0,
+        push_window_fraction: float = 0.0,
+        push_threshold: float = 0.1,
     ) -> None:
         validate_dataset(dataset, chunk_length)
         if not 0.0 <= episode_goal_fraction <= 1.0:
@@ -121,6 +128,12 @@ class SubTrajectorySampler:
             raise GapError(f"sibling_goal_fraction must be in [0, 1], got {sibling_goal_fraction}")
         if not 0.0 <= start_window_fraction <= 1.0:
             raise GapError(f"start_window_fraction must be in [0, 1], got {start_window_fraction}")
+        if not 0.0 <= push_window_fraction <= 1.0:
+            raise GapError(f"push_window_fraction must be in [0, 1], got {push_window_fraction}")
+        self.push_windows = None
+        if push_window_fraction > 0:
+            self.push_windows = PushWindows(dataset.states, push_threshold)
+        self.push_window_fraction = push_window_fraction
         self.siblings = None
         if sibling_goal_fraction > 0:
             self.siblings = SiblingEpisodes(dataset.reset_seeds, dataset.num_episodes)
@@ -160,6 +173,8 @@ class SubTrajectorySampler:
         episode = rng.integers(0, self.episodes, size=batch_size)
         chunk_start = rng.integers(0, self.chunks_per_episode, size=batch_size)
         offset = rng.integers(0, self.chunk_length - window, size=batch_size)
+        if self.push_windows is not None:  # no extra draws otherwise: the paper's stream
+            self._place_push_windows(episode, chunk_start, offset, window, rng)
         goal_frame = chunk_start + self.chunk_length - 1
         if self.episode_goal_fraction > 0:  # no extra draws otherwise: the paper's stream
             anywhere = rng.random(batch_size) < self.episode_goal_fraction
@@ -183,6 +198,25 @@ class SubTrajectorySampler:
             offset = np.where(from_sibling, 0, offset)
             goal_frame = np.where(from_sibling, self.chunk_length - 1, goal_frame)
         return episode, chunk_start, offset, goal_frame, goal_episode
+
+    def _place_push_windows(
+        self,
+        episode: np.ndarray,
+        chunk_start: np.ndarray,
+        offset: np.ndarray,
+        window: int,
+        rng: np.random.Generator,
+    ) -> None:
+        """Overwrite, in place, the push fraction of the samples with push windows."""
+        pushed = np.flatnonzero(rng.random(episode.size) < self.push_window_fraction)
+        drawn = self.push_windows.draw(pushed.size, window, rng)
+        if drawn is None:  # no window this short moves a block that far: uniform samples
+            return
+        episode[pushed], first = drawn
+        lowest = np.maximum(0, first - (self.chunks_per_episode - 1))
+        highest = np.minimum(first, self.chunk_length - 1 - window)
+        offset[pushed] = rng.integers(lowest, highest + 1)
+        chunk_start[pushed] = first - offset[pushed]
 
     def gather(
         self,

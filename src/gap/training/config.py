@@ -56,6 +56,10 @@ class TrainConfig:
     # Beyond the paper (0): the fraction of samples whose window starts the episode (chunk 0,
     # offset 0) with the chunk-end goal, the relabelled sample of the states planning starts in
     start_window_fraction: float = 0.0
+    # Beyond the paper (0): the fraction of samples whose window pushes a block more than
+    # push_threshold along +x, -x, +y or -y, the four equally often (training/push_windows.py)
+    push_window_fraction: float = 0.0
+    push_threshold: float = 0.1
     horizon_every: int = 50_000  # K: the horizon grows by one every K iterations ...
     horizon_cap: int = 10  # ... up to this cap: H = min(iteration // K, cap)
     kl_warmup: int = 1_000  # the KL weight ramps linearly from 0 over this many iterations
@@ -131,6 +135,12 @@ class TrainConfig:
             raise GapError(
                 f"start_window_fraction must be in [0, 1], got {self.start_window_fraction}"
             )
+        if not 0.0 <= self.push_window_fraction <= 1.0:
+            raise GapError(
+                f"push_window_fraction must be in [0, 1], got {self.push_window_fraction}"
+            )
+        if self.push_threshold <= 0:
+            raise GapError(f"push_threshold must be positive, got {self.push_threshold}")
         if self.episode_goals_from not in GOAL_SOURCES:
             raise GapError(
                 f"episode_goals_from must be one of {', '.join(GOAL_SOURCES)},"

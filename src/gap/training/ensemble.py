@@ -63,6 +63,8 @@ class RunData:
     episode_goals_from: str = "episode"
     sibling_goal_fraction: float = 0.0
     start_window_fraction: float = 0.0
+    push_window_fraction: float = 0.0
+    push_threshold: float = 0.1
     fingerprint: str | None = None  # `dataset_fingerprint` of the episodes it trained on
 
 
@@ -77,6 +79,8 @@ def run_data(config: dict[str, Any]) -> RunData:
         episode_goals_from=train.get("episode_goals_from", "episode"),
         sibling_goal_fraction=train.get("sibling_goal_fraction", 0.0),
         start_window_fraction=train.get("start_window_fraction", 0.0),
+        push_window_fraction=train.get("push_window_fraction", 0.0),
+        push_threshold=train.get("push_threshold", 0.1),
         fingerprint=config.get("data", {}).get("fingerprint"),
     )
 
@@ -172,6 +176,8 @@ def train_ensemble(
         data.episode_goals_from,
         data.sibling_goal_fraction,
         data.start_window_fraction,
+        data.push_window_fraction,
+        data.push_threshold,
     )
     windows = encode_windows(model, sampler, config.windows, horizon, rng, device, progress)
     held_out_windows = encode_windows(

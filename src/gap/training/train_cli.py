@@ -68,6 +68,21 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " the states planning starts from (0: the paper's sampler; docs/models.md)",
     )
     parser.add_argument(
+        "--push-windows",
+        type=float,
+        metavar="F",
+        help="fraction of samples whose window pushes a block more than --push-threshold"
+        " along +x, -x, +y or -y, the four equally often (block data only; 0: the paper's"
+        ' sampler; docs/models.md, "Push windows")',
+    )
+    parser.add_argument(
+        "--push-threshold",
+        type=float,
+        metavar="M",
+        help="the net displacement, in metres over the window, that makes a push window"
+        " (default 0.1)",
+    )
+    parser.add_argument(
         "--lr-decay",
         type=int,
         metavar="N",
@@ -206,6 +221,8 @@ def build_config(args: argparse.Namespace):
         episode_goals_from=args.episode_goals_from,
         sibling_goal_fraction=args.sibling_goals,
         start_window_fraction=args.start_windows,
+        push_window_fraction=args.push_windows,
+        push_threshold=args.push_threshold,
         consistency_warmup=args.consistency_warmup,
     )
     model_overrides = {

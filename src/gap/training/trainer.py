@@ -152,6 +152,8 @@ class Trainer:
             config.episode_goals_from,
             config.sibling_goal_fraction,
             config.start_window_fraction,
+            config.push_window_fraction,
+            config.push_threshold,
         )
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
