@@ -615,10 +615,13 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
     config["start_window_fraction"] = 0.3
     (run / "config.json").write_text(json.dumps({"config": config}))
     assert _objective(tmp_path, "e").endswith("reset, 0.3 of the windows at the episode's start")
+    config["push_window_fraction"] = 0.5
+    (run / "config.json").write_text(json.dumps({"config": config}))
+    assert _objective(tmp_path, "e").endswith("start, 0.5 of the windows pushing a block over 0.1")
     config["lr_decay_iterations"] = 2000
     (run / "config.json").write_text(json.dumps({"config": config}))
     assert _objective(tmp_path, "e").endswith(
-        "start, learning rate decayed over the last 2000 iterations"
+        "0.1, learning rate decayed over the last 2000 iterations"
     )
 
 

@@ -158,6 +158,59 @@ def test_start_windows_begin_the_episode_with_the_chunk_end_goal_and_leave_the_r
         replace(smoke("gap"), start_window_fraction=-0.1)
 
 
+def pushed_dataset() -> Dataset:
+    """Six labelled episodes of two still blocks, except that in episode 1 block 0 moves 0.2
+    along +x over frames 10-13 and in episode 3 block 1 moves 0.15 along -y over frames 28-31,
+    never more than 0.07 in one step."""
+    dataset = labelled_dataset(episodes=6, steps=49)
+    positions = np.zeros((6, 50, 2, 2), np.float32)
+    positions[1, 11:, 0, 0] = 0.07
+    positions[1, 12:, 0, 0] = 0.14
+    positions[1, 13:, 0, 0] = 0.2
+    positions[3, 29:, 1, 1] = -0.06
+    positions[3, 30:, 1, 1] = -0.09
+    positions[3, 31:, 1, 1] = -0.15
+    return replace(dataset, states={"block_pos": positions})
+
+
+def test_push_windows_hold_the_data_s_pushes_in_every_direction_that_has_one():
+    dataset = pushed_dataset()
+    sampler = SubTrajectorySampler(dataset, 30, push_window_fraction=1.0)
+    batch = sampler.sample(4000, 15, np.random.default_rng(5))
+    first = batch.frames[:, 0, 0, 0, 0].astype(int)
+    assert np.array_equal(first, batch.chunk_start + batch.offset)
+    assert np.all(batch.offset + 15 <= 29) and np.all(batch.chunk_start <= 20)
+    plus_x = batch.episode == 1
+    minus_y = batch.episode == 3
+    assert np.all(plus_x | minus_y)  # no window of the other episodes moves a block
+    assert 0.45 < plus_x.mean() < 0.55  # the two directions that have windows, equally often
+    # +x: the displacement over the window exceeds 0.1 from first frames 0-11 only
+    assert set(first[plus_x]) == set(range(12))
+    assert set(first[minus_y]) == set(range(16, 29))
+    # a window too short to move a block 0.1 leaves the samples uniform
+    short = sampler.sample(4000, 1, np.random.default_rng(5))
+    assert set(short.episode) == set(range(6))
+
+
+def test_push_windows_take_their_share_of_the_samples_and_refuse_data_without_blocks():
+    dataset = pushed_dataset()
+    sampler = SubTrajectorySampler(dataset, 30, push_window_fraction=0.3, push_threshold=0.16)
+    batch = sampler.sample(6000, 15, np.random.default_rng(2))
+    first = batch.chunk_start + batch.offset
+    # only the +x push is over 0.16: the uniform share (1 window in 36 of 6 episodes) + 0.3
+    pushed = (batch.episode == 1) & (first <= 10)
+    assert 0.28 < pushed.mean() < 0.36
+    assert np.array_equal(batch.goal[:, 0, 0, 0], batch.chunk_start + 29)  # chunk-end goals
+    with pytest.raises(GapError, match="block"):
+        SubTrajectorySampler(labelled_dataset(), 30, push_window_fraction=0.5)
+    with pytest.raises(GapError, match="push_window_fraction"):
+        SubTrajectorySampler(dataset, 30, push_window_fraction=1.5)
+    with pytest.raises(GapError, match="push_threshold"):
+        SubTrajectorySampler(dataset, 30, push_window_fraction=0.5, push_threshold=0.0)
+    with pytest.raises(GapError, match="push_window_fraction"):
+        replace(smoke("gap"), push_window_fraction=-0.1)
+
+
 def test_device_batch_is_float_in_unit_range():
     sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
     batch = to_device(sampler.sample(4, 3, np.random.default_rng(0)), torch.device("cpu"))
@@ -467,8 +520,10 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args += ["--episode-goals", "0.25", "--consistency-warmup", "2", "--dynamics-width", "48"]
     args += ["--consistency-relative", "on", "--episode-goals-from", "past"]
     args += ["--action-contrast", "0.5", "--action-contrast-negatives", "2", "--lr-decay", "2"]
+    args += ["--push-windows", "0.5", "--push-threshold", "0.02"]
     assert main(args) == 0
     config = json.loads((run_dir / "config.json").read_text())["config"]
+    assert config["push_window_fraction"] == 0.5 and config["push_threshold"] == 0.02
     assert config["lr_decay_iterations"] == 2
     assert config["episode_goal_fraction"] == pytest.approx(0.25)
     assert config["episode_goals_from"] == "past"
