@@ -287,6 +287,7 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         assert config.episode_goal_fraction == 0.0  # hindsight goals: the chunk's last frame
         assert config.sibling_goal_fraction == 0.0
         assert config.start_window_fraction == 0.0
+        assert config.push_window_fraction == 0.0  # the paper's uniform windows
         assert config.lr_decay_iterations == 0  # the paper's constant rate
         assert config.consistency_warmup == 0
     preset = REPRODUCE["paper"]
