@@ -461,7 +461,8 @@ def test_ensemble_trains_beside_a_run_and_eval_plans_with_its_disagreement(
     evaluation = ["eval", "--run", str(run), "--task", "1", "--trials", "2", "--samples", "20"]
     code, err = run_main(capsys, *evaluation, "--disagreement", "1", "--out", str(tmp_path / "e"))
     assert code == 2 and "gap ensemble --run" in err and not (tmp_path / "e").exists()
-    small = ["--members", "2", "--windows", "8", "--iterations", "5", "--no-progress"]
+    small = ["--members", "2", "--windows", "8", "--iterations", "5", "--eval-windows", "4"]
+    small.append("--no-progress")
     code, err = run_main(capsys, "ensemble", "--run", str(run), *small)
     assert code == 0, err
     assert (run / "ensemble.pt").is_file()
@@ -488,6 +489,7 @@ def test_cost_head_trains_beside_a_run_and_eval_plans_with_it(smoke_reproduction
     code, err = run_main(capsys, *evaluation, *head_cost)
     assert code == 2 and "gap cost-head --run" in err and not (tmp_path / "e").exists()
     small = ["--windows", "4", "--iterations", "5", "--round-starts", "2", "--eval-windows", "2"]
+    small += ["--round-iterations", "5"]
     code, err = run_main(capsys, "cost-head", "--run", str(run), *small, "--no-progress")
     assert code == 0, err
     assert (run / "cost_head.pt").is_file()

@@ -21,7 +21,7 @@ from gap.experiments.stats import wilson_interval
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes
 from gap.planning.latent_mpc import COSTS, DYNAMICS, PRECISIONS
-from gap.viz.files import temporary_twin
+from gap.viz.files import save_gif, temporary_twin
 
 TASKS = (1, 2, 3, 4)
 
@@ -141,8 +141,6 @@ def model_source(run: str | None, oracle: bool, iteration: int | None) -> dict |
 def write_outputs(
     records, summary: EvalSummary, config: EvalConfig, out: Path, source: dict | None = None
 ) -> None:
-    import imageio.v2 as imageio
-
     table = out / "trials.csv"
     extra = list(records[0].distances)[1:]  # the first is final_distance
     temporary = temporary_twin(table)
@@ -168,12 +166,9 @@ def write_outputs(
         values["model"] = source
     temporary.write_text(json.dumps(values, indent=2))
     os.replace(temporary, summary_file)
-    frames = [np.kron(f, np.ones((3, 3, 1), np.uint8)) for r in records for f in r.frames]
+    frames = [f for r in records for f in r.frames]
     if frames:
-        video = out / "episodes.gif"
-        temporary = temporary_twin(video)
-        imageio.mimsave(temporary, frames, duration=0.12, loop=0)
-        os.replace(temporary, video)
+        save_gif(frames, out / "episodes.gif")
 
 
 def build_planner(

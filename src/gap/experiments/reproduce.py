@@ -295,7 +295,7 @@ def _fan_out(preset, out: Path, datasets: dict, device: str, ray: str, timings: 
 
 def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) -> None:
     """Train the three SVG variants on the same windows, then score them side by side."""
-    from gap.video.error import per_step_errors
+    from gap.video.error import CSV_NAME, GRID_NAME, PLOT_NAME, per_step_errors
     from gap.video.sources import FORMAT_WINDOWS, load_sequences
     from gap.video.svg import VARIANTS
     from gap.video.train import PRESETS as VIDEO_PRESETS
@@ -316,9 +316,12 @@ def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) ->
             data_format=video.format,
         ).run()
         runs.append(run_dir)
-    per_step_errors(
-        runs, test, out / "video" / "error", samples=preset.video_samples, progress=True
-    )
+    target = out / "video" / "error"
+    outputs = [target / name for name in (CSV_NAME, PLOT_NAME, GRID_NAME)]
+    if all(path.is_file() for path in outputs) and not _trained_since(outputs[0], runs):
+        print(f"{target} exists")
+        return
+    per_step_errors(runs, test, target, samples=preset.video_samples, progress=True)
 
 
 def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = None) -> Path:

@@ -1,0 +1,27 @@
+"""The atomic file writers of gap.viz.files."""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image
+
+from gap.envs import make_task_env
+from gap.viz.files import save_gif
+
+
+def test_gif_holds_every_rendered_frame_enlarged_and_close_in_colour(tmp_path):
+    env = make_task_env(1)
+    frames = [env.reset(seed=0)[0]["observation"]]
+    for _ in range(3):
+        frames.append(env.step(env.action_space.sample())[0]["observation"])
+    env.close()
+    path = save_gif(frames, tmp_path / "episodes.gif", scale=3)
+    assert [p.name for p in tmp_path.iterdir()] == ["episodes.gif"]  # no temporary left
+    with Image.open(path) as gif:
+        assert gif.n_frames == len(frames) and gif.size == (64 * 3, 64 * 3)
+        assert gif.info["loop"] == 0 and gif.info["duration"] == 120
+        for index, frame in enumerate(frames):
+            gif.seek(index)
+            shown = np.asarray(gif.convert("RGB")).astype(int)
+            assert np.array_equal(shown[::3, ::3], shown[2::3, 2::3])  # 3 x 3 blocks
+            assert np.abs(shown[::3, ::3] - frame).mean() < 3  # 256 colours per frame
