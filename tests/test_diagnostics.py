@@ -550,3 +550,31 @@ def test_verdict_names_plans_that_keep_the_scene_still_only_when_they_do():
     moving = verdict(rows, {"m": probe(0.9 * steps)}, "latent-ramp")
     assert any("its plans barely change the true frames: 10.0x" in line for line in still)
     assert not any("barely change" in line for line in moving)
+
+
+def test_rollout_noise_perturbs_each_step_at_the_batch_spread_and_is_seeded(batch):
+    frames, actions, goal, start = batch
+    torch.manual_seed(0)
+    model = build_model("gap", ModelConfig(residual_dynamics=True, dynamics_init_scale=0.0))
+    z = model.encode(frames[:, 0], goal).mean.detach()
+    quiet = model.rollout(z, actions)
+    assert torch.equal(model.rollout(z, actions, noise_std=torch.zeros(z.shape[1])), quiet)
+    std = torch.full((z.shape[1],), 0.5)
+    noisy = model.rollout(z, actions, noise_std=std, generator=torch.Generator().manual_seed(3))
+    again = model.rollout(z, actions, noise_std=std, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(noisy, again)
+    # zero-initialised residual dynamics copies its input: the noise adds up step by step
+    steps = (noisy - quiet).square().mean(dim=(0, 2))
+    assert steps.tolist() == pytest.approx([0.25, 0.5, 0.75], rel=0.25)
+    off = _model("gap")
+    on = build_model("gap", ModelConfig(consistency_weight=1.0, rollout_noise=0.3))
+    on.load_state_dict(off.state_dict())
+    losses = [
+        m.loss(frames, actions, goal, start, H, torch.Generator().manual_seed(5)).total
+        for m in (off, on, on)
+    ]
+    assert float(losses[1].detach()) == float(losses[2].detach()) != float(losses[0].detach())
+    losses[1].backward()
+    assert all(p.grad is not None for p in on.dynamics.parameters())
+    with pytest.raises(GapError, match="rollout_noise"):
+        ModelConfig(rollout_noise=-0.1)

@@ -520,7 +520,7 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args += ["--episode-goals", "0.25", "--consistency-warmup", "2", "--dynamics-width", "48"]
     args += ["--consistency-relative", "on", "--episode-goals-from", "past"]
     args += ["--action-contrast", "0.5", "--action-contrast-negatives", "2", "--lr-decay", "2"]
-    args += ["--push-windows", "0.5", "--push-threshold", "0.02"]
+    args += ["--push-windows", "0.5", "--push-threshold", "0.02", "--rollout-noise", "0.2"]
     assert main(args) == 0
     config = json.loads((run_dir / "config.json").read_text())["config"]
     assert config["push_window_fraction"] == 0.5 and config["push_threshold"] == 0.02
@@ -536,6 +536,7 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     assert load_model(run_dir).config.consistency_weight == 2.5
     widths = [layer.out_features for layer in load_model(run_dir).dynamics.net[:-1:2]]
     assert widths == [48, 48, 48] and stored["dynamics_width"] == 48
+    assert stored["rollout_noise"] == 0.2
 
 
 def test_cli_refuses_wrong_env_with_exit_code_2(tmp_path, tiny_blocks_path, capsys):

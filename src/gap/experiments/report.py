@@ -172,6 +172,8 @@ def _objective(out: Path, model: str) -> str:
         parts.append(f"action history {model_config.action_history}")
     if model_config.dynamics_width != ModelConfig.dynamics_width:
         parts.append(f"dynamics width {model_config.dynamics_width}")
+    if model_config.rollout_noise > 0:
+        parts.append(f"rollout noise {model_config.rollout_noise:g}")
     episode_goals = config.get("episode_goal_fraction", 0.0)  # absent in older run folders
     if episode_goals > 0:
         source = config.get("episode_goals_from", "episode")

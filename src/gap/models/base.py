@@ -157,18 +157,28 @@ class LatentModel(nn.Module):
         return self.dynamics.rollout_cost(z, actions, target, weighting, history)
 
     def rollout(
-        self, z: torch.Tensor, actions: torch.Tensor, history: torch.Tensor | None = None
+        self,
+        z: torch.Tensor,
+        actions: torch.Tensor,
+        history: torch.Tensor | None = None,
+        noise_std: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """Step the dynamics along actions (B, H, A): latents z_{t+1..t+H}, shape (B, H, L).
 
         ``history`` (B, K, A) holds the K actions before ``actions`` for a model with
         ``action_history`` K > 0 (None: zeros, as at an episode's start); others ignore it.
+        ``noise_std`` (L,): Gaussian noise of that scale (drawn with ``generator``) is added
+        to each latent before the dynamics steps from it (training only, `rollout_noise`).
         """
         if self.dynamics is None:
             raise GapError(f"model {self.name!r} has no latent dynamics")
         windows = self.dynamics.action_windows(actions, history)
         latents = []
         for h in range(actions.shape[1]):
+            if noise_std is not None:
+                noise = torch.randn(z.shape, generator=generator, device=z.device, dtype=z.dtype)
+                z = z + noise_std * noise
             z = self.dynamics(z, windows[:, h])
             latents.append(z)
         if not latents:

@@ -81,6 +81,12 @@ class ModelConfig:
     # loss = (SSE_0 + w sum_h SSE_h) / (1 + w H). 1 = the paper's mean over h = 0..H; 0 decodes
     # only h = 0 and leaves the rollout to the consistency term (faster: one decoded frame).
     prediction_weight: float = 1.0
+    # Rollout noise (not in the paper; 0 = none): in the training loss each latent the
+    # dynamics steps from gets Gaussian noise of this many times the batch's spread of the
+    # start posterior means on that dimension (no gradient through the spread), so the
+    # dynamics learns to step back toward the encoder's latents from nearby latents that
+    # are not on them, as a planner's candidates drive it (docs/models.md, "Rollout noise").
+    rollout_noise: float = 0.0
     # Inverse model only: weights of its three terms (action SSE + latent dynamics + KL).
     inverse_dynamics_weight: float = 1.0
     inverse_beta: float = 0.001
@@ -91,6 +97,8 @@ class ModelConfig:
             raise GapError(f"dynamics_init_scale must be in [0, 1], got {self.dynamics_init_scale}")
         if self.action_history < 0:
             raise GapError(f"action_history must be non-negative, got {self.action_history}")
+        if self.rollout_noise < 0:
+            raise GapError(f"rollout_noise must be non-negative, got {self.rollout_noise}")
         if self.dynamics_width < 1:
             raise GapError(f"dynamics_width must be positive, got {self.dynamics_width}")
         if self.consistency_steps < 0:

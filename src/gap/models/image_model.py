@@ -94,7 +94,11 @@ class ImageModel(LatentModel):
         z = posterior.rsample(generator) if sample else posterior.mean
         if horizon > 0:
             first = z if self.config.dynamics_trains_encoder else z.detach()
-            rolled = self.rollout(first, actions[:, :horizon], history)
+            noise_std = None
+            if self.config.rollout_noise > 0 and batch > 1:
+                spread = posterior.mean.detach().float().std(dim=0)
+                noise_std = self.config.rollout_noise * spread
+            rolled = self.rollout(first, actions[:, :horizon], history, noise_std, generator)
             latents = torch.cat([z.unsqueeze(1), rolled], dim=1)
         else:
             latents = z.unsqueeze(1)

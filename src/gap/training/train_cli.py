@@ -157,6 +157,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="units in each of the dynamics' three hidden layers (the paper's 128)",
     )
     parser.add_argument(
+        "--rollout-noise",
+        type=float,
+        metavar="S",
+        help="Gaussian noise on each latent the dynamics steps from while training, S times"
+        " the batch's spread per dimension (0: none, the paper's; docs/models.md)",
+    )
+    parser.add_argument(
         "--residual-dynamics",
         choices=("on", "off"),
         help="z_{t+1} = z_t + f(z_t, a_t) (on) or f(z_t, a_t) (off, the paper's)",
@@ -235,6 +242,7 @@ def build_config(args: argparse.Namespace):
         "prediction_weight": args.prediction_weight,
         "action_history": args.action_history,
         "dynamics_width": args.dynamics_width,
+        "rollout_noise": args.rollout_noise,
         "residual_dynamics": switch(args.residual_dynamics),
         "dynamics_init_scale": args.dynamics_init_scale,
         "dynamics_trains_encoder": switch(args.dynamics_trains_encoder),
