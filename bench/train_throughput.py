@@ -16,7 +16,9 @@ and the share of an iteration spent sampling the batch (the target is under 10 %
         [--preset paper|quick]
 
 ``--preset quick`` times the quick objective (latent consistency on 3 steps, decoded h = 0
-only, residual dynamics, 8 past actions) instead of the paper's.
+only, residual dynamics, 8 past actions) instead of the paper's. ``--compile`` adds a row
+``compiled``: the trainer's step with its loss (forward and backward) under
+``torch.compile``, one graph per horizon, its compile time printed beside it.
 """
 
 from __future__ import annotations
@@ -92,6 +94,32 @@ def plain_fp32_step(model, optimizer, batch, horizon):
     return step
 
 
+def compiled_step(trainer: Trainer, horizon: int):
+    """The trainer's step with the model's loss compiled for this horizon."""
+    loss = torch.compile(trainer.model.loss, dynamic=False)
+    config, device = trainer.config, trainer.runtime.device
+    window = trainer.model.actions_needed(horizon)
+
+    def step():
+        host = trainer.sampler.sample(config.batch_size, window, trainer.rng)
+        batch = to_device(host, device, float_frames=False)
+        with trainer.runtime.autocast():
+            out = loss(
+                batch.frames,
+                batch.actions,
+                batch.goal,
+                batch.start,
+                horizon,
+                trainer.noise,
+                history=batch.history,
+            )
+        trainer.optimizer.zero_grad(set_to_none=True)
+        out.total.backward()
+        trainer.optimizer.step()
+
+    return step
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="gap", choices=MODEL_NAMES)
@@ -103,6 +131,7 @@ def main() -> None:
     parser.add_argument("--matmul-size", type=int, default=4096)
     parser.add_argument("--preset", default="paper", choices=("paper", "quick"))
     parser.add_argument("--skip-plain", action="store_true", help="skip the fp32 eager bar")
+    parser.add_argument("--compile", action="store_true", help="also time a compiled loss")
     args = parser.parse_args()
 
     device = torch.device(args.device)
@@ -165,6 +194,13 @@ def main() -> None:
                 args.warmup,
             )
             rows.append(("trainer", seconds, sample_seconds / seconds))
+            if args.compile:
+                step = compiled_step(trainer, horizon)
+                started = time.perf_counter()
+                step()  # compiles
+                print(f"{horizon:>3} compiling the loss took {time.perf_counter() - started:.0f} s")
+                compiled = timed(step, device, args.iterations, args.warmup)
+                rows.append(("compiled", compiled, sample_seconds / compiled))
             for path, secs, sampling in rows:
                 achieved = flops / secs / 1e9
                 speedup = f"{bar_seconds / secs:.2f}x" if bar_seconds else "-"
