@@ -34,7 +34,9 @@ def save_gif(frames, path: str | Path, scale: int = 3, frame_seconds: float = 0.
     images = []
     for frame in frames:
         small = Image.fromarray(frame).quantize(256, Image.Quantize.FASTOCTREE)
-        images.append(small.resize((small.width * scale, small.height * scale), Image.NEAREST))
+        images.append(
+            small.resize((small.width * scale, small.height * scale), Image.Resampling.NEAREST)
+        )
     temporary = temporary_twin(path)
     images[0].save(
         temporary,
