@@ -94,30 +94,20 @@ def plain_fp32_step(model, optimizer, batch, horizon):
     return step
 
 
-def compiled_step(trainer: Trainer, horizon: int):
-    """The trainer's step with the model's loss compiled for this horizon."""
-    loss = torch.compile(trainer.model.loss, dynamic=False)
-    config, device = trainer.config, trainer.runtime.device
-    window = trainer.model.actions_needed(horizon)
-
-    def step():
-        host = trainer.sampler.sample(config.batch_size, window, trainer.rng)
-        batch = to_device(host, device, float_frames=False)
-        with trainer.runtime.autocast():
-            out = loss(
-                batch.frames,
-                batch.actions,
-                batch.goal,
-                batch.start,
-                horizon,
-                trainer.noise,
-                history=batch.history,
-            )
-        trainer.optimizer.zero_grad(set_to_none=True)
-        out.total.backward()
-        trainer.optimizer.step()
-
-    return step
+def compiled_seconds(trainer: Trainer, horizon: int, iterations: int, warmup: int):
+    """The trainer's own step with the model's loss compiled for this horizon: the seconds
+    of the first (compiling) step and the median seconds per step after it."""
+    model = trainer.model
+    model.loss = torch.compile(model.loss, dynamic=False)  # shadows the method on this instance
+    try:
+        started = time.perf_counter()
+        trainer.train_step(horizon)
+        compiling = time.perf_counter() - started
+        return compiling, timed(
+            lambda: trainer.train_step(horizon), trainer.runtime.device, iterations, warmup
+        )
+    finally:
+        del model.loss  # the eager method again for the next horizon
 
 
 def main() -> None:
@@ -195,11 +185,10 @@ def main() -> None:
             )
             rows.append(("trainer", seconds, sample_seconds / seconds))
             if args.compile:
-                step = compiled_step(trainer, horizon)
-                started = time.perf_counter()
-                step()  # compiles
-                print(f"{horizon:>3} compiling the loss took {time.perf_counter() - started:.0f} s")
-                compiled = timed(step, device, args.iterations, args.warmup)
+                compiling, compiled = compiled_seconds(
+                    trainer, horizon, args.iterations, args.warmup
+                )
+                print(f"{horizon:>3} compiling the loss took {compiling:.0f} s")
                 rows.append(("compiled", compiled, sample_seconds / compiled))
             for path, secs, sampling in rows:
                 achieved = flops / secs / 1e9
