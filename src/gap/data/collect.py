@@ -3,13 +3,14 @@
 With ``CollectConfig.planner`` the episodes are planned by a trained model instead
 (`gap.data.planned`: data aggregation, an option beyond the paper).
 
-Episodes are collected in shards by W worker processes. Each finished shard is written
-atomically into ``<out>.partial/``; when all are done they are packed into a Minari dataset
-at ``<out>.tmp`` which is then renamed to ``<out>``. An interrupted run (Ctrl-C or kill -9)
-therefore never leaves a dataset under the final name, and rerunning the same command
-resumes from the shards already written. Episode ``i`` is seeded from (seed, i) alone, so
-the data do not depend on the number of workers, nor on whether Ray tasks collected them
-(``collect(..., ray=ADDRESS)``, `gap.scaleout.ray_backend`).
+Episodes are collected in shards by W worker processes (one worker: in the calling
+process). Each finished shard is written atomically into ``<out>.partial/``; when all are
+done they are packed into a Minari dataset at ``<out>.tmp`` which is then renamed to
+``<out>``. An interrupted run (Ctrl-C or kill -9) therefore never leaves a dataset under the
+final name, and rerunning the same command resumes from the shards already written. Episode
+``i`` is seeded from (seed, i) alone, so the data do not depend on the number of workers,
+nor on whether Ray tasks collected them (``collect(..., ray=ADDRESS)``,
+`gap.scaleout.ray_backend`).
 
 With ``CollectConfig.branches`` K > 1 (beyond the paper), K consecutive episodes share one
 reset and differ in their random actions: episode i starts from the reset of group i // K,
@@ -290,6 +291,9 @@ def collect(
             for start, arrays in collect_shards(ray, [job[:6] for job in jobs]):
                 write_shard(partial, start, arrays)
                 bar.update(len(arrays["seed"]) * (config.steps + 1))
+        elif jobs and min(config.workers, len(jobs)) == 1:  # here, without a pool to start
+            for job in jobs:
+                bar.update(_collect_shard(job)[1])
         elif jobs:
             context = mp.get_context("spawn")  # no OpenGL state crosses a fork
             workers = min(config.workers, len(jobs))
