@@ -12,6 +12,7 @@ from gap.viz.files import save_gif
 def test_gif_holds_every_rendered_frame_enlarged_and_close_in_colour(tmp_path):
     env = make_task_env(1)
     frames = [env.reset(seed=0)[0]["observation"]]
+    env.action_space.seed(0)
     for _ in range(3):
         frames.append(env.step(env.action_space.sample())[0]["observation"])
     env.close()

@@ -269,6 +269,7 @@ def collect(
         for a in range(0, config.episodes, config.shard_episodes)
         if not (partial / f"shard_{a:07d}.npz").exists()
     ]
+    workers = min(config.workers, len(jobs))
     total_frames = config.episodes * (config.steps + 1)
     done_frames = total_frames - sum((job[3] - job[2]) * (config.steps + 1) for job in jobs)
     connection = contextlib.nullcontext()
@@ -291,12 +292,11 @@ def collect(
             for start, arrays in collect_shards(ray, [job[:6] for job in jobs]):
                 write_shard(partial, start, arrays)
                 bar.update(len(arrays["seed"]) * (config.steps + 1))
-        elif jobs and min(config.workers, len(jobs)) == 1:  # here, without a pool to start
+        elif jobs and workers == 1:  # here, without a pool to start
             for job in jobs:
                 bar.update(_collect_shard(job)[1])
         elif jobs:
             context = mp.get_context("spawn")  # no OpenGL state crosses a fork
-            workers = min(config.workers, len(jobs))
             with context.Pool(workers, initializer=_start_worker, initargs=(workers,)) as pool:
                 for _, frames in pool.imap_unordered(_collect_shard, jobs):
                     bar.update(frames)
