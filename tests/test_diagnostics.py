@@ -11,6 +11,7 @@ import torch
 from gap.errors import GapError
 from gap.models import ModelConfig, build_model
 from gap.models.diagnostics import (
+    LatentErrors,
     latent_rollout_errors,
     shuffle_actions,
     shuffled_action_errors,
@@ -244,8 +245,15 @@ def test_latent_errors_against_copying(batch):
     errors = latent_rollout_errors(model, still, actions, goal, start)
     assert torch.equal(errors.copy, torch.zeros(H))  # copying z_t is exact here
     assert bool((errors.rollout > 0).all())  # an untrained rollout is not
+    assert errors.steps_closer == 0
     moving = latent_rollout_errors(model, frames, actions, goal, start)
     assert bool((moving.copy > 0).all())
+    # a rollout that lands on the encoder's means is nearer than copying wherever frames move
+    means = model.posterior_means(frames, goal, start)
+    exact = LatentErrors(
+        rollout=torch.zeros(H), copy=(means[:, :1] - means[:, 1:]).square().mean((0, 2))
+    )
+    assert exact.steps_closer == H
 
 
 def test_prediction_weight_zero_decodes_only_the_first_frame(batch):

@@ -111,10 +111,16 @@ def test_smoke_diagnosis_has_every_row_and_probe(smoke_reproduction):
         steps = [r for r in rows if r["name"] == run and r["metric"] == "latent_rollout_mse"]
         assert [int(r["step"]) for r in steps] == list(range(1, 16))
         assert all(float(r["value"]) >= 0 for r in steps)
+        # the count of the trainer's last held-out evaluation, carried into the diagnosis
+        logged = json.loads((out / "runs" / run / "metrics.json").read_text())
+        closer = [r for r in rows if r["name"] == run and r["metric"] == "heldout_steps_closer"]
+        assert [int(r["value"]) for r in closer] == [logged["heldout/latent_steps_closer"]]
     assert (folder / "diagnose.png").stat().st_size > 0
     verdict = (folder / "verdict.txt").read_text()
     assert "oracle" in verdict and "blocks-gap" in verdict and "along its own CEM plans" in verdict
-    assert "gap diagnose`: Task 1" in report.read_text()
+    assert verdict.count("on its trainer's held-out windows at") == 2
+    text = report.read_text()
+    assert "gap diagnose`: Task 1" in text and "task starts / held-out windows" in text
 
 
 def test_diagnose_refuses_a_run_of_the_other_scene(smoke_reproduction, capsys):

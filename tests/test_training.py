@@ -502,7 +502,9 @@ def test_cli_train_writes_a_complete_run_dir_and_resumes(tmp_path, tiny_blocks_p
     )
     assert "heldout/image_mse" in tags["scalars"] and "predictions" in tags["images"]
     probes = {"heldout/latent_mse", "heldout/latent_copy_mse", "heldout/shuffled_actions_gap"}
-    assert probes <= set(tags["scalars"])
+    assert probes <= set(tags["scalars"]) and "heldout/latent_steps_closer" in tags["scalars"]
+    closer = json.loads((run_dir / "metrics.json").read_text())["heldout/latent_steps_closer"]
+    assert closer in range(0, 3 + 1)  # a count of the smoke preset's 3 held-out steps
 
     # the same command again resumes: nothing left to do, same checkpoint iteration
     assert main([*args, "--iterations", "4"]) == 0

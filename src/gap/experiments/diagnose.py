@@ -27,7 +27,7 @@ import argparse
 import csv
 import json
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -81,6 +81,11 @@ class Probes:
     # reach: a planner that exploits the dynamics finds sequences the model predicts badly.
     plan_rollout: np.ndarray
     plan_copy: np.ndarray
+    # From the run's last held-out evaluation (`gap train`), where it logged one: the steps
+    # of its held-out windows (mid-episode, the hand moving) at which the rollout is nearer
+    # the encoder than copying z_t, and the steps evaluated. None for older runs.
+    heldout_steps_closer: int | None = None
+    heldout_steps: int | None = None
 
 
 # ---- planning rows ------------------------------------------------------------------------
@@ -302,6 +307,22 @@ def probe_models(models: dict, extras: dict, config: DiagnoseConfig, device) -> 
     }
 
 
+def heldout_closeness(run: Path, model) -> dict[str, int]:
+    """`Probes.heldout_steps_closer` and `heldout_steps` from a run folder's last held-out
+    evaluation; empty where the run logged none (older runs, or a bare checkpoint file)."""
+    from gap.training.checkpoint import read_json
+
+    metrics, config = run / "metrics.json", run / "config.json"
+    if not (metrics.is_file() and config.is_file()):
+        return {}
+    closer = read_json(metrics).get("heldout/latent_steps_closer")
+    if closer is None:
+        return {}
+    train = read_json(config)["config"]
+    steps = min(train["eval_horizon"], model.max_horizon(train["chunk_length"]))
+    return {"heldout_steps_closer": int(closer), "heldout_steps": steps}
+
+
 # ---- verdict and outputs ------------------------------------------------------------------
 
 
@@ -353,12 +374,18 @@ def verdict(rows: dict[str, dict], probes: dict[str, Probes], cost: str = "laten
                 f"  weak dynamics: planning through it loses {simulated - learned:.0%} against"
                 " the true simulator with the same cost"
             )
+        heldout = ""
+        if probe.heldout_steps_closer is not None:
+            heldout = (
+                f"; on its trainer's held-out windows at"
+                f" {probe.heldout_steps_closer}/{probe.heldout_steps} steps"
+            )
         lines.append(
             f"  rollout latents closer to the encoder than copying z_t at"
-            f" {int(on_manifold.sum())}/{len(on_manifold)} steps"
+            f" {int(on_manifold.sum())}/{len(on_manifold)} steps from the task's starts"
             f" (step 1: {probe.latent_rollout[0]:.4f} vs {probe.latent_copy[0]:.4f};"
             f" step {len(on_manifold)}: {probe.latent_rollout[-1]:.4f} vs"
-            f" {probe.latent_copy[-1]:.4f})"
+            f" {probe.latent_copy[-1]:.4f}){heldout}"
         )
         exploited = probe.plan_rollout.mean() / max(probe.latent_rollout.mean(), 1e-12)
         lines.append(
@@ -410,6 +437,9 @@ def write_outputs(rows, probes: dict[str, Probes], config: DiagnoseConfig, out: 
             writer.writerow(
                 ["probe", label, "encoder_spearman", "", f"{probe.encoder_spearman:.4f}"]
             )
+            if probe.heldout_steps_closer is not None:
+                row = ["probe", label, "heldout_steps_closer", "", probe.heldout_steps_closer]
+                writer.writerow(row)
     os.replace(temporary, table)
     lines = verdict(rows, probes, config.cost)
     for name, text in (
@@ -499,6 +529,9 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
         extras[label] = planner_extras(run, torch_device, config.cost, config.disagreement)
     rows = planning_rows(models, extras, config, out / "planning", torch_device)
     probes = probe_models(models, extras, config, torch_device)
+    for run in runs:
+        label = Path(run).name
+        probes[label] = replace(probes[label], **heldout_closeness(Path(run), models[label]))
     write_outputs(rows, probes, config, out)
     return verdict(rows, probes, config.cost)
 

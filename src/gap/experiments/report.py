@@ -107,9 +107,10 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
     lines += [f"| {name} | {rate:.0%} |" for name, rate in summary["planning"].items()]
     lines += [
         "",
-        "| model | latent rollout / copy MSE, step 1 | step 15 | shuffled-action gap"
+        "| model | latent rollout / copy MSE, step 1 | step 15 | steps nearer than copying:"
+        " task starts / held-out windows | shuffled-action gap"
         " | along its CEM plans / random sequences |",
-        "| --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     for label, probe in summary["probes"].items():
         rollout, copy = probe["latent_rollout"], probe["latent_copy"]
@@ -117,9 +118,12 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
         gap = (sum(shuffled) - sum(true)) / max(sum(true), 1e-12)
         planned = probe.get("plan_rollout")  # absent from diagnoses written before it
         ratio = f"{sum(planned) / max(sum(rollout), 1e-12):.1f}x" if planned else "-"
+        closer = f"{sum(r < c for r, c in zip(rollout, copy, strict=True))}/{len(rollout)}"
+        heldout = probe.get("heldout_steps_closer")  # absent from older diagnoses and runs
+        closer += f" / {heldout}/{probe['heldout_steps']}" if heldout is not None else " / -"
         lines.append(
             f"| {label} | {rollout[0]:.4f} / {copy[0]:.4f} | {rollout[-1]:.4f} / {copy[-1]:.4f}"
-            f" | {gap:+.1%} | {ratio} |"
+            f" | {closer} | {gap:+.1%} | {ratio} |"
         )
     config = summary["config"]
     return [

@@ -100,10 +100,11 @@ PRESETS = {
         # -> 99 %), and the same on other trial seeds (Standard Task 4 27 -> 48 %, GAP Task 1
         # 43 -> 48 %); the paper preset keeps the paper's
         cost="latent-ramp",
-        # one task per scene: Task 1, and Task 4, where Standard is ahead (its report says
-        # why: GAP's cost); about 8 minutes each on the 2-core CPU, replanning at the
-        # paper's 15 in every row (at 3 it took 4.1x as long)
-        diagnose_tasks=(1, 4),
+        # Tasks 1 and 4, one per scene, and Task 2, where GAP and Standard trade places
+        # from seed to seed and host to host (the report then says why: the costs or the
+        # dynamics); 5-6 minutes each on the 2-core CPU, replanning at the paper's 15 in
+        # every row (at 3 it took 4.1x as long)
+        diagnose_tasks=(1, 2, 4),
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
         # 4x the data on both scenes (docs/models.md, "Replanning more often, fewer CEM
         # samples, more data": Task 4 17 % on 400 episodes, 77 % on 1,600). With the

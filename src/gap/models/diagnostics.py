@@ -26,6 +26,11 @@ class LatentErrors:
     rollout: torch.Tensor  # |z_{t+h} - mu(s_{t+h})|^2: the dynamics' rollout from mu(s_t)
     copy: torch.Tensor  # |mu(s_t) - mu(s_{t+h})|^2: a dynamics that stays put
 
+    @property
+    def steps_closer(self) -> int:
+        """The steps at which the rollout is nearer the encoder's means than copying z_t."""
+        return int((self.rollout < self.copy).sum())
+
 
 @dataclass(frozen=True)
 class ActionErrors:

@@ -17,7 +17,7 @@ import torch
 
 from gap.data.dataset import Dataset
 from gap.models.base import LatentModel
-from gap.models.diagnostics import latent_rollout_errors, shuffled_action_errors
+from gap.models.diagnostics import LatentErrors, latent_rollout_errors, shuffled_action_errors
 from gap.models.image_model import ImageModel
 from gap.models.inverse import Inverse
 from gap.training.batches import SubTrajectorySampler, TensorBatch, to_device
@@ -77,8 +77,9 @@ class HeldOutEvaluator:
 
     def _dynamics_probes(self, model: LatentModel) -> dict[str, float]:
         """Whether the rollout stays on the encoder's latents and uses its actions (over
-        steps 1..H): the latent error against copying z_t, and the error with shuffled
-        actions against the true ones (`gap.models.diagnostics`)."""
+        steps 1..H): the latent error against copying z_t (and at how many steps it is the
+        smaller), and the error with shuffled actions against the true ones
+        (`gap.models.diagnostics`)."""
         b = self.batch
         latent, action = [], []
         for chunk in _chunks(b.frames.shape[0], 32):
@@ -98,12 +99,14 @@ class HeldOutEvaluator:
         metrics = {
             "heldout/latent_mse": float(rollout.mean()),
             "heldout/latent_copy_mse": float(copy.mean()),
+            "heldout/latent_steps_closer": float(LatentErrors(rollout, copy).steps_closer),
             f"heldout/shuffled_actions_{action[0].space}_mse": float(shuffled.mean()),
             "heldout/shuffled_actions_gap": float((shuffled.mean() - true.mean()) / true.mean()),
         }
         for h in REPORT_STEPS:
             if h <= self.horizon:
                 metrics[f"heldout/latent_mse_h{h}"] = float(rollout[h - 1])
+                metrics[f"heldout/latent_copy_mse_h{h}"] = float(copy[h - 1])
         return metrics
 
     def _baselines(self) -> dict[str, float]:
