@@ -516,7 +516,7 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
 
     config.validate()
     torch_device = resolve_device(device)
-    models, extras = {}, {}
+    models, extras, heldout = {}, {}, {}
     for run in runs:
         check_run_scene(run, config.task)
         model = load_model(run, torch_device)
@@ -527,11 +527,10 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
             raise GapError(f"two runs are named {label!r}; give runs distinct folder names")
         models[label] = model
         extras[label] = planner_extras(run, torch_device, config.cost, config.disagreement)
+        heldout[label] = heldout_closeness(Path(run), model)
     rows = planning_rows(models, extras, config, out / "planning", torch_device)
     probes = probe_models(models, extras, config, torch_device)
-    for run in runs:
-        label = Path(run).name
-        probes[label] = replace(probes[label], **heldout_closeness(Path(run), models[label]))
+    probes = {label: replace(probe, **heldout[label]) for label, probe in probes.items()}
     write_outputs(rows, probes, config, out)
     return verdict(rows, probes, config.cost)
 
