@@ -62,6 +62,7 @@ def test_door_dataset_and_worker_count_independence(tmp_path):
             tmp_path / "two",
         )
     )
+    assert one.env_id == "gap/Door-v2"  # `gap collect door`: the current door
     assert one.states["door_angle"].shape == (3, 5)
     assert np.array_equal(one.frames, two.frames)
     assert np.array_equal(one.actions, two.actions)
@@ -126,7 +127,8 @@ def test_cli_refuses_unknown_env(tmp_path):
     result = run_cli("collect", "kitchen", "--episodes", "1", "--out", str(tmp_path / "x"))
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
-        "gap collect: error: unknown env 'kitchen'; choose one of ['blocks', 'door']"
+        "gap collect: error: unknown env 'kitchen'; choose one of blocks, door,"
+        " gap/Blocks-v0, gap/Door-v1, gap/Door-v2"
     ]
     assert not (tmp_path / "x").exists()
 
@@ -149,16 +151,20 @@ def test_cli_refuses_to_overwrite_data(tiny_blocks_path, tmp_path):
 
 def test_wide_door_layout_is_collected_and_recorded(tmp_path):
     path = collect(
-        CollectConfig("door", episodes=2, steps=3, workers=1, layout="wide"), tmp_path / "w"
+        CollectConfig("gap/Door-v1", episodes=2, steps=3, workers=1, layout="wide"),
+        tmp_path / "w",
     )
     dataset = load(path)
     assert json.loads((path / "collect_config.json").read_text())["layout"] == "wide"
-    paper = load(collect(CollectConfig("door", episodes=2, steps=3, workers=1), tmp_path / "p"))
+    paper = load(
+        collect(CollectConfig("gap/Door-v1", episodes=2, steps=3, workers=1), tmp_path / "p")
+    )
+    assert dataset.env_id == paper.env_id == "gap/Door-v1"
     assert np.all(paper.states["door_angle"][:, 0] == pytest.approx(-np.pi / 3))
     assert not np.allclose(dataset.states["door_angle"][:, 0], -np.pi / 3)
     result = run_cli("collect", "blocks", "--layout", "tall", "--out", str(tmp_path / "b"))
     assert result.returncode == 2 and result.stderr.strip().splitlines() == [
-        "gap collect: error: --layout 'tall' does not exist in the blocks scene;"
+        "gap collect: error: --layout 'tall' does not exist in gap/Blocks-v0;"
         " choose one of ['paper', 'wide']"
     ]
     assert not (tmp_path / "b").exists()

@@ -457,7 +457,8 @@ def test_plan_probe_of_a_copying_dynamics_is_the_copy_error_along_its_plan():
     config = ModelConfig(residual_dynamics=True, dynamics_init_scale=0.0)  # z_{t+h} = z_t
     model = build_model("standard", config).eval()
     settings = DiagnoseConfig(task=1, samples=12, sequences=3, starts=1, workers=1)
-    probe = probe_models({"copy": model}, {"copy": {}}, settings, "cpu")["copy"]
+    probes, _ = probe_models({"copy": model}, {"copy": {}}, settings, "cpu")
+    probe = probes["copy"]
     assert probe.plan_rollout.shape == probe.plan_copy.shape == (15,)
     np.testing.assert_allclose(probe.plan_rollout, probe.plan_copy, rtol=1e-6)
     np.testing.assert_allclose(probe.latent_rollout, probe.latent_copy, rtol=1e-6)
@@ -554,10 +555,52 @@ def test_verdict_names_plans_that_keep_the_scene_still_only_when_they_do():
             plan_copy=plan_copy,
         )
 
-    still = verdict(rows, {"m": probe(0.1 * steps)}, "latent-ramp")
-    moving = verdict(rows, {"m": probe(0.9 * steps)}, "latent-ramp")
+    still = verdict(rows, {"m": probe(0.1 * steps)}, cost="latent-ramp")
+    moving = verdict(rows, {"m": probe(0.9 * steps)}, cost="latent-ramp")
     assert any("its plans barely change the true frames: 10.0x" in line for line in still)
     assert not any("barely change" in line for line in moving)
+
+
+def test_verdict_names_a_scene_or_a_cost_that_cannot_see_the_task():
+    from gap.experiments.diagnose import Probes, SceneCheck, verdict
+
+    steps = np.linspace(0.1, 1.0, 15)
+    rows = {
+        "oracle": {"rate": 1.0},
+        "sim + pixel": {"rate": 0.1},
+        "sim + blurred pixel": {"rate": 0.1},
+        "sim + m cost": {"rate": 0.9},
+        "m": {"rate": 0.8},
+    }
+
+    def probe(encoder_spearman):
+        return Probes(
+            latent_rollout=steps,
+            latent_copy=steps,
+            true_actions=steps,
+            shuffled_actions=steps,
+            action_space="image",
+            cost_spearman=0.5,
+            encoder_spearman=encoder_spearman,
+            plan_rollout=steps,
+            plan_copy=steps,
+        )
+
+    blind = verdict(rows, {"m": probe(0.1)}, SceneCheck(0.05, 0.12))
+    seeing = verdict(rows, {"m": probe(0.7)}, SceneCheck(0.81, 0.6))
+    assert any("+0.05 (+0.12 blurred): the goal image barely shows" in line for line in blind)
+    assert any("its cost cannot see the task" in line for line in blind)
+    assert not any("barely shows" in line or "cannot see" in line for line in seeing)
+    assert any("rank correlation +0.81" in line for line in seeing)
+
+
+def test_the_scene_check_finds_the_door_v2_pixel_cost_tracking_the_door_angle():
+    from gap.experiments.diagnose import DiagnoseConfig, probe_models
+
+    settings = DiagnoseConfig(task=4, sequences=40, starts=1, env_id="gap/Door-v2")
+    probes, scene = probe_models({}, {}, settings, "cpu")
+    assert probes == {}
+    assert scene.pixel_spearman > 0.3  # Door-v1's pixel cost stayed near 0 (docs/envs.md)
 
 
 def test_rollout_noise_perturbs_each_step_at_the_batch_spread_and_is_seeded(batch):

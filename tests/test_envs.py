@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -9,10 +11,13 @@ import pytest
 
 import gap.envs  # noqa: F401  (registers the environments)
 from gap.envs import ENV_IDS, make_task_env, sawyer_env
-from gap.envs.door import distance_to_panel, goal_hand_position
+from gap.envs.door import GOAL_HAND_OFFSET, goal_hand_position
+from gap.envs.door_geometry import DOOR_V1
 from gap.envs.rendering import FrameRenderer
 from gap.envs.sawyer_env import HAND_CLEARANCE_BLOCK
-from gap.envs.scene import DOOR_HINGE, build_model
+from gap.envs.scene import build_model
+
+DOOR_V1_ID = "gap/Door-v1"
 
 
 def make(env: str, task=None):
@@ -144,8 +149,8 @@ def test_restore_and_replay_is_bit_identical(task):
     env.close()
 
 
-def test_door_push_changes_the_angle():
-    env = make_task_env(4)  # open: start between -pi/3 and 0, push the door away from the arm
+def test_door_v1_push_changes_the_angle():
+    env = make_task_env(4, DOOR_V1_ID)  # open: push the door away from the arm
     _, info = env.reset(seed=0)
     start_angle = float(info["state"]["door_angle"])
     drive_hand(env, (0.1, 0.6), 6)
@@ -154,15 +159,110 @@ def test_door_push_changes_the_angle():
     env.close()
 
 
+def scripted_door_push(env, info, steps: int = 40):
+    """Push the panel toward the goal angle using ``info["state"]`` alone: reach the face
+    the push starts from (beside the panel, 0.7 of the way to its free end), then keep
+    driving the hand through that point of the turning panel; the last info."""
+    door, state = env.door, info["state"]
+    goal, angle = float(state["goal_angle"]), float(state["door_angle"])
+    side = -1.0 if goal < angle else 1.0  # the panel's face the push starts from
+
+    def point(angle, offset):
+        return (
+            np.asarray(door.hinge)
+            + 0.7 * door.length * door.along(angle)
+            + offset * side * door.normal(angle)
+        )
+
+    drive_hand(env, point(angle, 0.12), 12)
+    info = drive_hand(env, point(angle, 0.07), 6)
+    for _ in range(steps):
+        angle = float(info["state"]["door_angle"])
+        info = drive_hand(env, point(angle, -0.05), 1)
+    return info
+
+
 @pytest.mark.parametrize("task", [3, 4])
-def test_door_goal_image_shows_the_hand_against_the_door_at_the_goal_angle(task):
+def test_a_scripted_push_solves_the_door_v2_tasks_from_the_state(task):
     env = make_task_env(task)
+    assert env.env_id == "gap/Door-v2"
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        assert not info["is_success"]
+        info = scripted_door_push(env, info)
+        assert info["is_success"], (seed, info["state"]["door_angle"])
+    env.close()
+
+
+def test_door_v2_has_the_documented_hinge_panel_and_task_angles():
+    env = make_task_env(3)
+    model, data = env.model, env.data
+    assert np.allclose(model.body("door").pos[:2], (-0.08, 0.72))
+    assert env.door.half_length == pytest.approx(0.125) and env.door.plate_half_width > 0
+    panel, plate = model.geom("door_panel"), model.geom("door_plate")
+    assert panel.contype[0] > 0 and plate.contype[0] == 0 and plate.conaffinity[0] == 0
+    for angle, centre in ((0.0, (-0.205, 0.72)), (-np.pi / 2, (-0.08, 0.845))):
+        env._set_door_angle(angle)
+        mujoco.mj_forward(model, data)
+        assert np.allclose(data.geom("door_panel").xpos[:2], centre, atol=1e-6)
+        assert np.allclose(env.door.along(angle), (np.asarray(centre) - (-0.08, 0.72)) / 0.125)
+    for task, goal, low, high in ((3, 0.0, -np.pi / 2, -np.pi / 3), (4, -np.pi / 2, -np.pi / 3, 0)):
+        env = make_task_env(task)
+        for seed in range(5):
+            _, info = env.reset(seed=seed)
+            assert float(info["state"]["goal_angle"]) == goal
+            assert low - 1e-9 <= env.door_angle <= high + 1e-9
+        env.close()
+
+
+def test_door_v2_passes_gymnasiums_env_checker():
+    from gymnasium.utils.env_checker import check_env
+
+    for task in (None, 3, 4):
+        check_env(gym.make(ENV_IDS["door"], task=task).unwrapped, skip_render_check=True)
+
+
+def test_door_reports_the_papers_and_the_authors_success_thresholds():
+    env = make_task_env(4)
+    env.reset(seed=0)
+    goal = float(env._goal["goal_angle"])
+    for error, paper, authors in ((0.3, True, True), (0.6, False, True), (0.8, False, False)):
+        env._set_door_angle(goal + error)
+        info = env._info()
+        assert info["distances"]["angle_distance"] == pytest.approx(error)
+        assert info["is_success"] is paper
+        assert info["successes"] == {"success_authors": authors}  # error**2 < pi/6
+    env.close()
+
+
+def test_door_v1_still_makes_the_frames_it_made():
+    stored = np.load(Path(__file__).parent / "data" / "door_v1_frames.npz")
+    for task in (None, 3, 4):
+        env = gym.make(DOOR_V1_ID, task=task).unwrapped
+        observation, _ = env.reset(seed=5)
+        frames = [observation["observation"], observation["desired_goal"]]
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            observation, *_ = env.step(rng.uniform(-1, 1, 4))
+        frames.append(observation["observation"])
+        assert env.door_angle == pytest.approx(float(stored[f"task{task}_angle"]), abs=1e-9)
+        difference = np.abs(np.stack(frames).astype(int) - stored[f"task{task}"])
+        assert (difference > 8).mean() < 0.002, task  # the same frames, up to the rasteriser
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", ["gap/Door-v1", "gap/Door-v2"])
+@pytest.mark.parametrize("task", [3, 4])
+def test_door_goal_image_shows_the_hand_against_the_door_at_the_goal_angle(env_id, task):
+    env = make_task_env(task, env_id)
     observation, info = env.reset(seed=1)
     start_state = env.get_sim_state()
     goal = float(info["state"]["goal_angle"])
-    hand = goal_hand_position(goal, float(info["state"]["door_angle"]))
-    # Opening pushes from the arm's side of the panel (low y), closing from behind it.
-    assert hand[1] > DOOR_HINGE[1] if task == 3 else hand[0] > DOOR_HINGE[0]
+    hand = goal_hand_position(goal, float(info["state"]["door_angle"]), env.door)
+    # Beside the panel, on the face the push starts from: -normal opening, +normal closing.
+    side = np.dot(hand - np.asarray(env.door.hinge), env.door.normal(goal))
+    assert side == pytest.approx(GOAL_HAND_OFFSET if task == 3 else -GOAL_HAND_OFFSET)
+    assert env.door.distance_to_panel(hand, goal) == pytest.approx(GOAL_HAND_OFFSET)
     blocks = env.block_pos
     env._pose_goal()
     assert np.allclose(env.hand_pos[:2], hand, atol=0.015)
@@ -176,22 +276,24 @@ def test_door_goal_image_shows_the_hand_against_the_door_at_the_goal_angle(task)
 
 
 def test_wide_door_reset_starts_anywhere_with_the_hand_clear_of_door_and_blocks():
-    env = gym.make(ENV_IDS["door"], layout="wide").unwrapped
+    env = gym.make(DOOR_V1_ID, layout="wide").unwrapped
     angles, hands, behind = [], [], 0
     for seed in range(12):
         _, info = env.reset(seed=seed)
         angle, hand = env.door_angle, info["state"]["hand_pos"][:2]
         assert -np.pi / 2 <= angle <= 0.0
-        assert distance_to_panel(hand, angle) > 0.06  # the settle did not push it into the panel
+        assert (
+            DOOR_V1.distance_to_panel(hand, angle) > 0.06
+        )  # the settle did not push it into the panel
         assert np.all(np.linalg.norm(env.block_pos - hand, axis=1) > HAND_CLEARANCE_BLOCK - 0.02)
         # Behind the panel: on the side a closing push starts from (+normal of the panel).
         normal = np.array([-np.sin(-angle), np.cos(-angle)])
-        behind += float(np.dot(hand - np.asarray(DOOR_HINGE), normal)) > 0
+        behind += float(np.dot(hand - np.asarray(DOOR_V1.hinge), normal)) > 0
         angles.append(angle)
         hands.append(hand)
     assert min(angles) < -np.pi / 3 < max(angles)  # Task 3's starts and Task 4's both occur
     assert np.std(np.array(hands), axis=0).min() > 0.08 and 0 < behind < 12
-    paper = make("door")
+    paper = gym.make(DOOR_V1_ID).unwrapped
     _, info = paper.reset(seed=0)  # the authors' reset is untouched: start -pi/3, hand home
     assert paper.door_angle == pytest.approx(-np.pi / 3)
     assert np.allclose(info["state"]["hand_pos"][:2], paper.hand_start[:2], atol=0.02)
@@ -221,7 +323,9 @@ def test_unknown_or_misplaced_layouts_are_refused():
     with pytest.raises(ValueError, match="has no layout 'tall'"):
         gym.make(ENV_IDS["blocks"], layout="tall")
     with pytest.raises(ValueError, match="a data reset; Task 3 has its own"):
-        gym.make(ENV_IDS["door"], task=3, layout="wide")
+        gym.make(DOOR_V1_ID, task=3, layout="wide")
+    with pytest.raises(ValueError, match="has no layout 'wide'"):
+        gym.make(ENV_IDS["door"], layout="wide")  # Door-v2 has the authors' reset alone
 
 
 @pytest.mark.parametrize("bad", [np.zeros(3), np.zeros((2, 4)), np.array([0.0, np.nan, 0.0, 0.0])])
@@ -249,7 +353,9 @@ def _drawn_faces(model: mujoco.MjModel) -> int:
 @pytest.mark.parametrize("task", [1, 4])
 def test_simplified_visual_meshes_keep_the_physics_and_look_alike(task, monkeypatch):
     light = make_task_env(task)
-    monkeypatch.setattr(sawyer_env, "scene_model", lambda scene: build_model(scene, 1.0))
+    monkeypatch.setattr(
+        sawyer_env, "scene_model", lambda scene, door: build_model(scene, door, 1.0)
+    )
     full = make_task_env(task)
     full._renderer = FrameRenderer(full.model)  # not the scene's shared one, made from light's
     assert _drawn_faces(light.model) < 0.2 * _drawn_faces(full.model)

@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from gap.envs import make_task_env
+from gap.experiments.evaluate import trial_seed
 from gap.experiments.reproduce import PRESETS, VideoData, reproduce, train_config
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import MPCConfig, run_episodes
@@ -47,6 +48,15 @@ def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
                 for r in rows:
                     farther = max(float(r["pink_distance"]), float(r["blue_distance"]))
                     assert float(r["final_distance"]) == farther
+            if task in (3, 4):  # both thresholds: the paper's pi/6 and the authors' code's
+                assert summary["config"]["env_id"] == "gap/Door-v2"
+                for r in rows:
+                    error = float(r["final_distance"])
+                    assert int(r["success"]) == (error < np.pi / 6)
+                    assert int(r["success_authors"]) == (error**2 < np.pi / 6)
+                authors = np.mean([int(r["success_authors"]) for r in rows])
+                assert summary["other_rates"] == {"success_authors": authors}
+    assert "under the authors' code's test, squared angle error < pi/6" in report.read_text()
     assert (out / "eval" / "gap" / "task1" / "episodes.gif").stat().st_size > 0
     with open(out / "model-error" / "model_error.csv") as file:
         groups = {r["group"] for r in csv.DictReader(file)}
@@ -115,12 +125,36 @@ def test_smoke_diagnosis_has_every_row_and_probe(smoke_reproduction):
         logged = json.loads((out / "runs" / run / "metrics.json").read_text())
         closer = [r for r in rows if r["name"] == run and r["metric"] == "heldout_steps_closer"]
         assert [int(r["value"]) for r in closer] == [logged["heldout/latent_steps_closer"]]
+    scene = {r["name"]: float(r["value"]) for r in rows if r["section"] == "scene"}
+    assert set(scene) == {"pixel", "blurred pixel"} and all(-1 <= v <= 1 for v in scene.values())
     assert (folder / "diagnose.png").stat().st_size > 0
     verdict = (folder / "verdict.txt").read_text()
+    assert "pixel cost of the true final frames vs the task distance" in verdict
     assert "oracle" in verdict and "blocks-gap" in verdict and "along its own CEM plans" in verdict
     assert verdict.count("on its trainer's held-out windows at") == 2
     text = report.read_text()
     assert "gap diagnose`: Task 1" in text and "task starts / held-out windows" in text
+    assert "Rank correlation of the pixel cost of the true final frames" in text
+
+
+def test_eval_plays_the_scene_version_of_the_run_or_of_env(smoke_reproduction, tmp_path, capsys):
+    out, _ = smoke_reproduction
+    oracle = ["eval", "--oracle", "--task", "3", "--trials", "1", "--samples", "12"]
+    code, _ = run_main(capsys, *oracle, "--env", "gap/Door-v1", "--out", str(tmp_path / "v1"))
+    assert code == 0
+    summary = json.loads((tmp_path / "v1" / "summary.json").read_text())
+    assert summary["config"]["env_id"] == "gap/Door-v1"
+    with open(tmp_path / "v1" / "trials.csv") as file:
+        (row,) = csv.DictReader(file)
+    assert int(row["seed"]) == trial_seed(0, 0) and "success_authors" in row
+    code, err = run_main(capsys, *oracle, "--env", "gap/Blocks-v0", "--out", str(tmp_path / "x"))
+    assert code == 2 and "task 3 is played in gap/Door-v1 or gap/Door-v2" in err
+    door_run = ["--run", str(out / "runs" / "door-gap")]
+    code, err = run_main(
+        capsys, "eval", *door_run, *oracle[2:], "--env", "gap/Door-v1", "--out", str(tmp_path / "y")
+    )
+    assert code == 2 and "was trained on gap/Door-v2 data" in err
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
 def test_diagnose_refuses_a_run_of_the_other_scene(smoke_reproduction, capsys):
@@ -315,7 +349,7 @@ def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path
     door_run = str(out / "runs" / "door-gap")
     args = ["--task", "1", "--trials", "1", "--samples", "20", "--out", str(tmp_path / "e")]
     code, err = run_main(capsys, "eval", "--run", door_run, *args)
-    assert code == 2 and "trained on gap/Door-v1" in err
+    assert code == 2 and "trained on gap/Door-v2" in err
     assert not (tmp_path / "e").exists()
     for flag in ("--cem-iterations", "--elites"):
         args = ["--oracle", "--task", "1", flag, "0", "--out", str(tmp_path / "e")]
@@ -681,7 +715,7 @@ def test_planned_collection_and_merge_refuse_bad_input(smoke_reproduction, tmp_p
         ),
         (
             [*collect, "--planner", str(out / "runs" / "door-gap"), "--out", str(tmp_path / "b")],
-            "was trained on gap/Door-v1 data, not blocks",
+            "was trained on gap/Door-v2 data, not blocks",
         ),
         (
             [*collect, "--planner", str(out / "runs" / "blocks-gap"), "--ray", "local"]

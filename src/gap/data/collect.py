@@ -35,7 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gap.data.planned import PlannedPolicy, planned_episodes
-from gap.envs import ENV_IDS, BlocksEnv, DoorEnv
+from gap.envs import ENV_CLASSES, ENV_IDS, KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.planning.cem import CEMConfig
 from gap.scaleout.threads import share_threads
@@ -45,7 +45,7 @@ from gap.scaleout.threads import share_threads
 class CollectConfig:
     """What to collect: ``episodes`` x ``steps`` uniformly random actions in one scene."""
 
-    env: str = "blocks"  # "blocks" or "door"
+    env: str = "blocks"  # "blocks" or "door" (their current versions) or a registered env id
     episodes: int = 2000
     steps: int = 50
     workers: int = 2
@@ -58,6 +58,11 @@ class CollectConfig:
     branches: int = 1  # episodes per reset, each with its own random actions (1: the paper's)
 
     @property
+    def env_id(self) -> str:
+        """The Gymnasium id collected in: the scene's current version, or ``env`` itself."""
+        return ENV_IDS.get(self.env, self.env)
+
+    @property
     def policy(self) -> PlannedPolicy | None:
         """How the episodes are planned, or None for the uniform random policy."""
         if self.planner is None:
@@ -65,12 +70,13 @@ class CollectConfig:
         return PlannedPolicy(self.planner, self.replan_every, self.cost)
 
     def validate(self) -> None:
-        if self.env not in ENV_IDS:
-            raise GapError(f"unknown env {self.env!r}; choose one of {sorted(ENV_IDS)}")
-        layouts = {env.scene: env.layouts for env in (BlocksEnv, DoorEnv)}[self.env]
+        if self.env_id not in KNOWN_ENV_IDS:
+            choices = ", ".join([*ENV_IDS, *KNOWN_ENV_IDS])
+            raise GapError(f"unknown env {self.env!r}; choose one of {choices}")
+        layouts = ENV_CLASSES[self.env_id].layouts
         if self.layout not in layouts:
             raise GapError(
-                f"--layout {self.layout!r} does not exist in the {self.env} scene;"
+                f"--layout {self.layout!r} does not exist in {self.env_id};"
                 f" choose one of {list(layouts)}"
             )
         for name in ("episodes", "steps", "workers", "shard_episodes", "branches"):
@@ -95,7 +101,7 @@ def _check_planner(config: CollectConfig) -> None:
         raise GapError(f"--planner {run}: its model has no latent dynamics to plan with")
     stored = run / "config.json"
     trained_on = json.loads(stored.read_text()).get("data", {}) if stored.is_file() else {}
-    if trained_on.get("env_id", ENV_IDS[config.env]) != ENV_IDS[config.env]:
+    if trained_on.get("env_id", config.env_id) != config.env_id:
         raise GapError(
             f"--planner {run} was trained on {trained_on['env_id']} data, not {config.env}"
         )
@@ -160,14 +166,14 @@ def _start_worker(workers: int) -> None:
 
 
 def _collect_shard(job: tuple) -> tuple[int, int]:
-    env_name, seed, start, stop, steps, layout, shard_dir, policy, branches = job
-    arrays = collect_shard(env_name, seed, start, stop, steps, layout, policy, branches)
+    env_id, seed, start, stop, steps, layout, shard_dir, policy, branches = job
+    arrays = collect_shard(env_id, seed, start, stop, steps, layout, policy, branches)
     write_shard(Path(shard_dir), start, arrays)
     return start, (stop - start) * (steps + 1)
 
 
 def collect_shard(
-    env_name: str,
+    env_id: str,
     seed: int,
     start: int,
     stop: int,
@@ -184,7 +190,7 @@ def collect_shard(
     import gap.envs  # noqa: F401  (registers the environments in this worker)
 
     if policy is None:
-        env = gym.make(ENV_IDS[env_name], layout=layout).unwrapped
+        env = gym.make(env_id, layout=layout).unwrapped
         pairs = [branch_seeds(seed, i, branches) for i in range(start, stop)]
         try:
             episodes = [collect_episode(env, r, steps, a) for r, a in pairs]
@@ -192,7 +198,7 @@ def collect_shard(
             env.close()
     else:
         seeds = [episode_seed(seed, i) for i in range(start, stop)]
-        envs = [gym.make(ENV_IDS[env_name], layout=layout).unwrapped for _ in seeds]
+        envs = [gym.make(env_id, layout=layout).unwrapped for _ in seeds]
         try:
             episodes = planned_episodes(envs, seeds, steps, policy, _flat_state)
         finally:
@@ -256,7 +262,7 @@ def collect(
 
     jobs = [
         (
-            config.env,
+            config.env_id,
             config.seed,
             a,
             min(a + config.shard_episodes, config.episodes),
@@ -316,10 +322,10 @@ def collect(
         )
     description = (
         f"{config.episodes} episodes x {config.steps} {actions} in "
-        f"{ENV_IDS[config.env]} (seed {config.seed}{layout}), collected {time.strftime('%Y-%m-%d')}"
+        f"{config.env_id} (seed {config.seed}{layout}), collected {time.strftime('%Y-%m-%d')}"
     )
     kind = "random" if config.planner is None else "planned"
-    write_dataset(temporary, ENV_IDS[config.env], episodes, description, algorithm, kind)
+    write_dataset(temporary, config.env_id, episodes, description, algorithm, kind)
     (temporary / "collect_config.json").write_text(json.dumps(asdict(config), indent=2))
     if out.exists():  # --force on an existing dataset: replace it only now, when complete
         shutil.rmtree(out)

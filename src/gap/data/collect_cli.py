@@ -10,7 +10,11 @@ from gap.errors import GapError
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     defaults = CollectConfig()
-    parser.add_argument("env", help="scene to collect in: blocks or door")
+    parser.add_argument(
+        "env",
+        help="scene to collect in: blocks or door (gap/Door-v2), or a registered env id such"
+        " as gap/Door-v1 (the first door scene)",
+    )
     parser.add_argument("--episodes", type=int, default=defaults.episodes)
     parser.add_argument("--steps", type=int, default=defaults.steps, help="actions per episode")
     parser.add_argument("--workers", type=int, default=defaults.workers, help="processes")

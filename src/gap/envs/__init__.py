@@ -1,33 +1,48 @@
 """Gymnasium environments of the four Sawyer tabletop tasks; registered on import.
 
-``gap/Blocks-v0`` (``task`` None, 1 or 2) and ``gap/Door-v1`` (``task`` None, 3 or 4).
+``gap/Blocks-v0`` (``task`` None, 1 or 2), ``gap/Door-v2`` (``task`` None, 3 or 4; the
+current door) and ``gap/Door-v1`` (the first door, kept for its datasets and runs).
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
 
-from gap.env_ids import ENV_IDS, TASK_ENV
+from gap.env_ids import ENV_IDS, KNOWN_ENV_IDS, SCENE_VERSIONS, TASK_ENV
 from gap.envs.blocks import BlocksEnv
-from gap.envs.door import DoorEnv
+from gap.envs.door import DoorEnv, DoorV2Env
 from gap.envs.sawyer_env import SawyerGoalEnv, SimState
 
-if ENV_IDS["blocks"] not in gym.registry:
-    gym.register(ENV_IDS["blocks"], entry_point=BlocksEnv, disable_env_checker=True)
-    gym.register(ENV_IDS["door"], entry_point=DoorEnv, disable_env_checker=True)
+ENV_CLASSES: dict[str, type[SawyerGoalEnv]] = {
+    env.env_id: env for env in (BlocksEnv, DoorEnv, DoorV2Env)
+}
+for _env_id, _env_class in ENV_CLASSES.items():
+    if _env_id not in gym.registry:
+        gym.register(_env_id, entry_point=_env_class, disable_env_checker=True)
 
 
-def make_task_env(task: int) -> SawyerGoalEnv:
-    """The unwrapped environment of Task 1-4."""
+def make_task_env(task: int, env_id: str | None = None) -> SawyerGoalEnv:
+    """The unwrapped environment of Task 1-4, in the scene version ``env_id`` (None: the
+    current one of the task's scene)."""
     if task not in TASK_ENV:
         raise ValueError(f"unknown task {task!r}; tasks are 1, 2 (blocks) and 3, 4 (door)")
-    return gym.make(ENV_IDS[TASK_ENV[task]], task=task).unwrapped
+    scene = TASK_ENV[task]
+    env_id = ENV_IDS[scene] if env_id is None else env_id
+    if env_id not in SCENE_VERSIONS[scene]:
+        raise ValueError(
+            f"task {task} is played in {' or '.join(SCENE_VERSIONS[scene])}, not {env_id}"
+        )
+    return gym.make(env_id, task=task).unwrapped
 
 
 __all__ = [
+    "ENV_CLASSES",
+    "ENV_IDS",
+    "KNOWN_ENV_IDS",
     "BlocksEnv",
     "DoorEnv",
-    "ENV_IDS",
+    "DoorV2Env",
+    "SCENE_VERSIONS",
     "TASK_ENV",
     "SawyerGoalEnv",
     "SimState",

@@ -37,6 +37,7 @@ class BlocksEnv(SawyerGoalEnv):
     """
 
     scene = "blocks"
+    env_id = "gap/Blocks-v0"
     action_scale = 1.0 / 10.0
     hand_low = np.array([-0.2, 0.4, 0.05])
     hand_high = np.array([0.2, 0.8, 0.10])

@@ -4,62 +4,54 @@ from __future__ import annotations
 
 import numpy as np
 
+from gap.envs.door_geometry import DOOR_V1, DOOR_V2, DoorGeometry
 from gap.envs.sawyer_env import SETTLE_STEPS, SawyerGoalEnv
-from gap.envs.scene import BLOCK_CENTRE, DOOR_HALF_LENGTH, DOOR_HINGE
+from gap.envs.scene import BLOCK_CENTRE
 
-SUCCESS_ANGLE = np.pi / 6
-GOAL_HAND_REACH = 0.8  # where along the panel the goal image's hand rests (0 hinge, 1 end)
+SUCCESS_ANGLE = np.pi / 6  # the paper's text: within pi/6 of the goal angle
+# The authors' code tests (angle - goal)**2 < pi/6: an angle error under 0.72 rad
+AUTHORS_SUCCESS_SQUARED = np.pi / 6
 GOAL_HAND_OFFSET = 0.06  # the hand's distance from the panel's midplane in the goal image
 LAYOUTS = ("paper", "wide")  # data resets: the authors' and one that covers Task 3's states
 HAND_CLEARANCE_PANEL = 0.08  # a wide reset's hand keeps this far from the panel's axis
 
 
-def goal_hand_position(goal: float, start: float) -> np.ndarray:
-    """Where the goal image shows the hand: against the panel at the goal angle, on the side
-    it pushes from (world x, y).
-
-    The door turns by -angle about +z, so the panel points along (cos -a, sin -a); a hand
-    that opens the door (goal below start) pushes it from the side facing the arm, one that
-    closes it from behind.
-    """
-    turn = -goal
-    along = np.array([np.cos(turn), np.sin(turn)])
-    normal = np.array([-np.sin(turn), np.cos(turn)])
+def goal_hand_position(goal: float, start: float, door: DoorGeometry = DOOR_V1) -> np.ndarray:
+    """Where the goal image shows the hand: against the panel at the goal angle, a fraction
+    ``door.goal_hand_reach`` of the way from the hinge to the free end, on the side it pushes
+    from (world x, y): the panel's -y face (local) when the push opens the door (goal below
+    start), its +y face when it closes it."""
     side = -1.0 if goal < start else 1.0
-    reach = GOAL_HAND_REACH * 2 * DOOR_HALF_LENGTH
-    return np.asarray(DOOR_HINGE) + reach * along + side * GOAL_HAND_OFFSET * normal
-
-
-def distance_to_panel(point: np.ndarray, angle: float) -> float:
-    """Distance in the x-y plane from ``point`` to the door panel's axis at ``angle``."""
-    hinge = np.asarray(DOOR_HINGE)
-    end = hinge + 2 * DOOR_HALF_LENGTH * np.array([np.cos(-angle), np.sin(-angle)])
-    along = np.clip(np.dot(point - hinge, end - hinge) / np.dot(end - hinge, end - hinge), 0, 1)
-    return float(np.linalg.norm(point - (hinge + along * (end - hinge))))
+    reach = door.goal_hand_reach * door.length
+    offset = side * GOAL_HAND_OFFSET * door.normal(goal)
+    return np.asarray(door.hinge) + reach * door.along(goal) + offset
 
 
 class DoorEnv(SawyerGoalEnv):
-    """Swing a door to the angle shown in a goal image (0 closed, -pi/2 fully open).
+    """Swing a door to the angle shown in a goal image (0 closed, -pi/2 fully open): the
+    first door scene, ``gap/Door-v1``, kept so that its datasets and runs evaluate as they
+    did (`DoorV2Env` is the current one).
 
     ``task=None``: goal angle U[-pi/2, 0], start -pi/3 (data collection). ``task=3`` (close):
     goal 0, start U[-pi/2, -pi/3]. ``task=4`` (open): goal -pi/2, start U[-pi/3, 0].
-    Success: within pi/6 of the goal angle. The blocks start at offsets x U[-.2, .2],
-    y U[-.2, 0] and are settled 100 steps. The goal image shows the door at the goal angle
-    with the hand against it where pushing it there ends (`goal_hand_position`), as the last
-    frame of a successful episode would: with the hand left at its start pose, the arm
-    dominated the pixel distance to the goal and no image cost could open the door (Door-v0;
-    measured in docs/models.md). The hand moves by action/20 per step with its height fixed
-    (fingertips at the tabletop), x in [-.3, .3], y in [.4, 1.0]; the door opens away from
-    the arm, so closing it means reaching round behind its free end.
+    Success: within pi/6 of the goal angle (``info["successes"]`` adds the authors' code's
+    test, squared error under pi/6). The blocks start at offsets x U[-.2, .2], y U[-.2, 0]
+    and are settled 100 steps. The goal image shows the door at the goal angle with the
+    hand against it where pushing it there ends (`goal_hand_position`), as the last frame
+    of a successful episode would. The hand moves by action/20 per step with its height
+    fixed (fingertips at the tabletop), x in [-.3, .3], y in [.4, 1.0]. Here the door opens
+    away from the arm and its panel runs from the hinge past the hand's start, so closing
+    it means reaching round behind its free end, and the brown panel is hard to tell from
+    the table (docs/envs.md).
 
     ``layout`` picks the data reset (``task=None`` only): ``"paper"`` is the authors' (above);
     ``"wide"`` also draws the start angle from U[-pi/2, 0] and starts the hand anywhere in
-    its range clear of the panel and the blocks, so that the random-policy data contains
-    the door being closed from behind (1 % of the paper layout's episodes close it by pi/6;
-    docs/models.md).
+    its range clear of the panel and the blocks.
     """
 
     scene = "door"
+    env_id = "gap/Door-v1"
+    door: DoorGeometry = DOOR_V1
     action_scale = 1.0 / 20.0
     hand_low = np.array([-0.3, 0.4, 0.05])
     hand_high = np.array([0.3, 1.0, 0.05])
@@ -83,7 +75,7 @@ class DoorEnv(SawyerGoalEnv):
         if self.task is None and self.layout == "wide":
             goal, start = rng.uniform(-np.pi / 2, 0.0, size=2)
             hand = self._clear_hand_position(
-                lambda xy: distance_to_panel(xy, start) > HAND_CLEARANCE_PANEL
+                lambda xy: self.door.distance_to_panel(xy, start) > HAND_CLEARANCE_PANEL
             )
             self._drive_hand(hand, lambda: self._hold(start, blocks))
         elif self.task is None:
@@ -95,7 +87,10 @@ class DoorEnv(SawyerGoalEnv):
         self._set_door_angle(start)
         self._settle(SETTLE_STEPS)
         self._set_door_angle(start)  # the settle must not have moved the door
-        self._goal = {"goal_angle": np.array(goal), "goal_hand": goal_hand_position(goal, start)}
+        self._goal = {
+            "goal_angle": np.array(goal),
+            "goal_hand": goal_hand_position(goal, start, self.door),
+        }
 
     def _hold(self, angle: float, blocks: np.ndarray) -> None:
         """Put the door and the blocks back where a hand drive must leave them."""
@@ -119,3 +114,24 @@ class DoorEnv(SawyerGoalEnv):
 
     def _success(self, distances: dict[str, float]) -> bool:
         return distances["angle_distance"] < SUCCESS_ANGLE
+
+    def _other_successes(self, distances: dict[str, float]) -> dict[str, bool]:
+        return {"success_authors": distances["angle_distance"] ** 2 < AUTHORS_SUCCESS_SQUARED}
+
+
+class DoorV2Env(DoorEnv):
+    """``gap/Door-v2``: the door tasks of `DoorEnv` in a scene an image cost can see.
+
+    The hinge sits at (-0.08, 0.72), left of the hand's start, and the closed 0.25 m panel
+    runs from it along -x, so the door still opens away from the arm but the hand starts
+    beyond the hinge: opening is a push on the panel's near face, closing one on its far
+    face, and neither needs to reach round the free end. The panel is white, and a 0.24 m
+    plate on its top edge (visual only: the physics is the panel's) shows the door to the
+    steep camera as a broad bar at every angle. The goal image's hand rests halfway along
+    the panel (Door-v1: 0.8 of the way). Tasks, angles, thresholds, the hand's range and
+    the camera are those of Door-v1 (docs/envs.md); only the paper's data reset exists.
+    """
+
+    env_id = "gap/Door-v2"
+    door = DOOR_V2
+    layouts = ("paper",)

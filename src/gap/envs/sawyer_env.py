@@ -16,6 +16,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from gap.envs.door_geometry import DoorGeometry
 from gap.envs.rendering import FrameRenderer, shared_renderer
 from gap.envs.scene import BLOCK_CENTRE, IMAGE_SIZE, Scene, scene_model
 
@@ -42,6 +43,8 @@ class SawyerGoalEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 16}
     scene: Scene
+    env_id: str  # the Gymnasium id this class is registered under
+    door: DoorGeometry | None = None  # the door scene's panel
     action_scale: float
     hand_low: np.ndarray
     hand_high: np.ndarray
@@ -64,7 +67,7 @@ class SawyerGoalEnv(gym.Env):
         self.task = task
         self.layout = layout
         self.render_mode = render_mode
-        self.model, self.indices = scene_model(self.scene)
+        self.model, self.indices = scene_model(self.scene, self.door)
         self.data = mujoco.MjData(self.model)
         self._renderer: FrameRenderer | None = None
         image = gym.spaces.Box(0, 255, (IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
@@ -157,6 +160,10 @@ class SawyerGoalEnv(gym.Env):
     def _success(self, distances: dict[str, float]) -> bool:
         raise NotImplementedError
 
+    def _other_successes(self, distances: dict[str, float]) -> dict[str, bool]:
+        """Success under thresholds besides the one ``is_success`` is judged on, by name."""
+        return {}
+
     def _scene_state(self) -> dict[str, np.ndarray]:
         return {}
 
@@ -206,7 +213,7 @@ class SawyerGoalEnv(gym.Env):
 
     def render(self) -> np.ndarray:
         if self._renderer is None:
-            self._renderer = shared_renderer(self.scene, self.model)
+            self._renderer = shared_renderer(self.env_id, self.model)
         return self._renderer.render(self.data)
 
     def close(self) -> None:
@@ -258,4 +265,9 @@ class SawyerGoalEnv(gym.Env):
         distances = self._distances()
         state = {"hand_pos": self.hand_pos, "block_pos": self.block_pos, **self._scene_state()}
         state.update({k: v.copy() for k, v in self._goal.items()})
-        return {"is_success": self._success(distances), "distances": distances, "state": state}
+        return {
+            "is_success": self._success(distances),
+            "successes": self._other_successes(distances),
+            "distances": distances,
+            "state": state,
+        }

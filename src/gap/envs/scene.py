@@ -20,6 +20,12 @@ import mujoco
 import numpy as np
 
 from gap.env_ids import IMAGE_SIZE
+from gap.envs.door_geometry import (
+    PANEL_HALF_HEIGHT,
+    PANEL_HALF_THICKNESS,
+    PLATE_HALF_THICKNESS,
+    DoorGeometry,
+)
 
 Scene = Literal["blocks", "door"]
 
@@ -29,8 +35,6 @@ BLOCK_HALF_SIZE = 0.06  # half edge in x and y (SPEC §4)
 BLOCK_HALF_HEIGHT = 0.05
 BLOCK_CENTRE = (0.0, 0.6)  # slide joints measure offsets from here
 BLOCK_SLIDE_RANGE = 0.3
-DOOR_HINGE = (-0.15, 0.72)  # world x, y of the hinge axis
-DOOR_HALF_LENGTH = 0.15
 CAMERA_NAME = "gap_camera"
 VISUAL_MESH_KEEP = 0.1  # fraction of faces kept in the simplified visual meshes
 _SIMPLIFY_ABOVE = 1000  # faces; smaller meshes are drawn as they are
@@ -91,41 +95,53 @@ def _add_blocks(spec: mujoco.MjSpec) -> None:
         )
 
 
-def _add_door(spec: mujoco.MjSpec) -> None:
-    """A free-standing door panel hinged at its left end; negative angles swing it away."""
-    door = spec.worldbody.add_body(name="door", pos=[DOOR_HINGE[0], DOOR_HINGE[1], 0.0])
-    door.explicitinertial = True
-    door.mass = 0.3
-    door.inertia = [0.01, 0.01, 0.01]
-    door.ipos = [DOOR_HALF_LENGTH, 0.0, 0.1]
-    door.add_joint(
+def _add_door(spec: mujoco.MjSpec, door: DoorGeometry) -> None:
+    """A free-standing door panel on a hinge; negative angles swing it away from the arm."""
+    body = spec.worldbody.add_body(name="door", pos=[door.hinge[0], door.hinge[1], 0.0])
+    body.explicitinertial = True
+    body.mass = 0.3
+    body.inertia = [0.01, 0.01, 0.01]
+    centre = [door.pointing * door.half_length, 0.0, PANEL_HALF_HEIGHT]
+    body.ipos = centre
+    body.add_joint(
         name="door_hinge",
         type=mujoco.mjtJoint.mjJNT_HINGE,
-        axis=[0, 0, -1],
+        axis=[0, 0, -door.pointing],
         range=[-np.pi / 2, 0.0],
         limited=mujoco.mjtLimited.mjLIMITED_TRUE,
         damping=1.0,
     )
-    door.add_geom(
+    body.add_geom(
         name="door_panel",
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[DOOR_HALF_LENGTH, 0.012, 0.1],
-        pos=[DOOR_HALF_LENGTH, 0.0, 0.1],
-        rgba=(0.65, 0.42, 0.2, 1.0),
+        size=[door.half_length, PANEL_HALF_THICKNESS, PANEL_HALF_HEIGHT],
+        pos=centre,
+        rgba=door.rgba,
         contype=_OBJECT_CONTYPE,
         conaffinity=_OBJECT_CONAFFINITY,
         group=1,
     )
-    door.add_geom(
+    body.add_geom(
         name="door_post",
         type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-        size=[0.015, 0.11, 0.0],
-        pos=[0.0, 0.0, 0.11],
+        size=[0.015, PANEL_HALF_HEIGHT + 0.01, 0.0],
+        pos=[0.0, 0.0, PANEL_HALF_HEIGHT + 0.01],
         rgba=(0.25, 0.25, 0.25, 1.0),
         contype=0,
         conaffinity=0,
         group=1,
     )
+    if door.plate_half_width > 0:  # drawn, never touched
+        body.add_geom(
+            name="door_plate",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[door.half_length, door.plate_half_width, PLATE_HALF_THICKNESS],
+            pos=[centre[0], 0.0, 2 * PANEL_HALF_HEIGHT + PLATE_HALF_THICKNESS],
+            rgba=door.rgba,
+            contype=0,
+            conaffinity=0,
+            group=1,
+        )
 
 
 def _add_camera(spec: mujoco.MjSpec) -> None:
@@ -202,16 +218,18 @@ def light_visual_meshes(spec: mujoco.MjSpec, keep: float = VISUAL_MESH_KEEP) -> 
 
 
 def build_model(
-    scene: Scene, visual_mesh_keep: float = VISUAL_MESH_KEEP
+    scene: Scene, door: DoorGeometry | None = None, visual_mesh_keep: float = VISUAL_MESH_KEEP
 ) -> tuple[mujoco.MjModel, SceneIndices]:
-    """Compile the block or door scene and return the model with its joint addresses;
-    ``visual_mesh_keep`` 1 draws the arm's full meshes."""
+    """Compile the block scene, or the door scene with the panel ``door``, and return the
+    model with its joint addresses; ``visual_mesh_keep`` 1 draws the arm's full meshes."""
     if scene not in ("blocks", "door"):
         raise ValueError(f"unknown scene {scene!r}; expected 'blocks' or 'door'")
+    if (door is None) != (scene == "blocks"):
+        raise ValueError("the door scene needs a DoorGeometry, the block scene none")
     spec = _meta_world_base()
     _add_blocks(spec)
-    if scene == "door":
-        _add_door(spec)
+    if door is not None:
+        _add_door(spec, door)
     _add_camera(spec)
     _fast_visuals(spec)
     if visual_mesh_keep < 1.0:
@@ -233,12 +251,14 @@ def build_model(
 
 
 @functools.cache
-def _compiled(scene: Scene) -> tuple[mujoco.MjModel, SceneIndices]:
-    return build_model(scene)
+def _compiled(scene: Scene, door: DoorGeometry | None) -> tuple[mujoco.MjModel, SceneIndices]:
+    return build_model(scene, door)
 
 
-def scene_model(scene: Scene) -> tuple[mujoco.MjModel, SceneIndices]:
-    """A private copy of the scene's model (compiled once per process: a copy takes about
-    10 ms, a compile 150-800 ms) and its joint addresses."""
-    model, indices = _compiled(scene)
+def scene_model(
+    scene: Scene, door: DoorGeometry | None = None
+) -> tuple[mujoco.MjModel, SceneIndices]:
+    """A private copy of the scene's model (compiled once per process and door: a copy
+    takes about 10 ms, a compile 150-800 ms) and its joint addresses."""
+    model, indices = _compiled(scene, door)
     return copy.copy(model), indices

@@ -17,7 +17,10 @@ Beside the rows it probes the dynamics on random action sequences from the task'
 states: per-step latent error of rollouts against the encoder's posterior means of the true
 frames (and against copying z_t), the prediction error with true against shuffled actions,
 and the rank correlation of the predicted planning cost with the true final task distance
-(and of the encoder's cost on the true final frames). Writes ``diagnose.csv``,
+(and of the encoder's cost on the true final frames). The same random sequences give the
+pixel cost's rank correlation with the task distance: a scene whose goal image does not
+show the task is named as such. Without ``--run`` only the simulator rows and that scene
+check run. Writes ``diagnose.csv``,
 ``summary.json``, ``diagnose.png`` and ``verdict.txt``: a few lines on the weakest link.
 """
 
@@ -34,6 +37,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.viz.files import save_figure, temporary_twin
 
@@ -51,6 +55,7 @@ class DiagnoseConfig:
     precision: str = "fp32"
     workers: int = 2  # processes that replay candidates in the simulator rows
     replan_every: int = 15  # actions executed per plan in every row (the paper's: 15)
+    env_id: str | None = None  # the scene version (None: the runs', else the current one)
 
     def validate(self) -> None:
         if self.task not in (1, 2, 3, 4):
@@ -86,6 +91,21 @@ class Probes:
     # the encoder than copying z_t, and the steps evaluated. None for older runs.
     heldout_steps_closer: int | None = None
     heldout_steps: int | None = None
+
+
+# a cost whose rank correlation with the true task distance over random sequences stays
+# below this cannot see the task (Door-v1's pixel cost: +0.09 and +0.02 over a grid of hand
+# positions and door angles; Door-v2's +0.81 and +0.68; docs/envs.md)
+BLIND_COST_SPEARMAN = 0.3
+
+
+@dataclass(frozen=True)
+class SceneCheck:
+    """How well an image cost on the true final frames ranks random sequences from the
+    task's starts by their true final task distance (Spearman, mean over the starts)."""
+
+    pixel_spearman: float
+    blurred_pixel_spearman: float
 
 
 # ---- planning rows ------------------------------------------------------------------------
@@ -129,6 +149,7 @@ def _run_row(
         videos=0,
         cost=cost,
         disagreement=disagreement,
+        env_id=config.env_id,
         cem=cem_config,
         mpc=MPCConfig(replan_every=config.replan_every),
     )
@@ -207,9 +228,12 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @torch.no_grad()
-def probe_models(models: dict, extras: dict, config: DiagnoseConfig, device) -> dict[str, Probes]:
+def probe_models(
+    models: dict, extras: dict, config: DiagnoseConfig, device
+) -> tuple[dict[str, Probes], SceneCheck]:
     """Run the dynamics probes of every model on the same random sequences and starts (its
-    plans scored as `planning_rows` scores them, ``extras`` alike)."""
+    plans scored as `planning_rows` scores them, ``extras`` alike), and the scene check of
+    the pixel costs on those sequences."""
     from gap.envs import make_task_env
     from gap.experiments.evaluate import trial_seed
     from gap.experiments.model_error import true_rollouts
@@ -218,12 +242,15 @@ def probe_models(models: dict, extras: dict, config: DiagnoseConfig, device) -> 
         latent_rollout_errors,
         shuffled_action_errors,
     )
+    from gap.planning.blur import blurred_pixel_frame_cost
     from gap.planning.cem import CEMConfig, cem, make_generator
+    from gap.planning.oracle import pixel_frame_cost
 
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
     low = torch.full((4,), -1.0, device=device)
-    env = make_task_env(config.task)
+    env = make_task_env(config.task, config.env_id)
     rng = np.random.default_rng(config.seed)
+    pixel_rho, blurred_rho = [], []
     horizon = CEMConfig.horizon
     sums: dict[str, dict[str, list]] = {label: {} for label in models}
     planners = {
@@ -238,6 +265,13 @@ def probe_models(models: dict, extras: dict, config: DiagnoseConfig, device) -> 
             frames, true_costs = true_rollouts(env, snapshot, actions)
             start = observation["observation"]
             goal = observation["desired_goal"]
+            finals = frames[None, :, -1]
+            for cost_of_frames, rhos in (
+                (pixel_frame_cost, pixel_rho),
+                (blurred_pixel_frame_cost, blurred_rho),
+            ):
+                image_costs = cost_of_frames(finals, goal[None], start[None])[0]
+                rhos.append(_spearman(image_costs, true_costs))
             all_frames = np.concatenate(
                 [np.broadcast_to(start, (len(actions), 1, *start.shape)), frames], axis=1
             )
@@ -291,6 +325,7 @@ def probe_models(models: dict, extras: dict, config: DiagnoseConfig, device) -> 
                 record.setdefault("plan_copy", []).append(planned.copy.numpy())
     finally:
         env.close()
+    scene = SceneCheck(float(np.mean(pixel_rho)), float(np.mean(blurred_rho)))
     return {
         label: Probes(
             latent_rollout=np.mean(r["rollout"], axis=0),
@@ -304,7 +339,7 @@ def probe_models(models: dict, extras: dict, config: DiagnoseConfig, device) -> 
             plan_copy=np.mean(r["plan_copy"], axis=0),
         )
         for label, r in sums.items()
-    }
+    }, scene
 
 
 def heldout_closeness(run: Path, model) -> dict[str, int]:
@@ -339,15 +374,31 @@ SIMULATED_IMAGE_COST_ROWS = {
 STALLED_PLANS = 2.0
 
 
-def verdict(rows: dict[str, dict], probes: dict[str, Probes], cost: str = "latent") -> list[str]:
-    """A few plain lines per model on which link of its planning loop is weakest, its
-    learned row (planned with ``cost``) set against the simulator row with the same cost."""
+def verdict(
+    rows: dict[str, dict],
+    probes: dict[str, Probes],
+    scene: SceneCheck | None = None,
+    cost: str = "latent",
+) -> list[str]:
+    """A few plain lines on the scene (``scene``: whether its image cost can see the task)
+    and per model on which link of its planning loop is weakest, its learned row (planned
+    with ``cost``) set against the simulator row with the same cost."""
     oracle = rows["oracle"]["rate"]
     pixel, blurred = rows["sim + pixel"]["rate"], rows["sim + blurred pixel"]["rate"]
     lines = [
         f"oracle {oracle:.0%}, true simulator with the pixel cost {pixel:.0%}"
         f" ({blurred:.0%} blurred)"
     ]
+    if scene is not None:
+        lines.append(
+            f"  pixel cost of the true final frames vs the task distance: rank correlation"
+            f" {scene.pixel_spearman:+.2f} ({scene.blurred_pixel_spearman:+.2f} blurred)"
+            + (
+                ": the goal image barely shows the task, no image cost can plan it here"
+                if max(scene.pixel_spearman, scene.blurred_pixel_spearman) < BLIND_COST_SPEARMAN
+                else ""
+            )
+        )
     for label, probe in probes.items():
         simulated = rows[SIMULATED_IMAGE_COST_ROWS.get(cost, f"sim + {label} cost")]["rate"]
         learned = rows[label]["rate"]
@@ -408,11 +459,18 @@ def verdict(rows: dict[str, dict], probes: dict[str, Probes], cost: str = "laten
         lines.append(
             f"  predicted cost vs true task distance: rank correlation {probe.cost_spearman:+.2f}"
             f" (its encoder on the true final frames: {probe.encoder_spearman:+.2f})"
+            + (
+                ": its cost cannot see the task"
+                if probe.encoder_spearman < BLIND_COST_SPEARMAN
+                else ""
+            )
         )
     return lines
 
 
-def write_outputs(rows, probes: dict[str, Probes], config: DiagnoseConfig, out: Path) -> None:
+def write_outputs(
+    rows, probes: dict[str, Probes], scene: SceneCheck, config: DiagnoseConfig, out: Path
+) -> None:
     out.mkdir(parents=True, exist_ok=True)
     table = out / "diagnose.csv"
     temporary = temporary_twin(table)
@@ -422,6 +480,11 @@ def write_outputs(rows, probes: dict[str, Probes], config: DiagnoseConfig, out: 
         for name, summary in rows.items():
             for metric in ("rate", "low", "high", "successes", "trials", "mean_final_distance"):
                 writer.writerow(["planning", name, metric, "", summary[metric]])
+        for name, value in (
+            ("pixel", scene.pixel_spearman),
+            ("blurred pixel", scene.blurred_pixel_spearman),
+        ):
+            writer.writerow(["scene", name, "cost_spearman", "", f"{value:.4f}"])
         for label, probe in probes.items():
             for metric, values in (
                 ("latent_rollout_mse", probe.latent_rollout),
@@ -441,7 +504,7 @@ def write_outputs(rows, probes: dict[str, Probes], config: DiagnoseConfig, out: 
                 row = ["probe", label, "heldout_steps_closer", "", probe.heldout_steps_closer]
                 writer.writerow(row)
     os.replace(temporary, table)
-    lines = verdict(rows, probes, config.cost)
+    lines = verdict(rows, probes, scene, config.cost)
     for name, text in (
         ("verdict.txt", "\n".join(lines) + "\n"),
         (
@@ -450,6 +513,7 @@ def write_outputs(rows, probes: dict[str, Probes], config: DiagnoseConfig, out: 
                 {
                     "config": asdict(config),
                     "planning": {name: summary["rate"] for name, summary in rows.items()},
+                    "scene": asdict(scene),
                     "probes": {
                         label: {
                             k: v.tolist() if isinstance(v, np.ndarray) else v
@@ -509,16 +573,22 @@ def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -
 
 
 def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "auto") -> list:
-    """Every row and probe for the models in ``runs``; returns the verdict lines."""
-    from gap.experiments.evaluate import check_run_scene, planner_extras
+    """Every row and probe for the models in ``runs`` (none: the simulator rows and the
+    scene check alone); returns the verdict lines."""
+    from gap.experiments.evaluate import planner_extras, task_env_id
     from gap.models.registry import load_model
     from gap.training.runtime import resolve_device
 
     config.validate()
+    env_ids = {task_env_id(run, config.task, config.env_id) for run in runs}
+    if len(env_ids) > 1:
+        raise GapError(f"the runs were trained in different scenes: {', '.join(sorted(env_ids))}")
+    config = replace(
+        config, env_id=env_ids.pop() if runs else task_env_id(None, config.task, config.env_id)
+    )
     torch_device = resolve_device(device)
     models, extras, heldout = {}, {}, {}
     for run in runs:
-        check_run_scene(run, config.task)
         model = load_model(run, torch_device)
         if not model.has_dynamics:
             raise GapError(f"{run}: model {model.name!r} has no latent dynamics to diagnose")
@@ -529,17 +599,27 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
         extras[label] = planner_extras(run, torch_device, config.cost, config.disagreement)
         heldout[label] = heldout_closeness(Path(run), model)
     rows = planning_rows(models, extras, config, out / "planning", torch_device)
-    probes = probe_models(models, extras, config, torch_device)
+    probes, scene = probe_models(models, extras, config, torch_device)
     probes = {label: replace(probe, **heldout[label]) for label, probe in probes.items()}
-    write_outputs(rows, probes, config, out)
-    return verdict(rows, probes, config.cost)
+    write_outputs(rows, probes, scene, config, out)
+    return verdict(rows, probes, scene, config.cost)
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     from gap.planning.latent_mpc import COSTS, PRECISIONS
 
     defaults = DiagnoseConfig()
-    parser.add_argument("--run", nargs="+", required=True, help="run directories of models")
+    parser.add_argument(
+        "--run",
+        nargs="+",
+        default=[],
+        help="run directories of models (none: the simulator rows and the scene check only)",
+    )
+    parser.add_argument(
+        "--env",
+        choices=KNOWN_ENV_IDS,
+        help="the scene version (default: the runs', else the current one)",
+    )
     parser.add_argument("--task", type=int, required=True, choices=(1, 2, 3, 4))
     parser.add_argument("--trials", type=int, default=defaults.trials)
     parser.add_argument("--samples", type=int, default=defaults.samples, help="CEM samples")
@@ -579,8 +659,10 @@ def run(args: argparse.Namespace) -> int:
         precision=args.precision,
         workers=args.workers,
         replan_every=args.replan_every,
+        env_id=args.env,
     )
-    out = Path(args.out) if args.out else Path(args.run[0]) / "diagnose" / f"task{args.task}"
+    default = Path(args.run[0]) if args.run else Path("out")
+    out = Path(args.out) if args.out else default / "diagnose" / f"task{args.task}"
     for line in diagnose(args.run, config, out, args.device):
         print(line)
     print(f"wrote {out}/diagnose.csv, diagnose.png and verdict.txt")

@@ -10,12 +10,13 @@ import argparse
 import csv
 import json
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.experiments.stats import wilson_interval
 from gap.planning.cem import CEMConfig, make_generator
@@ -37,6 +38,7 @@ class EvalConfig:
     disagreement: float = 0.0  # weight of the ensemble-disagreement penalty (0: none)
     dynamics: str = "model"  # what the latent cost rolls out (gap.planning.latent_mpc.DYNAMICS)
     warm_start: bool = False  # CEM starts from the rest of the last plan (not in the paper)
+    env_id: str | None = None  # the scene version played (None: the task's current one)
     cem: CEMConfig = CEMConfig()
     mpc: MPCConfig = MPCConfig()
 
@@ -52,6 +54,8 @@ class EvalSummary:
     high: float
     mean_final_distance: float
     mean_planning_seconds: float
+    # the success rate under the task's other thresholds, by name (the door: the authors')
+    other_rates: dict[str, float] = field(default_factory=dict)
 
 
 def trial_seed(seed: int, trial: int) -> int:
@@ -85,7 +89,7 @@ def evaluate(
     out.mkdir(parents=True, exist_ok=True)
     generator = make_generator(config.seed)
     batch = min(config.batch, config.trials)
-    envs = [make_task_env(config.task) for _ in range(batch)]
+    envs = [make_task_env(config.task, config.env_id) for _ in range(batch)]
     records: list[EpisodeRecord] = []
     try:
         with tqdm(
@@ -126,6 +130,10 @@ def summarise(records: list[EpisodeRecord], task: int, planner_name: str) -> Eva
         high=high,
         mean_final_distance=float(np.mean([r.final_distance for r in records])),
         mean_planning_seconds=float(np.mean([r.planning_seconds for r in records])),
+        other_rates={
+            name: float(np.mean([r.successes[name] for r in records]))
+            for name in records[0].successes
+        },
     )
 
 
@@ -143,16 +151,19 @@ def write_outputs(
 ) -> None:
     table = out / "trials.csv"
     extra = list(records[0].distances)[1:]  # the first is final_distance
+    thresholds = list(records[0].successes)
     temporary = temporary_twin(table)
     with open(temporary, "w", newline="") as file:
         writer = csv.writer(file)
-        writer.writerow(["trial", "seed", "success", "final_distance", *extra, "planning_seconds"])
+        header = ["trial", "seed", "success", *thresholds, "final_distance", *extra]
+        writer.writerow([*header, "planning_seconds"])
         for trial, r in enumerate(records):
             writer.writerow(
                 [
                     trial,
                     r.seed,
                     int(r.success),
+                    *(int(r.successes[name]) for name in thresholds),
                     f"{r.final_distance:.5f}",
                     *(f"{r.distances[name]:.5f}" for name in extra),
                     f"{r.planning_seconds:.4f}",
@@ -245,17 +256,36 @@ def planner_extras(
     return extras
 
 
-def check_run_scene(run: str, task: int) -> None:
-    """Refuse a model trained on the other scene's data."""
-    from gap.env_ids import ENV_IDS, TASK_ENV
+def run_env_id(run: str | Path, task: int) -> str | None:
+    """The scene version a run was trained on (None: its folder records none); refuses a
+    model trained on the other scene's data, in one line."""
+    from gap.env_ids import SCENE_VERSIONS, TASK_ENV
+    from gap.training.checkpoint import read_json
 
     config_file = Path(run) / "config.json"
     if not config_file.is_file():
-        return
-    env_id = json.loads(config_file.read_text()).get("data", {}).get("env_id")
-    expected = ENV_IDS[TASK_ENV[task]]
-    if env_id is not None and env_id != expected:
-        raise GapError(f"{run} was trained on {env_id} data; task {task} needs {expected}")
+        return None
+    env_id = read_json(config_file).get("data", {}).get("env_id")
+    versions = SCENE_VERSIONS[TASK_ENV[task]]
+    if env_id is not None and env_id not in versions:
+        raise GapError(f"{run} was trained on {env_id} data; task {task} needs {versions[-1]}")
+    return env_id
+
+
+def task_env_id(run: str | None, task: int, asked: str | None) -> str:
+    """The scene version to play ``task`` in: ``asked`` (`--env`), else the run's, else the
+    task's current one; a run and an ``asked`` version that differ are refused."""
+    from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
+
+    trained = run_env_id(run, task) if run is not None else None
+    if asked is not None:
+        if asked not in SCENE_VERSIONS[TASK_ENV[task]]:
+            versions = " or ".join(SCENE_VERSIONS[TASK_ENV[task]])
+            raise GapError(f"--env {asked}: task {task} is played in {versions}")
+        if trained is not None and trained != asked:
+            raise GapError(f"--env {asked}, but {run} was trained on {trained} data")
+        return asked
+    return trained or ENV_IDS[TASK_ENV[task]]
 
 
 def default_output(run: str | None, oracle: bool, task: int, iteration: int | None = None) -> Path:
@@ -284,6 +314,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--oracle", action="store_true", help="score candidates in the simulator")
+    parser.add_argument(
+        "--env",
+        choices=KNOWN_ENV_IDS,
+        help="the scene version to play the task in (default: the run's, else the current"
+        " one: gap/Door-v2 for Tasks 3 and 4)",
+    )
     parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
     parser.add_argument("--samples", type=int, default=CEMConfig.samples, help="CEM samples")
     parser.add_argument(
@@ -427,8 +463,7 @@ def run(args: argparse.Namespace) -> int:
 
         for iteration in args.iteration:  # every snapshot is there before any is planned with
             model_file(args.run, iteration)
-    if args.run and not args.oracle:
-        check_run_scene(args.run, args.task)
+    env_id = task_env_id(None if args.oracle else args.run, args.task, args.env)
     config = EvalConfig(
         task=args.task,
         trials=args.trials,
@@ -439,6 +474,7 @@ def run(args: argparse.Namespace) -> int:
         disagreement=args.disagreement,
         dynamics=args.dynamics,
         warm_start=args.warm_start,
+        env_id=env_id,
         cem=cem_config,
         mpc=MPCConfig(replan_every=args.replan_every),
     )
@@ -452,6 +488,7 @@ def run(args: argparse.Namespace) -> int:
             f"task {summary.task} {summary.planner}{at}: success {summary.successes}/"
             f"{summary.trials} = {summary.rate:.1%} (95% CI {summary.low:.1%}-{summary.high:.1%}),"
             f" planning {summary.mean_planning_seconds:.2f} s/trial; wrote {out}"
+            + "".join(f"; {name}: {rate:.1%}" for name, rate in summary.other_rates.items())
         )
     if len(rates) > 1:
         print(

@@ -49,6 +49,21 @@ def _loose_task1(out: Path, model: str) -> str | None:
     return f"{hits / len(distances):.0%} [{low:.0%}, {high:.0%}]"
 
 
+def _authors_door(out: Path, model: str, task: int) -> str | None:
+    """A door task's success under the authors' code's test (squared angle error < pi/6),
+    from the per-trial table; None where the table has no such column (Door-v1 runs)."""
+    table = out / "eval" / model / f"task{task}" / "trials.csv"
+    if not table.is_file():
+        return None
+    with open(table) as file:
+        rows = list(csv.DictReader(file))
+    if not rows or "success_authors" not in rows[0]:
+        return None
+    hits = sum(int(row["success_authors"]) for row in rows)
+    low, high = wilson_interval(hits, len(rows))
+    return f"{hits / len(rows):.0%} [{low:.0%}, {high:.0%}]"
+
+
 def _model_error_rows(out: Path) -> list[str]:
     table = out / "model-error" / "model_error.csv"
     if not table.is_file():
@@ -109,8 +124,9 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
         "",
         "| model | latent rollout / copy MSE, step 1 | step 15 | steps nearer than copying:"
         " task starts / held-out windows | shuffled-action gap"
-        " | along its CEM plans / random sequences |",
-        "| --- | --- | --- | --- | --- | --- |",
+        " | along its CEM plans / random sequences | cost vs task distance: predicted /"
+        " encoder on true frames |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for label, probe in summary["probes"].items():
         rollout, copy = probe["latent_rollout"], probe["latent_copy"]
@@ -123,8 +139,17 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
         closer += f" / {heldout}/{probe['heldout_steps']}" if heldout is not None else " / -"
         lines.append(
             f"| {label} | {rollout[0]:.4f} / {copy[0]:.4f} | {rollout[-1]:.4f} / {copy[-1]:.4f}"
-            f" | {closer} | {gap:+.1%} | {ratio} |"
+            f" | {closer} | {gap:+.1%} | {ratio} | {probe['cost_spearman']:+.2f} /"
+            f" {probe['encoder_spearman']:+.2f} |"
         )
+    scene = summary.get("scene")  # absent from diagnoses written before the scene check
+    if scene:
+        lines += [
+            "",
+            "Rank correlation of the pixel cost of the true final frames with the true task"
+            f" distance, over the probes' random sequences: {scene['pixel_spearman']:+.2f}"
+            f" ({scene['blurred_pixel_spearman']:+.2f} blurred).",
+        ]
     config = summary["config"]
     return [
         f"Task {task}, {config['trials']} trials per row, CEM with {config['samples']} samples"
@@ -281,6 +306,15 @@ def write_report(
             "",
             "Task 1 at the main text's 0.1 threshold (the table uses the appendix's "
             "0.08): " + ", ".join(f"{m} {v}" for m, v in loose.items() if v) + ".",
+        ]
+    door = {(m, t): _authors_door(out, m, t) for m in planners for t in tasks if t in (3, 4)}
+    if any(door.values()):
+        lines += [
+            "",
+            "Tasks 3 and 4 under the authors' code's test, squared angle error < pi/6 (an"
+            " error under 0.72 rad; the table uses the paper's text, within pi/6): "
+            + ", ".join(f"{m} task {t} {v}" for (m, t), v in door.items() if v)
+            + ".",
         ]
     lines += ["", f"**Paper's expectation:** {PAPER_SUCCESS}", "", "**Ours:**", ""]
     lines += _verdicts(out, results, models, tasks) or ["- (needs GAP and one comparison)"]

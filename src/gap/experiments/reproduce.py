@@ -18,6 +18,7 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
 from gap.errors import GapError
 from gap.experiments.diagnose import DiagnoseConfig
 from gap.planning.cem import CEMConfig
@@ -100,11 +101,11 @@ PRESETS = {
         # -> 99 %), and the same on other trial seeds (Standard Task 4 27 -> 48 %, GAP Task 1
         # 43 -> 48 %); the paper preset keeps the paper's
         cost="latent-ramp",
-        # Tasks 1 and 4, one per scene, and Task 2, where GAP and Standard trade places
-        # from seed to seed and host to host (the report then says why: the costs or the
-        # dynamics); 5-6 minutes each on the 2-core CPU, replanning at the paper's 15 in
+        # every task: the report then says why a model fails where it does (the costs or
+        # the dynamics; Task 2 is where GAP and Standard trade places from seed to seed and
+        # host to host); 5-6 minutes each on the 2-core CPU, replanning at the paper's 15 in
         # every row (at 3 it took 4.1x as long)
-        diagnose_tasks=(1, 2, 4),
+        diagnose_tasks=(1, 2, 3, 4),
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
         # 4x the data on both scenes (docs/models.md, "Replanning more often, fewer CEM
         # samples, more data": Task 4 17 % on 400 episodes, 77 % on 1,600). With the
@@ -333,6 +334,11 @@ def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = N
         stored = json.loads((path / "metadata.json").read_text())
         episodes = preset.episodes_for(scene)
         expected = episodes * preset.steps
+        if stored.get("env_id") != ENV_IDS[scene]:
+            raise GapError(
+                f"{path} holds {stored.get('env_id')} data, the reproduction collects in"
+                f" {ENV_IDS[scene]}; use another --out"
+            )
         if (stored.get("total_episodes"), stored.get("total_steps")) != (episodes, expected):
             raise GapError(
                 f"{path} holds {stored.get('total_episodes')} episodes"
@@ -355,7 +361,6 @@ def _train(
     preset, out: Path, scene: str, model: str, data_path: Path, device: str, progress: bool = True
 ) -> Path:
     from gap.data import load
-    from gap.env_ids import ENV_IDS
     from gap.training.trainer import Trainer
 
     run_dir = out / "runs" / f"{scene}-{model}"
@@ -488,7 +493,7 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
     target = out / "diagnose" / f"task{task}"
     summary = target / "summary.json"
     names = sorted(run.name for run in runs)
-    config = replace(preset.diagnose, task=task, cost=preset.cost)
+    config = replace(preset.diagnose, task=task, cost=preset.cost, env_id=_task_env(task))
     if summary.is_file():
         stored = json.loads(summary.read_text())
         stored_config = {**asdict(DiagnoseConfig()), **stored.get("config", {})}
@@ -511,6 +516,7 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> 
         trials=trials,
         seed=0,
         cost=preset.cost,
+        env_id=_task_env(task),
         cem=preset.cem,
         mpc=MPCConfig(replan_every=preset.replan_every),
         batch=10 if name == "oracle" else 50,
@@ -543,7 +549,19 @@ def _same_protocol(stored: dict, config) -> bool:
     stored_cem = {**asdict(CEMConfig()), **stored.get("cem", {})}
     keys = ("task", "trials", "seed", "cost")
     same_planner = stored_mpc == expected["mpc"] and stored_cem == expected["cem"]
-    return same_planner and all(stored.get(k) == expected[k] for k in keys)
+    # an evaluation from before env_id was recorded played the scene's first version
+    scene = SCENE_VERSIONS[TASK_ENV[config.task]]
+    same_scene = stored.get("env_id") or scene[0]
+    return (
+        same_planner
+        and same_scene == expected["env_id"]
+        and all(stored.get(k) == expected[k] for k in keys)
+    )
+
+
+def _task_env(task: int) -> str:
+    """The scene version a reproduction plays ``task`` in: the current one."""
+    return ENV_IDS[TASK_ENV[task]]
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -555,6 +573,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="comma-separated models instead of the preset's (e.g. "
         "gap,standard,gap-no-goal,gap-no-residual,inverse,rig); rerunning with more models into "
         "the same --out trains and evaluates only the new ones",
+    )
+    parser.add_argument(
+        "--tasks",
+        type=_task_list,
+        help="comma-separated tasks instead of all four (e.g. 3,4: the door scene alone);"
+        " a later run into the same --out with more tasks adds the rest",
     )
     parser.add_argument(
         "--cost",
@@ -600,6 +624,16 @@ def _model_list(text: str) -> tuple[str, ...]:
     return models
 
 
+def _task_list(text: str) -> tuple[int, ...]:
+    try:
+        tasks = tuple(sorted({int(t) for t in text.split(",") if t.strip()}))
+    except ValueError:
+        tasks = ()
+    if not tasks or not set(tasks) <= {1, 2, 3, 4}:
+        raise argparse.ArgumentTypeError(f"--tasks {text!r}: give tasks from 1, 2, 3 and 4")
+    return tasks
+
+
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -612,6 +646,9 @@ def run(args: argparse.Namespace) -> int:
         preset = replace(preset, models=args.models)
     if args.cost:
         preset = replace(preset, cost=args.cost)
+    if args.tasks:
+        diagnosed = tuple(t for t in preset.diagnose_tasks if t in args.tasks)
+        preset = replace(preset, tasks=args.tasks, diagnose_tasks=diagnosed)
     video = None
     if args.video_data or args.video_format:
         if not (args.video_data and args.video_format):

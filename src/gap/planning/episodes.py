@@ -36,13 +36,15 @@ class EpisodeRecord:
     """One trial's outcome; ``frames`` (goal | actual | predicted) only when recorded.
 
     ``distances`` holds every distance the task reports at the end (Task 2: each block's
-    too); the first is the one success is judged on, ``final_distance``.
+    too); the first is the one success is judged on, ``final_distance``. ``successes``: the
+    success under the task's other thresholds, by name (the door: the authors' code's).
     """
 
     seed: int
     success: bool
     planning_seconds: float
     distances: dict[str, float]
+    successes: dict[str, bool] = field(default_factory=dict)
     frames: list[np.ndarray] = field(default_factory=list)
 
     @property
@@ -98,6 +100,7 @@ def run_episodes(
             success=bool(info["is_success"]),
             planning_seconds=planning / len(envs),
             distances={name: float(value) for name, value in info["distances"].items()},
+            successes={name: bool(value) for name, value in info.get("successes", {}).items()},
             frames=frames[b] if b < len(frames) else [],
         )
         for b, (seed, info) in enumerate(zip(seeds, infos, strict=True))

@@ -44,14 +44,14 @@ def replay(env, snapshot, sequences: np.ndarray, render: bool):
 _WORKER_ENV = None
 
 
-def _start_worker(task: int) -> None:
+def _start_worker(task: int, env_id: str) -> None:
     global _WORKER_ENV
     import torch as worker_torch
 
     from gap.envs import make_task_env
 
     worker_torch.set_num_threads(1)
-    _WORKER_ENV = make_task_env(task)
+    _WORKER_ENV = make_task_env(task, env_id)
 
 
 def _replay_in_worker(job):
@@ -85,7 +85,8 @@ class SimulatorPlanner:
                 import multiprocessing as mp
 
                 context = mp.get_context("spawn")  # no OpenGL state crosses a fork
-                self._pool = context.Pool(self.workers, _start_worker, (envs[0].task,))
+                scene = (envs[0].task, envs[0].env_id)
+                self._pool = context.Pool(self.workers, _start_worker, scene)
             pieces = np.array_split(np.arange(candidates.shape[1]), self.workers)
             jobs = [(s, candidates[b, p], render) for b, s in enumerate(snapshots) for p in pieces]
             done = self._pool.map(_replay_in_worker, jobs)

@@ -17,6 +17,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
+from gap.env_ids import TASK_ENV, scene_of
 from gap.planning.cem import make_generator
 from gap.planning.episodes import MPCConfig, run_episodes
 from gap.rig.checkpoint import save_checkpoint
@@ -30,13 +31,13 @@ EVAL_LOG = "eval.jsonl"
 class RigCallback(BaseCallback):
     """After every vectorised step the progress bar, and a stop (``_on_step`` returns
     False) once ``should_stop()`` says so; every ``eval_every`` steps an evaluation on the
-    scene's tasks; every ``checkpoint_every`` steps a checkpoint."""
+    tasks of the scene ``env_id``; every ``checkpoint_every`` steps a checkpoint."""
 
     def __init__(
         self,
         run: Path,
         latent_env: LatentGoalVecEnv,
-        tasks: tuple[int, ...],
+        env_id: str,
         total: int,
         eval_every: int,
         eval_trials: int,
@@ -45,7 +46,8 @@ class RigCallback(BaseCallback):
         progress: bool = True,
     ) -> None:
         super().__init__()
-        self.run, self.latent_env, self.tasks, self.total = run, latent_env, tasks, total
+        self.run, self.latent_env, self.env_id, self.total = run, latent_env, env_id, total
+        self.tasks = tuple(t for t, scene in TASK_ENV.items() if scene == scene_of(env_id))
         self.eval_every, self.eval_trials = eval_every, eval_trials
         self.checkpoint_every = checkpoint_every
         self.should_stop = should_stop
@@ -119,7 +121,7 @@ class RigCallback(BaseCallback):
         rates = {}
         for task in self.tasks:
             envs = self._envs.setdefault(
-                task, [make_task_env(task) for _ in range(self.eval_trials)]
+                task, [make_task_env(task, self.env_id) for _ in range(self.eval_trials)]
             )
             seeds = [trial_seed(EVAL_SEED, t) for t in range(self.eval_trials)]
             records = run_episodes(

@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from gap.env_ids import ENV_IDS, TASK_ENV
 from gap.errors import GapError
 from gap.rig.config import RigConfig, config_differences
 from gap.training import checkpoint as ckpt
@@ -29,11 +28,6 @@ from gap.training.signals import stop_signals
 
 VAE_DIR = "vae"
 TIMING = "timing.json"
-
-
-def scene_tasks(env_id: str) -> tuple[int, ...]:
-    """The tasks played in the scene of ``env_id``."""
-    return tuple(t for t, scene in TASK_ENV.items() if ENV_IDS[scene] == env_id)
 
 
 def check_vae_run(vae_run: Path, env_id: str) -> None:
@@ -197,7 +191,7 @@ class RigTrainer:
             callback = RigCallback(
                 self.run_dir,
                 env.venv,
-                scene_tasks(self.env_id),
+                self.env_id,
                 config.steps,
                 config.eval_every,
                 config.eval_trials,

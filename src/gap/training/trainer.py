@@ -35,7 +35,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from gap.data.dataset import Dataset
-from gap.env_ids import ENV_IDS
+from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.models.base import LatentModel
 from gap.models.registry import build_model
@@ -47,7 +47,6 @@ from gap.training.evaluation import HeldOutEvaluator, collapse_warning
 from gap.training.runtime import Runtime, resolve_runtime
 from gap.training.signals import stop_signals
 
-KNOWN_ENV_IDS = tuple(ENV_IDS.values())
 HELD_OUT_SPLIT_SEED = 0  # one split for every model and seed, so their errors compare
 METRICS_LOG = "metrics.jsonl"
 METRICS = "metrics.json"
