@@ -1,8 +1,7 @@
 """Decoding throughput: what the image planning costs (`image-final`, `image-blur`) spend.
 
 Prints ms per decoded frame for the paper's decoder (random weights) at batch 512 in
-contiguous (NCHW) and channels-last memory, the blurred pixel cost of the frames included,
-and the cost head's time for the same latents (`gap.models.cost_head`).
+contiguous (NCHW) and channels-last memory, and the blurred pixel cost of the frames.
 
     .venv/bin/python bench/decode_throughput.py
 """
@@ -14,7 +13,6 @@ import time
 
 import torch
 
-from gap.models.cost_head import CostHead
 from gap.models.registry import build_model
 from gap.planning.latent_mpc import image_costs
 
@@ -43,12 +41,9 @@ def main() -> None:
         )
         model.to(memory_format=torch.channels_last)
         last = per_row_ms(lambda: model.decode(z), args.rows, args.repeats)
-        head = CostHead(model.latent_dim).eval()
-        headed = per_row_ms(lambda: head(z, z), args.rows, args.repeats)
     print(f"decode, NCHW:             {contiguous:.3f} ms per frame")
     print(f"decode, channels-last:    {last:.3f} ms per frame")
     print(f"image-blur cost, NCHW:    {blurred:.3f} ms per latent")
-    print(f"cost head:                {headed:.4f} ms per latent")
 
 
 if __name__ == "__main__":

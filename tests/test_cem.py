@@ -9,7 +9,6 @@ from gap.planning.cem import (
     CEMConfig,
     action_box,
     cem,
-    colored_normal,
     gather_sequences,
     make_generator,
     random_shooting,
@@ -21,7 +20,6 @@ from gap.planning.cem import (
 
 HORIZON, ACTION_DIM, BATCH = 5, 2, 4
 CONFIG = CEMConfig(horizon=HORIZON, samples=1000, elites=10, iterations=3)
-CPU32 = {"device": "cpu", "dtype": torch.float32}
 
 
 def quadratic(targets: torch.Tensor):
@@ -149,49 +147,6 @@ def test_gaussian_samples_follow_the_fit_and_are_clipped():
     assert (samples[1] == 1.0).float().mean().item() > 0.2  # the clipped tail piles up at the edge
 
 
-def lag_one_correlation(noise: torch.Tensor) -> float:
-    """Correlation of consecutive steps of ``noise [..., H, A]``, pooled over everything else."""
-    return float((noise[..., 1:, :] * noise[..., :-1, :]).mean() / noise.var())
-
-
-def test_colored_noise_keeps_each_step_standard_normal_and_correlates_the_steps():
-    for horizon in (15, 16):  # odd and even: the Nyquist coefficient is real for even
-        previous = 0.0
-        for beta in (1.0, 2.0, 3.0):
-            noise = colored_normal((40000, horizon, 2), beta, make_generator(0), **CPU32)
-            step_std = noise.std(dim=(0, 2))
-            assert torch.all((step_std - 1).abs() < 0.02)  # every step exactly N(0, 1)
-            assert noise.mean().abs() < 0.02
-            correlation = lag_one_correlation(noise)
-            assert correlation > previous + 0.1  # redder noise, longer pushes one way
-            previous = correlation
-        # The two action dimensions are independent series.
-        assert abs(float((noise[..., 0] * noise[..., 1]).mean())) < 0.02
-    white = colored_normal((4000, 15, 2), 0.0, make_generator(3), **CPU32)
-    assert torch.equal(white, torch.randn((4000, 15, 2), generator=make_generator(3)))
-    assert abs(lag_one_correlation(white)) < 0.03
-
-
-def test_colored_samples_keep_the_marginals_and_white_noise_is_the_papers_stream():
-    low, high = action_box([-1.0, 0.0], [1.0, 2.0])
-    pink = sample_uniform(2, 20000, 15, low, high, make_generator(0), noise_beta=1.0)
-    assert torch.all(pink >= low) and torch.all(pink <= high)
-    for dim, (lo, hi) in enumerate(((-1.0, 1.0), (0.0, 2.0))):
-        unit = (pink[..., dim] - lo) / (hi - lo)
-        quartiles = torch.quantile(unit[0, :, 7], torch.tensor([0.25, 0.5, 0.75]))
-        assert torch.allclose(quartiles, torch.tensor([0.25, 0.5, 0.75]), atol=0.02)  # uniform
-    assert lag_one_correlation(pink - 0.5 * (low + high)) > 0.3
-    white = sample_uniform(2, 50, 15, low, high, make_generator(0))
-    assert torch.equal(white, sample_uniform(2, 50, 15, low, high, make_generator(0), 0.0))
-    mean, std = torch.zeros(2, 15, 1), torch.full((2, 15, 1), 0.1)
-    brown = sample_gaussian(mean, std, 20000, *action_box([-1.0], [1.0]), make_generator(1), 2.0)
-    assert abs(brown.std().item() - 0.1) < 0.005 and lag_one_correlation(brown) > 0.6
-    targets = random_targets()
-    config = CEMConfig(horizon=HORIZON, samples=1000, elites=10, iterations=3, noise_beta=2.0)
-    result = cem(quadratic(targets), [-1.0] * ACTION_DIM, [1.0] * ACTION_DIM, config, batch=BATCH)
-    assert torch.all(result.cost < 1.0)  # still optimises a target with no correlation
-
-
 def test_nan_costs_are_never_chosen():
     def cost(actions: torch.Tensor) -> torch.Tensor:
         costs = actions.sum(dim=(-1, -2))
@@ -207,8 +162,6 @@ def test_invalid_use_is_rejected():
         CEMConfig(samples=5, elites=10)
     with pytest.raises(ValueError, match="iterations"):
         CEMConfig(iterations=0)
-    with pytest.raises(ValueError, match="noise_beta"):
-        CEMConfig(noise_beta=-1.0)
     with pytest.raises(ValueError, match="low > high"):
         action_box([1.0], [0.0])
     with pytest.raises(ValueError, match="shape"):
@@ -224,30 +177,3 @@ def test_runs_on_cuda_with_a_cuda_generator():
     assert result.actions.device.type == "cuda"
     assert torch.equal(result.actions, again.actions)
     assert torch.all(result.cost < 0.2)
-
-
-def test_initial_sequences_warm_start_the_first_iteration():
-    targets = random_targets()
-    cost = quadratic(targets)
-    config = CEMConfig(horizon=HORIZON, samples=50, elites=5, iterations=1)
-    cold = cem(cost, [-1.0, -1.0], [1.0, 1.0], config, batch=BATCH, generator=0)
-    warm = cem(
-        cost, [-1.0, -1.0], [1.0, 1.0], config, batch=BATCH, generator=0, initial=targets[:, None]
-    )
-    assert torch.all(cold.cost > 0.1)  # 50 uniform draws do not find the optimum
-    assert torch.equal(warm.actions, targets) and torch.all(warm.cost == 0)
-    outside = cem(
-        cost, [-0.5, -0.5], [0.5, 0.5], config, batch=BATCH, generator=0, initial=targets[:, None]
-    )
-    assert outside.actions.abs().max() <= 0.5  # initial sequences are clipped to the box
-    with pytest.raises(ValueError, match="do not fit"):
-        cem(cost, [-1.0, -1.0], [1.0, 1.0], config, batch=BATCH, initial=targets[:2, None])
-    with pytest.raises(ValueError, match="no uniform sample"):
-        cem(
-            cost,
-            [-1.0, -1.0],
-            [1.0, 1.0],
-            config,
-            batch=BATCH,
-            initial=targets[:, None].repeat(1, 50, 1, 1),
-        )

@@ -149,52 +149,6 @@ def test_cli_refuses_to_overwrite_data(tiny_blocks_path, tmp_path):
     assert (other / "keep.txt").read_text() == "mine"
 
 
-def test_wide_door_layout_is_collected_and_recorded(tmp_path):
-    path = collect(
-        CollectConfig("gap/Door-v1", episodes=2, steps=3, workers=1, layout="wide"),
-        tmp_path / "w",
-    )
-    dataset = load(path)
-    assert json.loads((path / "collect_config.json").read_text())["layout"] == "wide"
-    paper = load(
-        collect(CollectConfig("gap/Door-v1", episodes=2, steps=3, workers=1), tmp_path / "p")
-    )
-    assert dataset.env_id == paper.env_id == "gap/Door-v1"
-    assert np.all(paper.states["door_angle"][:, 0] == pytest.approx(-np.pi / 3))
-    assert not np.allclose(dataset.states["door_angle"][:, 0], -np.pi / 3)
-    result = run_cli("collect", "blocks", "--layout", "tall", "--out", str(tmp_path / "b"))
-    assert result.returncode == 2 and result.stderr.strip().splitlines() == [
-        "gap collect: error: --layout 'tall' does not exist in gap/Blocks-v0;"
-        " choose one of ['paper', 'wide']"
-    ]
-    assert not (tmp_path / "b").exists()
-
-
-def test_branches_share_a_reset_and_the_first_branch_is_the_unbranched_episode(
-    tiny_blocks_dataset, tmp_path
-):
-    path = collect(
-        CollectConfig("blocks", episodes=4, steps=35, workers=1, branches=2), tmp_path / "b"
-    )
-    branched = load(path)
-    assert json.loads((path / "collect_config.json").read_text())["branches"] == 2
-    unbranched = tiny_blocks_dataset  # the same seed, one episode per reset
-    assert list(branched.reset_seeds) == [episode_seed(0, g) for g in (0, 0, 1, 1)]
-    assert len(set(unbranched.reset_seeds)) == unbranched.num_episodes
-    for group in (0, 1):
-        first, second = 2 * group, 2 * group + 1
-        assert np.array_equal(branched.frames[first], unbranched.frames[group])
-        assert np.array_equal(branched.actions[first], unbranched.actions[group])
-        assert np.array_equal(branched.frames[second, 0], branched.frames[first, 0])
-        assert not np.allclose(branched.actions[second], branched.actions[first])
-        assert not np.array_equal(branched.frames[second, 20], branched.frames[first, 20])
-    with pytest.raises(GapError, match="--branches collects in local processes only"):
-        collect(CollectConfig("blocks", episodes=2, branches=2), tmp_path / "r", ray="local")
-    result = run_cli("collect", "blocks", "--branches", "0", "--out", str(tmp_path / "z"))
-    assert result.returncode == 2 and "--branches must be at least 1" in result.stderr
-    assert not (tmp_path / "z").exists()
-
-
 def test_cli_refuses_bad_counts(tmp_path):
     result = run_cli("collect", "door", "--episodes", "0", "--out", str(tmp_path / "y"))
     assert result.returncode == 2 and "--episodes must be at least 1" in result.stderr

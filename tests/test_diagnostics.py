@@ -16,7 +16,7 @@ from gap.models.diagnostics import (
     shuffle_actions,
     shuffled_action_errors,
 )
-from gap.models.image_model import RELATIVE_FLOOR, action_contrast, random_steps, take_steps
+from gap.models.image_model import random_steps, take_steps
 
 B, H = 4, 3
 
@@ -69,57 +69,6 @@ def test_consistency_enters_the_loss_and_its_gradient_reaches_the_dynamics(batch
     assert with_term.decoder.fc[0][0].weight.grad is None
 
 
-def test_relative_consistency_is_the_plain_term_over_the_copying_error(batch):
-    frames, actions, goal, start = batch
-    model = _model("gap")
-    with torch.no_grad():
-        start_mean = model.posterior_means(frames[:, :1], goal, start)[:, 0]
-        means = model.posterior_means(frames[:, 1:], goal, start)
-    rolled = means + 0.1
-    plain = float(model.consistency(rolled, frames[:, 1:], goal, start))
-    relative = float(model.consistency(rolled, frames[:, 1:], goal, start, start_mean))
-    copying = (start_mean.unsqueeze(1) - means).square().sum(-1).mean()
-    assert relative == pytest.approx(plain / (float(copying) + RELATIVE_FLOOR), rel=1e-4)
-    copy = start_mean.unsqueeze(1).expand_as(means)  # copying the start scores about 1
-    ratio = float(model.consistency(copy, frames[:, 1:], goal, start, start_mean))
-    assert ratio == pytest.approx(float(copying) / (float(copying) + RELATIVE_FLOOR), rel=1e-4)
-    # the loss carries the ratio in place of the plain term
-    configs = [ModelConfig(consistency_weight=1.0, consistency_relative=r) for r in (False, True)]
-    outs = []
-    for config in configs:
-        torch.manual_seed(0)
-        outs.append(build_model("gap", config).loss(frames, actions, goal, start, H, sample=False))
-    plain_out, relative_out = outs
-    difference = float((relative_out.total - plain_out.total).detach())
-    terms = float(relative_out.terms["consistency"] - plain_out.terms["consistency"])
-    assert difference == pytest.approx(terms, rel=1e-4, abs=1e-4) and abs(terms) > 1e-3
-    # its gradient reaches the encoder through the start's posterior mean alone
-    model.zero_grad()
-    start_grad = model.encode(frames[:, 0], goal).mean
-    model.consistency(rolled, frames[:, 1:], goal, start, start_grad).backward()
-    grads = [p.grad for p in model.encoder.parameters()]
-    assert all(g is not None for g in grads) and sum(float(g.abs().sum()) for g in grads) > 0
-
-
-def test_consistency_warmup_scales_only_the_consistency_term(batch):
-    from gap.training.presets import smoke
-
-    frames, actions, goal, start = batch
-    model = _model("gap", 2.0)
-    full = model.loss(frames, actions, goal, start, H, sample=False)
-    half = model.loss(frames, actions, goal, start, H, sample=False, consistency_scale=0.5)
-    off = model.loss(frames, actions, goal, start, H, sample=False, consistency_scale=0.0)
-    term = float(full.terms["consistency"])
-    assert term > 0 and float(half.terms["consistency"]) == pytest.approx(term, rel=1e-6)
-    assert float((full.total - off.total).detach()) == pytest.approx(2.0 * term, rel=1e-4)
-    assert float((half.total - off.total).detach()) == pytest.approx(term, rel=1e-4)
-    config = replace(smoke("gap"), consistency_warmup=100)
-    assert [config.consistency_scale(i) for i in (0, 25, 100, 400)] == [0.0, 0.25, 1.0, 1.0]
-    assert smoke("gap").consistency_scale(0) == 1.0  # no warm-up: full weight from the start
-    with pytest.raises(GapError, match="consistency_warmup"):
-        replace(smoke("gap"), consistency_warmup=-1)
-
-
 def test_random_steps_takes_distinct_steps_of_each_sample_with_their_frames():
     latents = torch.arange(5 * 6, dtype=torch.float32).reshape(5, 6, 1)
     frames = latents[..., None, None].expand(5, 6, 3, 2, 2)
@@ -147,75 +96,6 @@ def test_consistency_on_a_step_subset_scores_only_those_steps(batch):
     expected = per_step.gather(1, order).mean()
     assert float(out.terms["consistency"]) == pytest.approx(float(expected), rel=1e-4)
     assert float(out.terms["consistency"]) != pytest.approx(float(per_step.mean()), rel=1e-3)
-
-
-def test_action_contrast_is_log_one_plus_n_when_every_sequence_lands_as_near():
-    g = torch.Generator().manual_seed(0)
-    target = torch.randn(5, 2, 8, generator=g)
-    rolled = target + 0.1 * torch.randn(5, 2, 8, generator=g)
-    negatives = rolled.expand(3, 5, 2, 8)
-    assert float(action_contrast(rolled, negatives, target)) == pytest.approx(np.log(4), rel=1e-6)
-    farther = target + 0.5 * torch.randn(3, 5, 2, 8, generator=g)
-    nearer = target + 0.01 * torch.randn(3, 5, 2, 8, generator=g)
-    assert float(action_contrast(rolled, farther, target)) < 0.1
-    assert float(action_contrast(rolled, nearer, target)) > np.log(4)
-    # scale-free: shrinking every latent does not lower it
-    moderate = target + 0.15 * torch.randn(3, 5, 2, 8, generator=g)
-    value = float(action_contrast(rolled, moderate, target))
-    assert 0.1 < value < np.log(4)
-    shrunk = action_contrast(0.5 * rolled, 0.5 * moderate, 0.5 * target)
-    assert float(shrunk) == pytest.approx(value, rel=0.01)
-
-
-def test_negative_rollouts_use_other_samples_actions_and_each_samples_own_past():
-    torch.manual_seed(0)
-    config = ModelConfig(action_history=2, action_contrast_weight=1.0, action_contrast_negatives=3)
-    model = build_model("standard", config)
-    g = torch.Generator().manual_seed(2)
-    first, actions = torch.randn(5, 256, generator=g), torch.rand(5, H, 4, generator=g)
-    history = torch.rand(5, 2, 4, generator=g)
-    with torch.no_grad():
-        negatives = model.negative_rollouts(first, actions, history, g)
-        assert negatives.shape == (3, 5, H, 256)
-        for b in range(5):
-            used = []
-            for n in range(3):
-                matches = [
-                    j
-                    for j in range(5)
-                    if torch.allclose(
-                        negatives[n, b],
-                        model.rollout(first[b : b + 1], actions[j : j + 1], history[b : b + 1])[0],
-                        rtol=1e-4,
-                        atol=1e-5,
-                    )
-                ]
-                assert len(matches) == 1 and matches[0] != b
-                used.append(matches[0])
-            assert len(set(used)) == 3
-        assert model.negative_rollouts(first[:1], actions[:1], history[:1], g) is None
-
-
-def test_action_contrast_enters_the_loss_and_is_log_one_plus_n_for_an_action_blind_model(batch):
-    frames, actions, goal, start = batch
-    torch.manual_seed(0)
-    # residual dynamics with a zero last layer: every rollout copies z_t, whatever the actions
-    config = ModelConfig(
-        residual_dynamics=True, dynamics_init_scale=0.0, action_contrast_weight=2.0
-    )
-    model = build_model("gap", config)
-    out = model.loss(frames, actions, goal, start, H, sample=False)
-    assert float(out.terms["action_contrast"]) == pytest.approx(np.log(B), rel=1e-5)  # B - 1 others
-    assert "consistency" not in out.terms
-    base = replace(config, action_contrast_weight=0.0)
-    torch.manual_seed(0)
-    plain = build_model("gap", base).loss(frames, actions, goal, start, H, sample=False)
-    assert "action_contrast" not in plain.terms
-    difference = float((out.total - plain.total).detach())
-    assert difference == pytest.approx(2.0 * float(out.terms["action_contrast"]), rel=1e-4)
-    out.total.backward()
-    last = [p for p in model.dynamics.parameters() if p.dim() == 2][-1]
-    assert last.grad is not None and float(last.grad.abs().sum()) > 0
 
 
 def test_shuffled_actions_do_not_matter_to_a_model_that_ignores_them(batch):
@@ -285,23 +165,17 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         config = paper(name)
         assert config.model_config == ModelConfig()
         assert config.model_config.consistency_weight == 0.0
-        assert config.model_config.action_contrast_weight == 0.0
         assert config.model_config.prediction_weight == 1.0
         assert not config.model_config.residual_dynamics
         assert config.model_config.dynamics_init_scale == 1.0
-        assert config.model_config.dynamics_width == 128  # the appendix's FC 128, 128, 128
+        widths = [layer.out_features for layer in build_model(name).dynamics.net[:-1:2]]
+        assert widths == [128, 128, 128]  # the appendix's FC 128, 128, 128
         assert (config.iterations, config.batch_size, config.lr) == (300_000, 32, 1e-4)
         assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
         assert config.episode_goal_fraction == 0.0  # hindsight goals: the chunk's last frame
-        assert config.sibling_goal_fraction == 0.0
-        assert config.start_window_fraction == 0.0
-        assert config.push_window_fraction == 0.0  # the paper's uniform windows
-        assert config.lr_decay_iterations == 0  # the paper's constant rate
-        assert config.consistency_warmup == 0
     preset = REPRODUCE["paper"]
     assert preset.cost == "latent" and preset.cem == CEMConfig() and preset.replan_every == 15
     assert (preset.cem.samples, preset.cem.elites, preset.cem.iterations) == (1000, 10, 3)
-    assert preset.cem.noise_beta == 0.0  # white noise
 
 
 # ---- the action history option -------------------------------------------------------------
@@ -401,7 +275,7 @@ def test_collapse_warning_flags_a_model_that_predicts_the_goal_whatever_it_is_gi
     evaluator = HeldOutEvaluator(
         tiny_blocks_dataset, model, 30, 3, 8, torch.device("cpu"), contextlib.nullcontext
     )
-    assert collapse_warning(evaluator.evaluate(model)) is None  # an untrained, varied model
+    assert collapse_warning(evaluator.evaluate(model), 5, final=True) is None  # untrained, varied
     last = model.decoder.deconvs[-1]
     with torch.no_grad():  # a zero residual for every input: the prediction is the goal image
         last.weight.zero_()
@@ -409,8 +283,8 @@ def test_collapse_warning_flags_a_model_that_predicts_the_goal_whatever_it_is_gi
         model.dynamics.net[0].weight[:, model.latent_dim :] = 0.0
     metrics = evaluator.evaluate(model)
     assert metrics["heldout/image_mse"] == pytest.approx(metrics["heldout/baseline_goal_mse"])
-    assert "the held-out predictions are the goal image" in collapse_warning(metrics)
-    assert collapse_warning({"heldout/action_mse": 0.1}) is None  # the inverse model's metrics
+    assert "the held-out predictions are the goal image" in collapse_warning(metrics, 5, True)
+    assert "still on the goal-image plateau" in collapse_warning(metrics, 5, final=False)
 
 
 # ---- the dynamics' output init scale -------------------------------------------------------
@@ -457,34 +331,12 @@ def test_plan_probe_of_a_copying_dynamics_is_the_copy_error_along_its_plan():
     config = ModelConfig(residual_dynamics=True, dynamics_init_scale=0.0)  # z_{t+h} = z_t
     model = build_model("standard", config).eval()
     settings = DiagnoseConfig(task=1, samples=12, sequences=3, starts=1, workers=1)
-    probes, _ = probe_models({"copy": model}, {"copy": {}}, settings, "cpu")
+    probes, _ = probe_models({"copy": model}, settings, "cpu")
     probe = probes["copy"]
     assert probe.plan_rollout.shape == probe.plan_copy.shape == (15,)
     np.testing.assert_allclose(probe.plan_rollout, probe.plan_copy, rtol=1e-6)
     np.testing.assert_allclose(probe.latent_rollout, probe.latent_copy, rtol=1e-6)
     assert probe.plan_copy[-1] > 0  # the plan moved the arm: the frames changed
-
-
-def test_a_stop_gradient_rollout_trains_the_dynamics_but_not_the_encoder(batch):
-    frames, actions, goal, start = batch
-
-    def encoder_and_dynamics_grads(trains_encoder: bool, weight: float):
-        torch.manual_seed(0)
-        config = ModelConfig(
-            consistency_weight=weight, prediction_weight=0.0, dynamics_trains_encoder=trains_encoder
-        )
-        model = build_model("standard", config)
-        model.loss(frames, actions, goal, start, H, sample=False).total.backward()
-        encoder = torch.cat([p.grad.flatten() for p in model.encoder.parameters()])
-        dynamics = [p.grad for p in model.dynamics.parameters()]
-        return encoder, dynamics
-
-    reconstruction_only, _ = encoder_and_dynamics_grads(True, 0.0)
-    joint, _ = encoder_and_dynamics_grads(True, 1.0)
-    detached, dynamics = encoder_and_dynamics_grads(False, 1.0)
-    assert not torch.allclose(joint, reconstruction_only)  # the rollout reshapes the encoder
-    assert torch.allclose(detached, reconstruction_only)  # ... unless it starts from sg(z)
-    assert all(g is not None for g in dynamics) and sum(float(g.abs().sum()) for g in dynamics) > 0
 
 
 def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_path, monkeypatch):
@@ -494,22 +346,24 @@ def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_pat
     import gap.experiments.evaluate as evaluate_module
     from gap.experiments.diagnose import DiagnoseConfig, _run_row
     from gap.experiments.evaluate import EvalConfig
+    from gap.experiments.reproduce import _same_protocol
     from gap.planning.cem import CEMConfig
     from gap.planning.episodes import MPCConfig
 
     config = DiagnoseConfig(task=1, trials=2, samples=20)
-    stored = asdict(
-        EvalConfig(
-            task=1,
-            trials=2,
-            batch=10,
-            videos=0,
-            cem=CEMConfig(samples=20, elites=10),
-            mpc=MPCConfig(replan_every=config.replan_every),
-        )
+    current = EvalConfig(
+        task=1,
+        trials=2,
+        batch=10,
+        videos=0,
+        cem=CEMConfig(samples=20, elites=10),
+        mpc=MPCConfig(replan_every=config.replan_every),
     )
-    for field in ("disagreement", "dynamics"):  # a summary from before these existed
-        del stored[field]
+    stored = asdict(current)
+    del stored["env_id"]  # a summary from before this field existed
+    # ... and from before these planner options were removed, each off
+    stored.update(disagreement=0.0, dynamics="model", warm_start=False)
+    stored["cem"] = {**stored["cem"], "noise_beta": 0.0}
     (tmp_path / "summary.json").write_text(json.dumps({"config": stored, "successes": 1}))
     evaluated = []
     monkeypatch.setattr(evaluate_module, "evaluate", lambda *args: evaluated.append(args))
@@ -519,6 +373,12 @@ def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_pat
     (tmp_path / "summary.json").write_text(json.dumps(other))
     _run_row(None, "row", config, tmp_path, 10)  # another weight: planned again
     assert len(evaluated) == 1
+    # gap reproduce's check of a stored evaluation alike
+    played = replace(current, env_id="gap/Blocks-v0")
+    assert _same_protocol(stored, played)
+    assert not _same_protocol({**stored, "disagreement": 3.0}, played)
+    assert not _same_protocol({**stored, "warm_start": True}, played)
+    assert not _same_protocol({**stored, "cem": {**stored["cem"], "noise_beta": 1.0}}, played)
 
 
 def test_rank_correlation_skips_candidates_a_screened_cost_left_unscored():
@@ -598,34 +458,6 @@ def test_the_scene_check_finds_the_door_v2_pixel_cost_tracking_the_door_angle():
     from gap.experiments.diagnose import DiagnoseConfig, probe_models
 
     settings = DiagnoseConfig(task=4, sequences=40, starts=1, env_id="gap/Door-v2")
-    probes, scene = probe_models({}, {}, settings, "cpu")
+    probes, scene = probe_models({}, settings, "cpu")
     assert probes == {}
     assert scene.pixel_spearman > 0.3  # Door-v1's pixel cost stayed near 0 (docs/envs.md)
-
-
-def test_rollout_noise_perturbs_each_step_at_the_batch_spread_and_is_seeded(batch):
-    frames, actions, goal, start = batch
-    torch.manual_seed(0)
-    model = build_model("gap", ModelConfig(residual_dynamics=True, dynamics_init_scale=0.0))
-    z = model.encode(frames[:, 0], goal).mean.detach()
-    quiet = model.rollout(z, actions)
-    assert torch.equal(model.rollout(z, actions, noise_std=torch.zeros(z.shape[1])), quiet)
-    std = torch.full((z.shape[1],), 0.5)
-    noisy = model.rollout(z, actions, noise_std=std, generator=torch.Generator().manual_seed(3))
-    again = model.rollout(z, actions, noise_std=std, generator=torch.Generator().manual_seed(3))
-    assert torch.equal(noisy, again)
-    # zero-initialised residual dynamics copies its input: the noise adds up step by step
-    steps = (noisy - quiet).square().mean(dim=(0, 2))
-    assert steps.tolist() == pytest.approx([0.25, 0.5, 0.75], rel=0.25)
-    off = _model("gap")
-    on = build_model("gap", ModelConfig(consistency_weight=1.0, rollout_noise=0.3))
-    on.load_state_dict(off.state_dict())
-    losses = [
-        m.loss(frames, actions, goal, start, H, torch.Generator().manual_seed(5)).total
-        for m in (off, on, on)
-    ]
-    assert float(losses[1].detach()) == float(losses[2].detach()) != float(losses[0].detach())
-    losses[1].backward()
-    assert all(p.grad is not None for p in on.dynamics.parameters())
-    with pytest.raises(GapError, match="rollout_noise"):
-        ModelConfig(rollout_noise=-0.1)

@@ -12,9 +12,7 @@ import pytest
 import gap.envs  # noqa: F401  (registers the environments)
 from gap.envs import ENV_IDS, make_task_env, sawyer_env
 from gap.envs.door import GOAL_HAND_OFFSET, goal_hand_position
-from gap.envs.door_geometry import DOOR_V1
 from gap.envs.rendering import FrameRenderer
-from gap.envs.sawyer_env import HAND_CLEARANCE_BLOCK
 from gap.envs.scene import build_model
 
 DOOR_V1_ID = "gap/Door-v1"
@@ -273,59 +271,6 @@ def test_door_goal_image_shows_the_hand_against_the_door_at_the_goal_angle(env_i
     assert np.array_equal(again["desired_goal"], observation["desired_goal"])
     assert np.array_equal(again["observation"], observation["observation"])
     env.close()
-
-
-def test_wide_door_reset_starts_anywhere_with_the_hand_clear_of_door_and_blocks():
-    env = gym.make(DOOR_V1_ID, layout="wide").unwrapped
-    angles, hands, behind = [], [], 0
-    for seed in range(12):
-        _, info = env.reset(seed=seed)
-        angle, hand = env.door_angle, info["state"]["hand_pos"][:2]
-        assert -np.pi / 2 <= angle <= 0.0
-        assert (
-            DOOR_V1.distance_to_panel(hand, angle) > 0.06
-        )  # the settle did not push it into the panel
-        assert np.all(np.linalg.norm(env.block_pos - hand, axis=1) > HAND_CLEARANCE_BLOCK - 0.02)
-        # Behind the panel: on the side a closing push starts from (+normal of the panel).
-        normal = np.array([-np.sin(-angle), np.cos(-angle)])
-        behind += float(np.dot(hand - np.asarray(DOOR_V1.hinge), normal)) > 0
-        angles.append(angle)
-        hands.append(hand)
-    assert min(angles) < -np.pi / 3 < max(angles)  # Task 3's starts and Task 4's both occur
-    assert np.std(np.array(hands), axis=0).min() > 0.08 and 0 < behind < 12
-    paper = gym.make(DOOR_V1_ID).unwrapped
-    _, info = paper.reset(seed=0)  # the authors' reset is untouched: start -pi/3, hand home
-    assert paper.door_angle == pytest.approx(-np.pi / 3)
-    assert np.allclose(info["state"]["hand_pos"][:2], paper.hand_start[:2], atol=0.02)
-    env.close()
-    paper.close()
-
-
-def test_wide_blocks_reset_puts_the_hand_anywhere_clear_of_the_blocks():
-    env = gym.make(ENV_IDS["blocks"], layout="wide").unwrapped
-    paper = make("blocks")
-    hands, behind = [], 0
-    for seed in range(12):
-        _, info = env.reset(seed=seed)
-        hand = info["state"]["hand_pos"][:2]
-        assert np.all(np.linalg.norm(env.block_pos - hand, axis=1) > HAND_CLEARANCE_BLOCK - 0.02)
-        behind += bool(np.any(env.block_pos[:, 1] < hand[1] - 0.06))  # a block nearer the arm
-        hands.append(hand)
-        _, paper_info = paper.reset(seed=seed)  # the same blocks; the authors' hand start
-        assert np.allclose(paper.block_pos, env.block_pos, atol=1e-3)
-        assert np.allclose(paper_info["state"]["hand_pos"][:2], paper.hand_start[:2], atol=0.02)
-    assert np.std(np.array(hands), axis=0).min() > 0.08 and behind >= 3
-    env.close()
-    paper.close()
-
-
-def test_unknown_or_misplaced_layouts_are_refused():
-    with pytest.raises(ValueError, match="has no layout 'tall'"):
-        gym.make(ENV_IDS["blocks"], layout="tall")
-    with pytest.raises(ValueError, match="a data reset; Task 3 has its own"):
-        gym.make(DOOR_V1_ID, task=3, layout="wide")
-    with pytest.raises(ValueError, match="has no layout 'wide'"):
-        gym.make(ENV_IDS["door"], layout="wide")  # Door-v2 has the authors' reset alone
 
 
 @pytest.mark.parametrize("bad", [np.zeros(3), np.zeros((2, 4)), np.array([0.0, np.nan, 0.0, 0.0])])

@@ -174,30 +174,3 @@ def test_unknown_cost_and_image_cost_without_decoder_are_refused():
     for cost in ("image-final", "image-blur"):
         with pytest.raises(GapError, match=f"the {cost} cost needs a decoder"):
             LatentPlanner(build_model("inverse"), CEMConfig(), cost=cost)
-
-
-def test_warm_start_replans_at_least_as_well_as_the_rest_of_the_last_plan():
-    from gap.models.config import ModelConfig
-    from gap.planning.cem import CEMConfig, make_generator
-    from gap.planning.latent_mpc import LatentPlanner
-
-    torch.manual_seed(0)
-    config = CEMConfig(samples=8, elites=2, iterations=1)
-    planner = LatentPlanner(
-        build_model("gap", ModelConfig(action_history=3)), config, warm_start=True
-    )
-    rng = np.random.default_rng(0)
-    images, goals, starts = (rng.integers(0, 256, (2, 64, 64, 3), np.uint8) for _ in range(3))
-    observations = [
-        {"observation": i, "desired_goal": g} for i, g in zip(images, goals, strict=True)
-    ]
-    generator = make_generator(0)
-    first, _ = planner.plan(None, observations, starts, generator, np.zeros((2, 0, 4)))
-    executed = first[:, :3]
-    rest = np.concatenate([first[:, 3:], np.zeros_like(first[:, :3])], axis=1)
-    cost = planner.cost_function(images, goals, starts, executed)
-    with torch.no_grad():
-        rest_cost = cost(torch.as_tensor(rest[:, None]))[:, 0]
-    _, second_cost = planner.plan(None, observations, starts, generator, executed)
-    assert np.all(second_cost <= rest_cost.numpy() + 1e-6)  # one candidate was that rest
-    assert planner._continued_plan(executed + 0.5) is None  # not what the last plan did

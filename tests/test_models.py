@@ -89,14 +89,6 @@ def test_image_decoders_are_sigmoid(models, name):
     assert out.min() >= 0 and out.max() <= 1
 
 
-def test_tanh_residual_option_is_bounded():
-    model = build_model("gap", ModelConfig(residual_activation="tanh"))
-    out = model.decode(torch.randn(16, L) * 10)
-    assert out.min() >= -1 and out.max() <= 1
-    with pytest.raises(GapError):
-        ModelConfig(residual_activation="relu")
-
-
 def test_residual_targets_and_their_inverse(models, images):
     image, goal, start, _ = images
     frames = image.unsqueeze(1)

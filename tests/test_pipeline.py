@@ -63,6 +63,24 @@ def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
     assert groups == {"all", "best 10"}
 
 
+def test_smoke_reproduction_plans_the_trials_the_code_before_the_cleanup_planned(
+    smoke_reproduction,
+):
+    out, report = smoke_reproduction
+    recorded = Path(__file__).parent / "data" / "equivalence" / "smoke"
+    tables = sorted(recorded.glob("*/task*/trials.csv"))
+    assert len(tables) == 8  # GAP and Standard on Tasks 1-4 (tests/test_equivalence.py)
+    for table in tables:
+        with open(table) as file:
+            expected = list(csv.DictReader(file))
+        with open(out / "eval" / table.relative_to(recorded)) as file:
+            rows = [{k: r[k] for k in expected[0]} for r in csv.DictReader(file)]
+        assert rows == expected, table
+    lines = report.read_text().splitlines()
+    success = [line for line in lines if line.startswith(("| gap |", "| standard |"))][:2]
+    assert success == (recorded / "success_table.md").read_text().splitlines()
+
+
 def test_smoke_reproduction_gives_each_scene_its_budget(smoke_reproduction):
     out, report = smoke_reproduction
     preset = PRESETS["smoke"]
@@ -356,8 +374,6 @@ def test_eval_refuses_missing_model_and_wrong_scene(smoke_reproduction, tmp_path
         code, err = run_main(capsys, "eval", *args)
         assert code == 2 and f"{flag} must be a positive integer" in err
         assert len(err.strip().splitlines()) == 1
-    code, err = run_main(capsys, "eval", "--oracle", "--task", "1", "--noise-beta", "9")
-    assert code == 2 and "--noise-beta must be in [0, 4]" in err
     assert not (tmp_path / "e").exists()
 
 
@@ -492,55 +508,6 @@ def test_eval_plans_with_weight_snapshots_and_compare_averages_them_per_run(
     assert code == 2 and "evaluated on both sides" in err
 
 
-def test_ensemble_trains_beside_a_run_and_eval_plans_with_its_disagreement(
-    smoke_reproduction, tmp_path, capsys
-):
-    out, _ = smoke_reproduction
-    run = tmp_path / "blocks-gap"
-    shutil.copytree(out / "runs" / "blocks-gap", run)
-    evaluation = ["eval", "--run", str(run), "--task", "1", "--trials", "2", "--samples", "20"]
-    code, err = run_main(capsys, *evaluation, "--disagreement", "1", "--out", str(tmp_path / "e"))
-    assert code == 2 and "gap ensemble --run" in err and not (tmp_path / "e").exists()
-    small = ["--members", "2", "--windows", "8", "--iterations", "5", "--eval-windows", "4"]
-    small.append("--no-progress")
-    code, err = run_main(capsys, "ensemble", "--run", str(run), *small)
-    assert code == 0, err
-    assert (run / "ensemble.pt").is_file()
-    code, err = run_main(capsys, *evaluation, "--disagreement", "1", "--out", str(tmp_path / "e"))
-    assert code == 0, err
-    summary = json.loads((tmp_path / "e" / "summary.json").read_text())
-    assert summary["config"]["disagreement"] == 1.0 and summary["trials"] == 2
-    code, err = run_main(
-        capsys, *evaluation, "--dynamics", "ensemble", "--out", str(tmp_path / "m")
-    )
-    assert code == 0, err
-    summary = json.loads((tmp_path / "m" / "summary.json").read_text())
-    assert summary["config"]["dynamics"] == "ensemble"
-    code, err = run_main(capsys, "ensemble", "--run", str(run), "--members", "1")
-    assert code == 2 and "--members must be at least 2" in err
-
-
-def test_cost_head_trains_beside_a_run_and_eval_plans_with_it(smoke_reproduction, tmp_path, capsys):
-    out, _ = smoke_reproduction
-    run = tmp_path / "blocks-gap"
-    shutil.copytree(out / "runs" / "blocks-gap", run)
-    evaluation = ["eval", "--run", str(run), "--task", "1", "--trials", "2", "--samples", "20"]
-    head_cost = ["--cost", "image-blur-head", "--out", str(tmp_path / "e")]
-    code, err = run_main(capsys, *evaluation, *head_cost)
-    assert code == 2 and "gap cost-head --run" in err and not (tmp_path / "e").exists()
-    small = ["--windows", "4", "--iterations", "5", "--round-starts", "2", "--eval-windows", "2"]
-    small += ["--round-iterations", "5"]
-    code, err = run_main(capsys, "cost-head", "--run", str(run), *small, "--no-progress")
-    assert code == 0, err
-    assert (run / "cost_head.pt").is_file()
-    code, err = run_main(capsys, *evaluation, *head_cost)
-    assert code == 0, err
-    summary = json.loads((tmp_path / "e" / "summary.json").read_text())
-    assert summary["config"]["cost"] == "image-blur-head" and summary["trials"] == 2
-    code, err = run_main(capsys, "cost-head", "--run", str(run), "--blur", "0")
-    assert code == 2 and "--blur must be positive" in err
-
-
 def test_reproduce_refuses_another_preset_in_the_same_folder(smoke_reproduction):
     out, _ = smoke_reproduction
     result = run_cli("reproduce", "--preset", "quick", "--out", str(out))
@@ -631,10 +598,7 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
         ),
         "c": ({"zero_init_dynamics": True}, "paper's + zero-initialised dynamics"),
         "d": ({"zero_init_dynamics": False}, "paper's"),
-        "f": (
-            {"action_contrast_weight": 0.5},
-            "paper's + action contrast 0.5 against 4 other sequences",
-        ),
+        "f": ({"action_contrast_weight": 0.0}, "paper's"),  # a removed option, off
     }
     for model, (model_config, expected) in cases.items():
         run = tmp_path / "runs" / f"blocks-{model}"
@@ -646,95 +610,6 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
     config = {"model_config": {}, "episode_goal_fraction": 0.5}
     (run / "config.json").write_text(json.dumps({"config": config}))
     assert _objective(tmp_path, "e") == "paper's + 0.5 of the goals from the whole episode"
-    config["episode_goals_from"] = "past"
-    (run / "config.json").write_text(json.dumps({"config": config}))
-    assert _objective(tmp_path, "e") == "paper's + 0.5 of the goals from the past of their window"
-    config["sibling_goal_fraction"] = 0.25
-    (run / "config.json").write_text(json.dumps({"config": config}))
-    assert _objective(tmp_path, "e").endswith(
-        "window, 0.25 of the goals from an episode of the same reset"
-    )
-    config["start_window_fraction"] = 0.3
-    (run / "config.json").write_text(json.dumps({"config": config}))
-    assert _objective(tmp_path, "e").endswith("reset, 0.3 of the windows at the episode's start")
-    config["push_window_fraction"] = 0.5
-    (run / "config.json").write_text(json.dumps({"config": config}))
-    assert _objective(tmp_path, "e").endswith("start, 0.5 of the windows pushing a block over 0.1")
-    config["lr_decay_iterations"] = 2000
-    (run / "config.json").write_text(json.dumps({"config": config}))
-    assert _objective(tmp_path, "e").endswith(
-        "0.1, learning rate decayed over the last 2000 iterations"
-    )
-
-
-def test_collect_plans_episodes_with_a_trained_model_and_merges_them(smoke_reproduction, tmp_path):
-    import gymnasium as gym
-
-    from gap.data import load
-    from gap.data.collect import CollectConfig, collect, episode_seed
-    from gap.data.merge import merge
-    from gap.envs import ENV_IDS
-
-    out, _ = smoke_reproduction
-    run = str(out / "runs" / "blocks-gap")
-    config = CollectConfig("blocks", episodes=2, steps=4, workers=1, seed=3, planner=run)
-    config = replace(config, replan_every=2)
-    planned = load(collect(config, tmp_path / "planned"))
-    again = load(collect(config, tmp_path / "again"))
-    random = load(collect(replace(config, planner=None), tmp_path / "random"))
-    assert planned.frames.shape == random.frames.shape == (2, 5, 64, 64, 3)
-    assert np.array_equal(planned.actions, again.actions)  # seeded: the same plans again
-    assert np.array_equal(planned.frames[:, 0], random.frames[:, 0])  # the same resets
-    assert not np.allclose(planned.actions, random.actions)
-    assert np.all(np.abs(planned.actions) <= 1)
-    metadata = json.loads((tmp_path / "planned" / "metadata.json").read_text())
-    assert metadata["dataset_id"].endswith("-planned") and run in metadata["algorithm_name"]
-    env = gym.make(ENV_IDS["blocks"]).unwrapped  # the goal proposal left no trace: replay
-    for episode in range(2):
-        env.reset(seed=episode_seed(3, episode))
-        for step, action in enumerate(planned.actions[episode]):
-            frame = env.step(action)[0]["observation"]
-            assert np.array_equal(frame, planned.frames[episode, step + 1])
-    merged = load(merge([tmp_path / "random", tmp_path / "planned"], tmp_path / "merged"))
-    assert merged.num_episodes == 4
-    assert np.array_equal(merged.frames[:2], random.frames)
-    assert np.array_equal(merged.actions[2:], planned.actions)
-    for key, value in planned.states.items():
-        assert np.array_equal(merged.states[key][2:], value)
-
-
-def test_planned_collection_and_merge_refuse_bad_input(smoke_reproduction, tmp_path, capsys):
-    from gap.cli import main
-
-    out, _ = smoke_reproduction
-    collect = ["collect", "blocks", "--episodes", "1", "--steps", "2"]
-    cases = [
-        (
-            [*collect, "--planner", str(tmp_path), "--out", str(tmp_path / "a")],
-            "no latent model there",
-        ),
-        (
-            [*collect, "--planner", str(out / "runs" / "door-gap"), "--out", str(tmp_path / "b")],
-            "was trained on gap/Door-v2 data, not blocks",
-        ),
-        (
-            [*collect, "--planner", str(out / "runs" / "blocks-gap"), "--ray", "local"]
-            + ["--out", str(tmp_path / "c")],
-            "--planner collects in local processes only",
-        ),
-        ([*collect, "--cost", "latent", "--out", str(tmp_path / "e")], "give --planner too"),
-        (
-            ["merge", str(out / "data" / "blocks"), str(out / "data" / "door")]
-            + ["--out", str(tmp_path / "d")],
-            "the datasets come from different scenes",
-        ),
-    ]
-    for argv, message in cases:
-        capsys.readouterr()
-        assert main(argv) == 2
-        lines = capsys.readouterr().err.strip().splitlines()
-        assert len(lines) == 1 and message in lines[0], lines
-    assert not any(tmp_path.iterdir())
 
 
 def test_rerun_with_a_larger_budget_resumes_training_and_redoes_what_used_the_model(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 from dataclasses import replace
 
@@ -17,7 +18,9 @@ from gap.cli import main
 from gap.data.dataset import Dataset
 from gap.errors import GapError
 from gap.models import MODEL_NAMES, build_model, load_model
+from gap.models.config import REMOVED_FIELDS as MODEL_REMOVED
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
+from gap.training.config import REMOVED_FIELDS as TRAIN_REMOVED
 from gap.training.config import TrainConfig
 from gap.training.presets import PRESETS, paper, quick, smoke
 from gap.training.runtime import resolve_runtime
@@ -83,134 +86,6 @@ def test_episode_goals_come_from_the_whole_episode_and_zero_keeps_the_papers_str
         replace(smoke("gap"), episode_goal_fraction=-0.1)
 
 
-def test_past_goals_lie_at_or_before_the_window_and_replace_only_the_drawn_share():
-    dataset = labelled_dataset(steps=49)
-    sampler = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5, goals_from="past")
-    batch = sampler.sample(4000, 15, np.random.default_rng(3))
-    goal_frame = batch.goal[:, 0, 0, 0].astype(int)
-    first = batch.chunk_start + batch.offset
-    at_chunk_end = goal_frame == batch.chunk_start + 29
-    assert 0.45 < 1 - at_chunk_end.mean() < 0.55  # a past goal never reaches the chunk's end
-    past = goal_frame[~at_chunk_end]
-    assert np.all(past <= first[~at_chunk_end]) and past.min() == 0
-    assert np.array_equal(batch.goal[:, 0, 0, 1], batch.episode)  # the same episode
-    anywhere = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5)
-    same_seed = anywhere.sample(4000, 15, np.random.default_rng(3))
-    for name in ("frames", "actions", "start", "offset"):  # only the goals differ
-        assert np.array_equal(getattr(batch, name), getattr(same_seed, name))
-    with pytest.raises(GapError, match="goals_from"):
-        SubTrajectorySampler(dataset, 30, goals_from="future")
-    with pytest.raises(GapError, match="episode_goals_from"):
-        replace(smoke("gap"), episode_goals_from="future")
-
-
-def test_sibling_goals_are_another_episode_of_the_same_reset_seen_from_its_start():
-    dataset = labelled_dataset(episodes=5, steps=49)
-    # episodes 0-2 share a reset, 3 and 4 another
-    dataset = replace(dataset, reset_seeds=np.array([7, 7, 7, 9, 9]))
-    sampler = SubTrajectorySampler(
-        dataset, 30, episode_goal_fraction=0.5, sibling_goal_fraction=0.4
-    )
-    batch = sampler.sample(6000, 15, np.random.default_rng(3))
-    from_sibling = batch.goal_episode != batch.episode
-    assert 0.37 < from_sibling.mean() < 0.43
-    group = dataset.reset_seeds
-    assert np.all(group[batch.goal_episode] == group[batch.episode])
-    assert np.array_equal(batch.goal[:, 0, 0, 1], batch.goal_episode)
-    assert np.all(batch.goal[from_sibling, 0, 0, 0] == 29)  # the sibling's chunk end
-    assert np.all(batch.chunk_start[from_sibling] == 0) and np.all(batch.offset[from_sibling] == 0)
-    assert np.all(batch.frames[from_sibling, 0, 0, 0, 0] == 0)  # the window starts the episode
-    pairs = set(zip(batch.episode[from_sibling], batch.goal_episode[from_sibling], strict=True))
-    assert pairs == {(a, b) for a in range(5) for b in range(5) if a != b and group[a] == group[b]}
-    # Without the option the stream is the one before it, episode goals and all.
-    plain = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5)
-    again = plain.sample(6000, 15, np.random.default_rng(3))
-    unchanged = SubTrajectorySampler(dataset, 30, 0, 0.5, "episode", 0.0)
-    same = unchanged.sample(6000, 15, np.random.default_rng(3))
-    assert np.array_equal(again.goal, same.goal) and np.array_equal(again.frames, same.frames)
-    with pytest.raises(GapError, match="share a reset"):
-        SubTrajectorySampler(labelled_dataset(), 30, sibling_goal_fraction=0.5)
-    with pytest.raises(GapError, match="sibling_goal_fraction"):
-        replace(smoke("gap"), sibling_goal_fraction=2.0)
-
-
-def test_start_windows_begin_the_episode_with_the_chunk_end_goal_and_leave_the_rest_alone():
-    dataset = labelled_dataset(episodes=5, steps=49)
-    plain = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5)
-    sampler = SubTrajectorySampler(
-        dataset, 30, episode_goal_fraction=0.5, start_window_fraction=0.3
-    )
-    before = plain.sample(6000, 15, np.random.default_rng(3))
-    batch = sampler.sample(6000, 15, np.random.default_rng(3))
-    at_start = (batch.chunk_start == 0) & (batch.offset == 0)
-    assert 0.27 < at_start.mean() < 0.33  # the uniform sampler alone: 1 in 330
-    assert np.all(batch.frames[at_start, 0, 0, 0, 0] == 0)  # the window starts the episode
-    moved = at_start & ((before.chunk_start > 0) | (before.offset > 0))
-    assert np.all(batch.goal[moved, 0, 0, 0] == 29)  # the chunk-end goal, never an episode one
-    assert np.array_equal(batch.goal[:, 0, 0, 1], batch.episode)  # from the own episode
-    # the other samples are the plain sampler's, drawn from the same stream
-    rest = ~at_start
-    for name in ("frames", "actions", "goal", "start", "history"):
-        assert np.array_equal(getattr(batch, name)[rest], getattr(before, name)[rest])
-    with pytest.raises(GapError, match="start_window_fraction"):
-        SubTrajectorySampler(dataset, 30, start_window_fraction=1.5)
-    with pytest.raises(GapError, match="start_window_fraction"):
-        replace(smoke("gap"), start_window_fraction=-0.1)
-
-
-def pushed_dataset() -> Dataset:
-    """Six labelled episodes of two still blocks, except that in episode 1 block 0 moves 0.2
-    along +x over frames 10-13 and in episode 3 block 1 moves 0.15 along -y over frames 28-31,
-    never more than 0.07 in one step."""
-    dataset = labelled_dataset(episodes=6, steps=49)
-    positions = np.zeros((6, 50, 2, 2), np.float32)
-    positions[1, 11:, 0, 0] = 0.07
-    positions[1, 12:, 0, 0] = 0.14
-    positions[1, 13:, 0, 0] = 0.2
-    positions[3, 29:, 1, 1] = -0.06
-    positions[3, 30:, 1, 1] = -0.09
-    positions[3, 31:, 1, 1] = -0.15
-    return replace(dataset, states={"block_pos": positions})
-
-
-def test_push_windows_hold_the_data_s_pushes_in_every_direction_that_has_one():
-    dataset = pushed_dataset()
-    sampler = SubTrajectorySampler(dataset, 30, push_window_fraction=1.0)
-    batch = sampler.sample(4000, 15, np.random.default_rng(5))
-    first = batch.frames[:, 0, 0, 0, 0].astype(int)
-    assert np.array_equal(first, batch.chunk_start + batch.offset)
-    assert np.all(batch.offset + 15 <= 29) and np.all(batch.chunk_start <= 20)
-    plus_x = batch.episode == 1
-    minus_y = batch.episode == 3
-    assert np.all(plus_x | minus_y)  # no window of the other episodes moves a block
-    assert 0.45 < plus_x.mean() < 0.55  # the two directions that have windows, equally often
-    # +x: the displacement over the window exceeds 0.1 from first frames 0-11 only
-    assert set(first[plus_x]) == set(range(12))
-    assert set(first[minus_y]) == set(range(16, 29))
-    # a window too short to move a block 0.1 leaves the samples uniform
-    short = sampler.sample(4000, 1, np.random.default_rng(5))
-    assert set(short.episode) == set(range(6))
-
-
-def test_push_windows_take_their_share_of_the_samples_and_refuse_data_without_blocks():
-    dataset = pushed_dataset()
-    sampler = SubTrajectorySampler(dataset, 30, push_window_fraction=0.3, push_threshold=0.16)
-    batch = sampler.sample(6000, 15, np.random.default_rng(2))
-    first = batch.chunk_start + batch.offset
-    # only the +x push is over 0.16: the uniform share (1 window in 36 of 6 episodes) + 0.3
-    pushed = (batch.episode == 1) & (first <= 10)
-    assert 0.28 < pushed.mean() < 0.36
-    assert np.array_equal(batch.goal[:, 0, 0, 0], batch.chunk_start + 29)  # chunk-end goals
-    with pytest.raises(GapError, match="block"):
-        SubTrajectorySampler(labelled_dataset(), 30, push_window_fraction=0.5)
-    with pytest.raises(GapError, match="push_window_fraction"):
-        SubTrajectorySampler(dataset, 30, push_window_fraction=1.5)
-    with pytest.raises(GapError, match="push_threshold"):
-        SubTrajectorySampler(dataset, 30, push_window_fraction=0.5, push_threshold=0.0)
-    with pytest.raises(GapError, match="push_window_fraction"):
-        replace(smoke("gap"), push_window_fraction=-0.1)
-
-
 def test_device_batch_is_float_in_unit_range():
     sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
     batch = to_device(sampler.sample(4, 3, np.random.default_rng(0)), torch.device("cpu"))
@@ -228,41 +103,6 @@ def test_curriculum():
     warm = replace(config, kl_warmup=100)
     assert [warm.kl_scale(i) for i in (0, 50, 100, 500)] == [0.0, 0.5, 1.0, 1.0]
     assert replace(config, kl_warmup=0).kl_scale(0) == 1.0
-
-
-def test_learning_rate_stays_constant_then_falls_along_a_half_cosine():
-    constant = replace(smoke("gap"), iterations=100, lr=1e-3)
-    assert {constant.learning_rate(i) for i in (0, 50, 99)} == {1e-3}
-    decayed = replace(constant, lr_decay_iterations=40)
-    assert decayed.learning_rate(0) == decayed.learning_rate(60) == 1e-3
-    assert decayed.learning_rate(80) == pytest.approx(0.5e-3)  # half-way through the decay
-    rates = [decayed.learning_rate(i) for i in range(60, 100)]
-    assert all(a > b for a, b in zip(rates, rates[1:], strict=False)) and 0 < rates[-1] < 1e-5
-    for bad in (-1, 101):
-        with pytest.raises(GapError, match="lr_decay_iterations"):
-            replace(constant, lr_decay_iterations=bad)
-
-
-def test_a_decay_branched_off_a_constant_rate_run_is_the_decayed_run(tmp_path):
-    """Training 3 iterations at a constant rate, then resuming to 6 with a decay over the
-    last 3, gives the weights of a run trained 6 iterations with that decay from the start;
-    the rate reaches the optimiser at every step."""
-    data = labelled_dataset(episodes=4)
-    config = replace(smoke("gap"), iterations=6, lr_decay_iterations=3)
-    straight = Trainer(config, data, tmp_path / "straight", progress=False)
-    seen: list[float] = []
-    straight.run(on_iteration=lambda t: seen.append(t.optimizer.param_groups[0]["lr"]))
-    assert seen == [config.learning_rate(i) for i in range(6)] and seen[-1] < seen[0]
-    trunk = replace(config, iterations=3, lr_decay_iterations=0)
-    Trainer(trunk, data, tmp_path / "branched", progress=False).run()
-    branched = Trainer(config, data, tmp_path / "branched", progress=False)
-    assert branched.resumed_from == 3
-    branched.run()
-    a, b = _parameters(straight.model), _parameters(branched.model)
-    assert all(torch.equal(a[key], b[key]) for key in a)
-    constant = Trainer(replace(config, lr_decay_iterations=0), data, tmp_path / "c", progress=False)
-    constant.run()
-    assert any(not torch.equal(a[k], v) for k, v in _parameters(constant.model).items())
 
 
 def test_presets():
@@ -368,12 +208,10 @@ def _parameters(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().clone() for k, v in model.state_dict().items()}
 
 
-@pytest.mark.parametrize("ema", [0.0, 0.5])
-def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, tiny_blocks_dataset, ema):
+def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, tiny_blocks_dataset):
     # 6 iterations, checkpoints every 3, horizon 0 -> 2: the stop falls mid-curriculum and
-    # between checkpoints, so resuming depends on the exit checkpoint and every RNG state
-    # (and, with a weight average, on the average's state).
-    config = replace(smoke("gap"), iterations=6, horizon_every=2, ema_decay=ema)
+    # between checkpoints, so resuming depends on the exit checkpoint and every RNG state.
+    config = replace(smoke("gap"), iterations=6, horizon_every=2)
     straight = Trainer(config, tiny_blocks_dataset, tmp_path / "straight", progress=False)
     straight.run()
 
@@ -393,31 +231,8 @@ def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, tiny_blocks_data
     assert a.keys() == b.keys()
     for key in a:
         assert torch.equal(a[key], b[key]), key
-    a, b = _parameters(straight.evaluated_model), _parameters(resumed.evaluated_model)
-    for key in a:
-        assert torch.equal(a[key], b[key]), key
     lines = (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(line)["iteration"] for line in lines] == [3, 4, 6]
-
-
-def test_weight_average_is_an_ema_that_the_planners_load(tmp_path, tiny_blocks_dataset):
-    config = replace(smoke("gap"), iterations=2, ema_decay=0.25)
-    trainer = Trainer(config, tiny_blocks_dataset, tmp_path / "run", progress=False)
-    trainer.train_step(0)
-    first = _parameters(trainer.model)
-    assert all(torch.equal(v, _parameters(trainer.evaluated_model)[k]) for k, v in first.items())
-    trainer.train_step(0)
-    second, average = _parameters(trainer.model), _parameters(trainer.evaluated_model)
-    moved = 0
-    for key, value in average.items():
-        assert torch.allclose(value, 0.25 * first[key] + 0.75 * second[key], atol=1e-6), key
-        moved += not torch.equal(value, second[key])
-    assert moved > 0  # the average differs from the raw weights
-    trainer.save()
-    loaded = _parameters(load_model(tmp_path / "run"))
-    assert all(torch.equal(loaded[k], average[k].cpu()) for k in loaded)
-    with pytest.raises(GapError, match="ema_decay"):
-        replace(config, ema_decay=1.0)
 
 
 def test_snapshots_keep_each_iterations_planning_weights_and_change_nothing_else(
@@ -425,14 +240,14 @@ def test_snapshots_keep_each_iterations_planning_weights_and_change_nothing_else
 ):
     from gap.training.checkpoint import model_file, snapshot_iterations
 
-    config = replace(smoke("gap"), iterations=6, ema_decay=0.5)
+    config = replace(smoke("gap"), iterations=6)
     plain = Trainer(config, tiny_blocks_dataset, tmp_path / "plain", progress=False)
     plain.run()
     run_dir = tmp_path / "snapshots"
     seen: dict[int, dict[str, torch.Tensor]] = {}
 
     def remember(trainer: Trainer) -> None:
-        seen[trainer.iteration] = _parameters(trainer.evaluated_model)
+        seen[trainer.iteration] = _parameters(trainer.model)
 
     snapshotting = replace(config, iterations=4, snapshot_every=2)
     Trainer(snapshotting, tiny_blocks_dataset, run_dir, progress=False).run(on_iteration=remember)
@@ -519,26 +334,77 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args = ["train", "--data", str(tiny_blocks_path), "--model", "standard", "--preset", "smoke"]
     args += ["--out", str(run_dir), "--no-progress", "--iterations", "3", "--consistency", "2.5"]
     args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
-    args += ["--episode-goals", "0.25", "--consistency-warmup", "2", "--dynamics-width", "48"]
-    args += ["--consistency-relative", "on", "--episode-goals-from", "past"]
-    args += ["--action-contrast", "0.5", "--action-contrast-negatives", "2", "--lr-decay", "2"]
-    args += ["--push-windows", "0.5", "--push-threshold", "0.02", "--rollout-noise", "0.2"]
+    args += ["--episode-goals", "0.25", "--consistency-steps", "1", "--dynamics-init-scale", "0"]
     assert main(args) == 0
     config = json.loads((run_dir / "config.json").read_text())["config"]
-    assert config["push_window_fraction"] == 0.5 and config["push_threshold"] == 0.02
-    assert config["lr_decay_iterations"] == 2
     assert config["episode_goal_fraction"] == pytest.approx(0.25)
-    assert config["episode_goals_from"] == "past"
-    assert config["consistency_warmup"] == 2
     stored = config["model_config"]
     assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0
     assert stored["residual_dynamics"] is True and stored["action_history"] == 2
-    assert stored["consistency_relative"] is True
-    assert stored["action_contrast_weight"] == 0.5 and stored["action_contrast_negatives"] == 2
+    assert stored["consistency_steps"] == 1 and stored["dynamics_init_scale"] == 0.0
     assert load_model(run_dir).config.consistency_weight == 2.5
-    widths = [layer.out_features for layer in load_model(run_dir).dynamics.net[:-1:2]]
-    assert widths == [48, 48, 48] and stored["dynamics_width"] == 48
-    assert stored["rollout_noise"] == 0.2
+
+
+def test_a_run_with_removed_options_off_resumes_and_one_with_them_on_is_refused(
+    tmp_path, tiny_blocks_path, capsys
+):
+    run_dir = tmp_path / "run"
+    args = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
+    args += ["--out", str(run_dir), "--no-progress"]
+    assert main([*args, "--iterations", "3"]) == 0
+    capsys.readouterr()
+    config_file, checkpoint_file = run_dir / "config.json", run_dir / "checkpoint.pt"
+    # a run folder written before the removal: every removed field stored, at its off value
+    stored = json.loads(config_file.read_text())
+    stored["config"].update(TRAIN_REMOVED)
+    stored["config"]["model_config"].update(MODEL_REMOVED)
+    config_file.write_text(json.dumps(stored))
+    payload = torch.load(checkpoint_file, weights_only=False)
+    payload["model_config"].update(MODEL_REMOVED)
+    payload["train_config"].update(TRAIN_REMOVED)
+    torch.save(payload, checkpoint_file)
+    assert main([*args, "--iterations", "4"]) == 0  # resumes, and plans as before
+    assert "resuming" in capsys.readouterr().err
+    assert torch.load(checkpoint_file, weights_only=False)["iteration"] == 4
+    assert load_model(run_dir).name == "gap"
+    # with an option on, the run is refused in one line naming the field and the tag
+    stored = json.loads(config_file.read_text())
+    stored["config"]["push_window_fraction"] = 0.3
+    config_file.write_text(json.dumps(stored))
+    assert main([*args, "--iterations", "5"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "push_window_fraction = 0.3" in line and "options-archive" in line
+    payload = torch.load(checkpoint_file, weights_only=False)
+    payload["model_config"]["rollout_noise"] = 0.2
+    torch.save(payload, checkpoint_file)
+    with pytest.raises(GapError, match="rollout_noise = 0.2 .* options-archive"):
+        load_model(run_dir)
+
+
+def test_damaged_run_folder_files_are_named_in_one_line(tmp_path, tiny_blocks_path, capsys):
+    run_dir = tmp_path / "run"
+    args = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
+    assert main([*args, "--out", str(run_dir), "--no-progress", "--iterations", "2"]) == 0
+    capsys.readouterr()
+    evaluation = ["eval", "--run", str(run_dir), "--task", "1", "--trials", "1"]
+    evaluation += ["--samples", "8", "--out", str(tmp_path / "e")]
+    diagnosis = ["diagnose", "--run", str(run_dir), "--task", "1", "--trials", "1"]
+    diagnosis += ["--samples", "8", "--sequences", "2", "--starts", "1", "--workers", "1"]
+    diagnosis += ["--out", str(tmp_path / "d")]
+    for name, command in (
+        ("config.json", evaluation),
+        ("checkpoint.pt", evaluation),
+        ("metrics.json", diagnosis),
+    ):
+        damaged = tmp_path / "damaged"
+        shutil.rmtree(damaged, ignore_errors=True)
+        shutil.copytree(run_dir, damaged)
+        file = damaged / name
+        file.write_bytes(file.read_bytes()[: len(file.read_bytes()) // 2])  # cut short
+        command = [str(damaged) if part == str(run_dir) else part for part in command]
+        assert main(command) == 2, name
+        (line,) = capsys.readouterr().err.strip().splitlines()
+        assert str(file) in line, line
 
 
 def test_cli_refuses_wrong_env_with_exit_code_2(tmp_path, tiny_blocks_path, capsys):
@@ -570,3 +436,24 @@ def test_cpu_and_cuda_give_the_same_loss(tiny_blocks_dataset, tmp_path, name, pr
         if key == "latent_dyn_rel":  # a ratio of two small numbers at initialisation
             continue
         assert losses["cuda"][key] == pytest.approx(value, rel=tolerance, abs=1e-6), key
+
+
+def test_the_plateau_note_mid_run_is_not_the_end_of_run_warning():
+    from gap.training.evaluation import collapse_warning
+
+    plateau = {
+        "heldout/baseline_goal_mse": 0.0100,
+        "heldout/image_mse": 0.0100,
+        "heldout/shuffled_actions_gap": 0.001,
+    }
+    early = collapse_warning(plateau, 2500, final=False)
+    assert (
+        early.startswith("note: at iteration 2500") and "still on the goal-image plateau" in early
+    )
+    assert "about iteration 3,000" in early and "collapsed" not in early
+    end = collapse_warning(plateau, 10_000, final=True)
+    assert end.startswith("warning: at iteration 10000") and "will not plan" in end
+    healthy = {**plateau, "heldout/image_mse": 0.0056, "heldout/shuffled_actions_gap": 0.32}
+    assert collapse_warning(healthy, 2500, final=False) is None
+    assert collapse_warning(healthy, 10_000, final=True) is None
+    assert collapse_warning({"heldout/action_mse": 0.1}, 10, final=True) is None  # inverse

@@ -10,19 +10,10 @@ from gap.errors import GapError
 
 # subcommand -> module exposing `configure_parser(parser)` and `run(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "collect": ("gap.data.collect_cli", "collect random-policy or planned episodes"),
-    "merge": ("gap.data.merge", "join datasets of one scene (random and planned episodes)"),
+    "collect": ("gap.data.collect_cli", "collect random-policy episodes in a scene"),
     "show": ("gap.viz.tasks_figure", "write a picture of Tasks 1-4 (start, goal, random frames)"),
     "theorem": ("gap.experiments.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
     "train": ("gap.training.train_cli", "train a latent dynamics model (GAP or a baseline)"),
-    "ensemble": (
-        "gap.training.ensemble_cli",
-        "train a dynamics ensemble on a model's encoder, for the planner's disagreement penalty",
-    ),
-    "cost-head": (
-        "gap.training.cost_head_cli",
-        "train a head that predicts a model's blurred pixel cost, for --cost image-blur-head",
-    ),
     "eval": ("gap.experiments.evaluate", "success rate of latent MPC or the oracle on a task"),
     "compare": (
         "gap.experiments.compare",

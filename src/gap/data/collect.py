@@ -1,8 +1,5 @@
 """Random-policy data collection in parallel worker processes, crash-safe and resumable.
 
-With ``CollectConfig.planner`` the episodes are planned by a trained model instead
-(`gap.data.planned`: data aggregation, an option beyond the paper).
-
 Episodes are collected in shards by W worker processes (one worker: in the calling
 process). Each finished shard is written atomically into ``<out>.partial/``; when all are
 done they are packed into a Minari dataset at ``<out>.tmp`` which is then renamed to
@@ -11,12 +8,6 @@ final name, and rerunning the same command resumes from the shards already writt
 ``i`` is seeded from (seed, i) alone, so the data do not depend on the number of workers,
 nor on whether Ray tasks collected them (``collect(..., ray=ADDRESS)``,
 `gap.scaleout.ray_backend`).
-
-With ``CollectConfig.branches`` K > 1 (beyond the paper), K consecutive episodes share one
-reset and differ in their random actions: episode i starts from the reset of group i // K,
-whose first branch is episode i // K of the K = 1 data. Such siblings show, side by side,
-what different action sequences do from one start, which is what a planner compares; the
-trainer can then give a sample a sibling's frame as its goal (`TrainConfig.sibling_goal_fraction`).
 """
 
 from __future__ import annotations
@@ -34,10 +25,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from gap.data.planned import PlannedPolicy, planned_episodes
-from gap.envs import ENV_CLASSES, ENV_IDS, KNOWN_ENV_IDS
+from gap.envs import ENV_IDS, KNOWN_ENV_IDS
 from gap.errors import GapError
-from gap.planning.cem import CEMConfig
 from gap.scaleout.threads import share_threads
 
 
@@ -51,67 +40,19 @@ class CollectConfig:
     workers: int = 2
     seed: int = 0
     shard_episodes: int = 10  # episodes per resumable unit of work
-    layout: str = "paper"  # the data reset: "paper" (the authors') or "wide" (the hand anywhere)
-    planner: str | None = None  # a run directory: its model plans the episodes (None: random)
-    replan_every: int = 3  # the planner's protocol (`gap eval --replan-every`, `--cost`)
-    cost: str = "latent-ramp"
-    branches: int = 1  # episodes per reset, each with its own random actions (1: the paper's)
 
     @property
     def env_id(self) -> str:
         """The Gymnasium id collected in: the scene's current version, or ``env`` itself."""
         return ENV_IDS.get(self.env, self.env)
 
-    @property
-    def policy(self) -> PlannedPolicy | None:
-        """How the episodes are planned, or None for the uniform random policy."""
-        if self.planner is None:
-            return None
-        return PlannedPolicy(self.planner, self.replan_every, self.cost)
-
     def validate(self) -> None:
         if self.env_id not in KNOWN_ENV_IDS:
             choices = ", ".join([*ENV_IDS, *KNOWN_ENV_IDS])
             raise GapError(f"unknown env {self.env!r}; choose one of {choices}")
-        layouts = ENV_CLASSES[self.env_id].layouts
-        if self.layout not in layouts:
-            raise GapError(
-                f"--layout {self.layout!r} does not exist in {self.env_id};"
-                f" choose one of {list(layouts)}"
-            )
-        for name in ("episodes", "steps", "workers", "shard_episodes", "branches"):
+        for name in ("episodes", "steps", "workers", "shard_episodes"):
             if getattr(self, name) < 1:
                 raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
-        if self.planner is not None:
-            _check_planner(self)
-        if self.branches > 1 and self.planner is not None:
-            raise GapError("--branches varies random actions from one reset; not with --planner")
-
-
-def _check_planner(config: CollectConfig) -> None:
-    """Refuse a planner that cannot plan these episodes, before any episode is collected."""
-    from gap.models.registry import load_model
-    from gap.planning.latent_mpc import COSTS
-    from gap.rig.policy import is_rig_run
-
-    run = Path(config.planner)
-    if is_rig_run(run) or not (run / "checkpoint.pt").is_file():
-        raise GapError(f"--planner {run}: no latent model there (no checkpoint.pt of `gap train`)")
-    if not load_model(run).has_dynamics:
-        raise GapError(f"--planner {run}: its model has no latent dynamics to plan with")
-    stored = run / "config.json"
-    trained_on = json.loads(stored.read_text()).get("data", {}) if stored.is_file() else {}
-    if trained_on.get("env_id", config.env_id) != config.env_id:
-        raise GapError(
-            f"--planner {run} was trained on {trained_on['env_id']} data, not {config.env}"
-        )
-    if not 1 <= config.replan_every <= CEMConfig.horizon:
-        raise GapError(
-            f"--replan-every must be between 1 and the plan's {CEMConfig.horizon} steps,"
-            f" got {config.replan_every}"
-        )
-    if config.cost not in COSTS:
-        raise GapError(f"unknown --cost {config.cost!r}; choose one of {', '.join(COSTS)}")
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -119,22 +60,10 @@ def episode_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
-def branch_seeds(seed: int, index: int, branches: int) -> tuple[int, int]:
-    """(reset seed, action seed) of episode ``index`` when ``branches`` episodes share a
-    reset; a group's first branch is the K = 1 collection's episode of the group's index."""
-    group, branch = divmod(index, branches)
-    reset = episode_seed(seed, group)
-    if branch == 0:
-        return reset, reset
-    return reset, int(np.random.SeedSequence([seed, group, branch]).generate_state(1)[0])
-
-
-def collect_episode(
-    env, seed: int, steps: int, action_seed: int | None = None
-) -> dict[str, np.ndarray]:
-    """Run one episode of uniformly random actions from the reset of ``seed`` (actions drawn
-    from ``action_seed``, by default ``seed`` itself); frames, actions and per-step states."""
-    rng = np.random.default_rng(seed if action_seed is None else action_seed)
+def collect_episode(env, seed: int, steps: int) -> dict[str, np.ndarray]:
+    """Run one episode of uniformly random actions (drawn from ``seed``) from the reset of
+    ``seed``; frames, actions and per-step states."""
+    rng = np.random.default_rng(seed)
     observation, info = env.reset(seed=seed)
     frames = [observation["observation"]]
     states = [_flat_state(info["state"])]
@@ -166,44 +95,23 @@ def _start_worker(workers: int) -> None:
 
 
 def _collect_shard(job: tuple) -> tuple[int, int]:
-    env_id, seed, start, stop, steps, layout, shard_dir, policy, branches = job
-    arrays = collect_shard(env_id, seed, start, stop, steps, layout, policy, branches)
+    env_id, seed, start, stop, steps, shard_dir = job
+    arrays = collect_shard(env_id, seed, start, stop, steps)
     write_shard(Path(shard_dir), start, arrays)
     return start, (stop - start) * (steps + 1)
 
 
-def collect_shard(
-    env_id: str,
-    seed: int,
-    start: int,
-    stop: int,
-    steps: int,
-    layout: str = "paper",
-    policy: PlannedPolicy | None = None,
-    branches: int = 1,
-):
-    """Episodes ``start .. stop - 1`` of one run as the arrays of one shard file (random
-    actions, ``branches`` episodes per reset, or planned by ``policy``'s model, the shard's
-    episodes as one batch)."""
+def collect_shard(env_id: str, seed: int, start: int, stop: int, steps: int):
+    """Episodes ``start .. stop - 1`` of one run as the arrays of one shard file."""
     import gymnasium as gym
 
     import gap.envs  # noqa: F401  (registers the environments in this worker)
 
-    if policy is None:
-        env = gym.make(env_id, layout=layout).unwrapped
-        pairs = [branch_seeds(seed, i, branches) for i in range(start, stop)]
-        try:
-            episodes = [collect_episode(env, r, steps, a) for r, a in pairs]
-        finally:
-            env.close()
-    else:
-        seeds = [episode_seed(seed, i) for i in range(start, stop)]
-        envs = [gym.make(env_id, layout=layout).unwrapped for _ in seeds]
-        try:
-            episodes = planned_episodes(envs, seeds, steps, policy, _flat_state)
-        finally:
-            for env in envs:
-                env.close()
+    env = gym.make(env_id).unwrapped
+    try:
+        episodes = [collect_episode(env, episode_seed(seed, i), steps) for i in range(start, stop)]
+    finally:
+        env.close()
     arrays = {
         "seed": np.stack([e["seed"] for e in episodes]),
         "frames": np.stack([e["frames"] for e in episodes]),
@@ -245,10 +153,6 @@ def collect(
     from gap.data.storage import write_dataset
 
     config.validate()
-    if ray is not None and config.planner is not None:
-        raise GapError("--planner collects in local processes only; leave out --ray")
-    if ray is not None and config.branches > 1:
-        raise GapError("--branches collects in local processes only; leave out --ray")
     out = Path(out)
     if out.exists():
         if not force:
@@ -267,10 +171,7 @@ def collect(
             a,
             min(a + config.shard_episodes, config.episodes),
             config.steps,
-            config.layout,
             str(partial),
-            config.policy,
-            config.branches,
         )
         for a in range(0, config.episodes, config.shard_episodes)
         if not (partial / f"shard_{a:07d}.npz").exists()
@@ -295,7 +196,7 @@ def collect(
         ) as bar,
     ):
         if jobs and ray is not None:
-            for start, arrays in collect_shards(ray, [job[:6] for job in jobs]):
+            for start, arrays in collect_shards(ray, [job[:5] for job in jobs]):
                 write_shard(partial, start, arrays)
                 bar.update(len(arrays["seed"]) * (config.steps + 1))
         elif jobs and workers == 1:  # here, without a pool to start
@@ -309,23 +210,11 @@ def collect(
 
     shards = sorted(partial.glob("shard_*.npz"))
     episodes = (episode for shard in shards for episode in _shard_episodes(shard))
-    layout = "" if config.layout == "paper" else f", the {config.layout!r} reset"
-    if config.branches > 1:
-        layout += f", {config.branches} action sequences per reset"
-    if config.planner is None:
-        algorithm, actions = "uniform random policy", "uniformly random actions"
-    else:
-        algorithm = f"latent MPC with the model in {config.planner}"
-        actions = (
-            f"actions planned by the model in {config.planner} ({config.cost} cost, replanning"
-            f" every {config.replan_every}) toward frames the random policy reached"
-        )
     description = (
-        f"{config.episodes} episodes x {config.steps} {actions} in "
-        f"{config.env_id} (seed {config.seed}{layout}), collected {time.strftime('%Y-%m-%d')}"
+        f"{config.episodes} episodes x {config.steps} uniformly random actions in "
+        f"{config.env_id} (seed {config.seed}), collected {time.strftime('%Y-%m-%d')}"
     )
-    kind = "random" if config.planner is None else "planned"
-    write_dataset(temporary, config.env_id, episodes, description, algorithm, kind)
+    write_dataset(temporary, config.env_id, episodes, description)
     (temporary / "collect_config.json").write_text(json.dumps(asdict(config), indent=2))
     if out.exists():  # --force on an existing dataset: replace it only now, when complete
         shutil.rmtree(out)

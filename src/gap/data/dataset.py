@@ -20,7 +20,7 @@ class Dataset:
     frames: np.ndarray  # (episodes, steps + 1, 64, 64, 3) uint8
     actions: np.ndarray  # (episodes, steps, 4) float32 in [-1, 1]
     states: dict[str, np.ndarray] = field(default_factory=dict)  # each (episodes, steps + 1, ...)
-    reset_seeds: np.ndarray | None = None  # (episodes,) int64; equal seeds: one shared reset
+    reset_seeds: np.ndarray | None = None  # (episodes,) int64: each episode's reset seed
 
     @property
     def num_episodes(self) -> int:

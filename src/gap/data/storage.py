@@ -29,11 +29,9 @@ def write_dataset(
     env_id: str,
     episodes,
     description: str,
-    algorithm: str = "uniform random policy",
-    kind: str = "random",
 ) -> None:
-    """Write episodes (dicts of frames, actions, states) as a new Minari dataset at ``path``
-    (``algorithm``: what chose the actions; ``kind`` ends the dataset id).
+    """Write episodes (dicts of frames, actions, states) of the uniform random policy as a
+    new Minari dataset at ``path``.
 
     Minari creates the folder and its metadata; the episode groups are written with h5py in
     Minari's own layout, but with one chunk per episode and LZF compression (Minari's
@@ -74,9 +72,9 @@ def write_dataset(
             "total_episodes": total_episodes,
             "total_steps": total_steps,
             "dataset_size": storage.get_size(),
-            "dataset_id": f"gap/{env_id.split('/')[-1].lower()}-{kind}",
+            "dataset_id": f"gap/{env_id.split('/')[-1].lower()}-random",
             "env_id": env_id,
-            "algorithm_name": algorithm,
+            "algorithm_name": "uniform random policy",
             "description": description,
             "minari_version": _minari_version(),
         }

@@ -28,12 +28,6 @@ class BlocksEnv(SawyerGoalEnv):
     range [.05, .10] puts the fingertips between the tabletop and 5 cm above it (the
     Meta-World hand sits about 5 cm above its fingertips). It starts at (0, .42, .05), in
     front of the blocks, so that no layout starts inside the hand.
-
-    ``layout`` picks the data reset (``task=None`` only): ``"paper"`` is the authors' (above);
-    ``"wide"`` then moves the hand, contacts off, to a point drawn uniformly from its range
-    clear of the blocks. From the fixed start the random policy mostly pushes blocks away
-    from the arm (+y), rarely toward it (docs/models.md); a hand that starts anywhere,
-    behind or beside a block as often as in front of it, pushes in every direction.
     """
 
     scene = "blocks"
@@ -43,7 +37,6 @@ class BlocksEnv(SawyerGoalEnv):
     hand_high = np.array([0.2, 0.8, 0.10])
     hand_start = np.array([0.0, 0.42, 0.05])
     tasks = (None, 1, 2)
-    layouts = ("paper", "wide")
 
     def _reset_layout(self) -> None:
         rng = self.np_random
@@ -51,10 +44,6 @@ class BlocksEnv(SawyerGoalEnv):
         if self.task is None:
             self.set_block_pos(centre + rng.uniform(-0.2, 0.2, size=(3, 2)))
             self._settle(SETTLE_STEPS)
-            if self.layout == "wide":
-                blocks = self.block_pos
-                hand = self._clear_hand_position()
-                self._drive_hand(hand, lambda: self.set_block_pos(blocks))
             targets = np.array([rng.integers(3)])
             goals = centre + rng.uniform(-BLOCK_SLIDE_RANGE, BLOCK_SLIDE_RANGE, size=(1, 2))
         elif self.task == 1:

@@ -12,8 +12,6 @@ SUCCESS_ANGLE = np.pi / 6  # the paper's text: within pi/6 of the goal angle
 # The authors' code tests (angle - goal)**2 < pi/6: an angle error under 0.72 rad
 AUTHORS_SUCCESS_SQUARED = np.pi / 6
 GOAL_HAND_OFFSET = 0.06  # the hand's distance from the panel's midplane in the goal image
-LAYOUTS = ("paper", "wide")  # data resets: the authors' and one that covers Task 3's states
-HAND_CLEARANCE_PANEL = 0.08  # a wide reset's hand keeps this far from the panel's axis
 
 
 def goal_hand_position(goal: float, start: float, door: DoorGeometry = DOOR_V1) -> np.ndarray:
@@ -43,10 +41,6 @@ class DoorEnv(SawyerGoalEnv):
     away from the arm and its panel runs from the hinge past the hand's start, so closing
     it means reaching round behind its free end, and the brown panel is hard to tell from
     the table (docs/envs.md).
-
-    ``layout`` picks the data reset (``task=None`` only): ``"paper"`` is the authors' (above);
-    ``"wide"`` also draws the start angle from U[-pi/2, 0] and starts the hand anywhere in
-    its range clear of the panel and the blocks.
     """
 
     scene = "door"
@@ -57,7 +51,6 @@ class DoorEnv(SawyerGoalEnv):
     hand_high = np.array([0.3, 1.0, 0.05])
     hand_start = np.array([0.0, 0.6, 0.05])
     tasks = (None, 3, 4)
-    layouts = LAYOUTS
 
     @property
     def door_angle(self) -> float:
@@ -72,13 +65,7 @@ class DoorEnv(SawyerGoalEnv):
         offsets = np.stack([rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.2, 0.0, 3)], axis=1)
         blocks = np.asarray(BLOCK_CENTRE) + offsets
         self.set_block_pos(blocks)
-        if self.task is None and self.layout == "wide":
-            goal, start = rng.uniform(-np.pi / 2, 0.0, size=2)
-            hand = self._clear_hand_position(
-                lambda xy: self.door.distance_to_panel(xy, start) > HAND_CLEARANCE_PANEL
-            )
-            self._drive_hand(hand, lambda: self._hold(start, blocks))
-        elif self.task is None:
+        if self.task is None:
             goal, start = rng.uniform(-np.pi / 2, 0.0), -np.pi / 3
         elif self.task == 3:
             goal, start = 0.0, rng.uniform(-np.pi / 2, -np.pi / 3)
@@ -129,9 +116,8 @@ class DoorV2Env(DoorEnv):
     plate on its top edge (visual only: the physics is the panel's) shows the door to the
     steep camera as a broad bar at every angle. The goal image's hand rests halfway along
     the panel (Door-v1: 0.8 of the way). Tasks, angles, thresholds, the hand's range and
-    the camera are those of Door-v1 (docs/envs.md); only the paper's data reset exists.
+    the camera are those of Door-v1 (docs/envs.md).
     """
 
     env_id = "gap/Door-v2"
     door = DOOR_V2
-    layouts = ("paper",)

@@ -2,7 +2,7 @@
 
 Observations follow the goal-env convention of Gymnasium-Robotics: a dict with
 ``observation`` (the current 64x64x3 uint8 image), ``desired_goal`` (the goal image) and
-``achieved_goal`` (the current image again). Subclasses define the scene's layouts, goals
+``achieved_goal`` (the current image again). Subclasses define the scene's resets, goals
 and success rule.
 """
 
@@ -23,7 +23,6 @@ from gap.envs.scene import BLOCK_CENTRE, IMAGE_SIZE, Scene, scene_model
 FRAME_SKIP = 5
 SETTLE_STEPS = 100
 DRIVE_HAND_STEPS = 60  # steps for the arm, contacts off, to reach a placed hand position
-HAND_CLEARANCE_BLOCK = 0.1  # a placed hand keeps this far from every block centre (half size 0.06)
 HAND_QUAT = np.array([1.0, 0.0, 1.0, 0.0])  # gripper pointing down (Meta-World's)
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION  # physics, controls, mocap and warm start
 
@@ -50,22 +49,13 @@ class SawyerGoalEnv(gym.Env):
     hand_high: np.ndarray
     hand_start: np.ndarray
     tasks: tuple[int | None, ...]
-    layouts: tuple[str, ...] = ("paper",)  # data resets (task None); "paper" is the authors'
 
-    def __init__(
-        self, task: int | None = None, render_mode: str | None = "rgb_array", layout: str = "paper"
-    ):
+    def __init__(self, task: int | None = None, render_mode: str | None = "rgb_array"):
         if task not in self.tasks:
             raise ValueError(
                 f"{type(self).__name__} has no task {task!r}; choose one of {list(self.tasks)}"
             )
-        if layout not in self.layouts:
-            name, choices = type(self).__name__, list(self.layouts)
-            raise ValueError(f"{name} has no layout {layout!r}; choose one of {choices}")
-        if layout != "paper" and task is not None:
-            raise ValueError(f"the {layout!r} layout is a data reset; Task {task} has its own")
         self.task = task
-        self.layout = layout
         self.render_mode = render_mode
         self.model, self.indices = scene_model(self.scene, self.door)
         self.data = mujoco.MjData(self.model)
@@ -118,16 +108,6 @@ class SawyerGoalEnv(gym.Env):
     @property
     def hand_pos(self) -> np.ndarray:
         return self.data.xpos[self.indices.hand_body].copy()
-
-    def _clear_hand_position(self, clear: Callable[[np.ndarray], bool] | None = None) -> np.ndarray:
-        """A hand x, y drawn uniformly from its range, clear of the blocks and, if given,
-        where ``clear(hand)`` holds (the scene's other objects)."""
-        while True:
-            hand = self.np_random.uniform(self.hand_low[:2], self.hand_high[:2])
-            if (clear is None or clear(hand)) and np.all(
-                np.linalg.norm(self.block_pos - hand, axis=1) > HAND_CLEARANCE_BLOCK
-            ):
-                return hand
 
     def _drive_hand(self, hand_xy: np.ndarray, hold: Callable[[], None]) -> None:
         """Drive the arm, contacts off, to ``hand_xy`` at the start height; ``hold()`` runs

@@ -51,7 +51,6 @@ class DiagnoseConfig:
     sequences: int = 300  # random action sequences per start for the probes
     starts: int = 5
     cost: str = "latent"  # the learned row's planning cost (gap.planning.latent_mpc.COSTS)
-    disagreement: float = 0.0  # the learned rows' ensemble-disagreement weight (gap eval's)
     precision: str = "fp32"
     workers: int = 2  # processes that replay candidates in the simulator rows
     replan_every: int = 15  # actions executed per plan in every row (the paper's: 15)
@@ -68,6 +67,11 @@ class DiagnoseConfig:
         from gap.experiments.evaluate import check_replan_every
 
         check_replan_every(self.replan_every)
+
+
+# The field of a planner option removed from gap (docs/history.md) that a summary.json
+# written before the removal stores, with the value that meant the option was off.
+REMOVED_DIAGNOSE_FIELDS = {"disagreement": 0.0}
 
 
 @dataclass(frozen=True)
@@ -132,11 +136,10 @@ def _run_row(
     out: Path,
     batch: int,
     cost: str = "latent",
-    disagreement: float = 0.0,
 ) -> dict:
     """Success of one planning row; reuses a finished row with the same settings. ``cost``
-    and ``disagreement`` are recorded for the learned rows (the simulator rows ignore them)."""
-    from gap.experiments.evaluate import EvalConfig, evaluate
+    is recorded for the learned rows (the simulator rows ignore it)."""
+    from gap.experiments.evaluate import EvalConfig, evaluate, stored_eval_config
     from gap.planning.cem import CEMConfig
     from gap.planning.episodes import MPCConfig
 
@@ -148,7 +151,6 @@ def _run_row(
         batch=batch,
         videos=0,
         cost=cost,
-        disagreement=disagreement,
         env_id=config.env_id,
         cem=cem_config,
         mpc=MPCConfig(replan_every=config.replan_every),
@@ -156,19 +158,18 @@ def _run_row(
     summary_file = out / "summary.json"
     if summary_file.is_file():
         stored = json.loads(summary_file.read_text())
-        # a row stored before a field existed has that field's default
+        # a row stored before a field existed has that field's default; one stored before a
+        # planner option was removed, that option's field where it was off
         defaults = json.loads(json.dumps(asdict(EvalConfig(task=config.task))))
-        if {**defaults, **stored.get("config", {})} == json.loads(json.dumps(asdict(eval_config))):
+        values = {**defaults, **stored_eval_config(stored.get("config", {}))}
+        if values == json.loads(json.dumps(asdict(eval_config))):
             return stored
     evaluate(planner, name, eval_config, out)
     return json.loads(summary_file.read_text())
 
 
-def planning_rows(
-    models: dict, extras: dict, config: DiagnoseConfig, out: Path, device
-) -> dict[str, dict]:
-    """Row name -> eval summary: the oracle, sim + pixel, and per model its two rows
-    (``extras``: label -> what its planner needs beside it, `evaluate.planner_extras`)."""
+def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> dict[str, dict]:
+    """Row name -> eval summary: the oracle, sim + pixel, and per model its two rows."""
     from gap.planning.blur import blurred_pixel_frame_cost
     from gap.planning.cem import CEMConfig
     from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
@@ -191,26 +192,17 @@ def planning_rows(
         finally:
             planner.close()
     for label, model in models.items():
-        learned = learned_planner(model, extras[label], cem_config, config, device)
+        learned = learned_planner(model, cem_config, config, device)
         folder = out / f"learned-{label}"
-        rows[label] = _run_row(learned, label, config, folder, 50, config.cost, config.disagreement)
+        rows[label] = _run_row(learned, label, config, folder, 50, config.cost)
     return rows
 
 
-def learned_planner(model, extras: dict, cem_config, config: DiagnoseConfig, device):
-    """Latent MPC with the model's dynamics and ``config.cost``, plus ``config.disagreement``
-    times its ensemble's disagreement; ``extras``: its ensemble or cost head where needed."""
+def learned_planner(model, cem_config, config: DiagnoseConfig, device):
+    """Latent MPC with the model's dynamics and ``config.cost``."""
     from gap.planning.latent_mpc import LatentPlanner
 
-    return LatentPlanner(
-        model,
-        cem_config,
-        device,
-        config.precision,
-        config.cost,
-        disagreement=config.disagreement,
-        **extras,
-    )
+    return LatentPlanner(model, cem_config, device, config.precision, config.cost)
 
 
 # ---- dynamics probes ----------------------------------------------------------------------
@@ -219,7 +211,7 @@ def learned_planner(model, extras: dict, cem_config, config: DiagnoseConfig, dev
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     from scipy.stats import spearmanr
 
-    finite = np.isfinite(a) & np.isfinite(b)  # image-blur-head leaves unscreened ones at inf
+    finite = np.isfinite(a) & np.isfinite(b)  # an inf or NaN cost ranks nothing
     a, b = a[finite], b[finite]
     if len(a) < 2 or np.ptp(a) == 0 or np.ptp(b) == 0:  # constant: no rank correlation
         return 0.0
@@ -229,11 +221,11 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 @torch.no_grad()
 def probe_models(
-    models: dict, extras: dict, config: DiagnoseConfig, device
+    models: dict, config: DiagnoseConfig, device
 ) -> tuple[dict[str, Probes], SceneCheck]:
     """Run the dynamics probes of every model on the same random sequences and starts (its
-    plans scored as `planning_rows` scores them, ``extras`` alike), and the scene check of
-    the pixel costs on those sequences."""
+    plans scored as `planning_rows` scores them), and the scene check of the pixel costs on
+    those sequences."""
     from gap.envs import make_task_env
     from gap.experiments.evaluate import trial_seed
     from gap.experiments.model_error import true_rollouts
@@ -254,7 +246,7 @@ def probe_models(
     horizon = CEMConfig.horizon
     sums: dict[str, dict[str, list]] = {label: {} for label in models}
     planners = {
-        label: learned_planner(model, extras[label], CEMConfig(), config, device)
+        label: learned_planner(model, CEMConfig(), config, device)
         for label, model in models.items()
     }
     try:
@@ -365,7 +357,6 @@ def heldout_closeness(run: Path, model) -> dict[str, int]:
 SIMULATED_IMAGE_COST_ROWS = {
     "image-final": "sim + pixel",
     "image-blur": "sim + blurred pixel",
-    "image-blur-head": "sim + blurred pixel",  # the head predicts the blurred pixel cost
 }
 
 
@@ -575,7 +566,7 @@ def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -
 def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "auto") -> list:
     """Every row and probe for the models in ``runs`` (none: the simulator rows and the
     scene check alone); returns the verdict lines."""
-    from gap.experiments.evaluate import planner_extras, task_env_id
+    from gap.experiments.evaluate import task_env_id
     from gap.models.registry import load_model
     from gap.training.runtime import resolve_device
 
@@ -587,7 +578,7 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
         config, env_id=env_ids.pop() if runs else task_env_id(None, config.task, config.env_id)
     )
     torch_device = resolve_device(device)
-    models, extras, heldout = {}, {}, {}
+    models, heldout = {}, {}
     for run in runs:
         model = load_model(run, torch_device)
         if not model.has_dynamics:
@@ -596,10 +587,9 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
         if label in models:
             raise GapError(f"two runs are named {label!r}; give runs distinct folder names")
         models[label] = model
-        extras[label] = planner_extras(run, torch_device, config.cost, config.disagreement)
         heldout[label] = heldout_closeness(Path(run), model)
-    rows = planning_rows(models, extras, config, out / "planning", torch_device)
-    probes, scene = probe_models(models, extras, config, torch_device)
+    rows = planning_rows(models, config, out / "planning", torch_device)
+    probes, scene = probe_models(models, config, torch_device)
     probes = {label: replace(probe, **heldout[label]) for label, probe in probes.items()}
     write_outputs(rows, probes, scene, config, out)
     return verdict(rows, probes, scene, config.cost)
@@ -627,13 +617,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--starts", type=int, default=defaults.starts)
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--cost", default=defaults.cost, choices=COSTS)
-    parser.add_argument(
-        "--disagreement",
-        type=float,
-        default=defaults.disagreement,
-        metavar="WEIGHT",
-        help="the learned rows plan with this ensemble-disagreement weight (see gap eval)",
-    )
     parser.add_argument("--precision", default=defaults.precision, choices=PRECISIONS)
     parser.add_argument("--workers", type=int, default=defaults.workers, help="simulator processes")
     parser.add_argument(
@@ -655,7 +638,6 @@ def run(args: argparse.Namespace) -> int:
         sequences=args.sequences,
         starts=args.starts,
         cost=args.cost,
-        disagreement=args.disagreement,
         precision=args.precision,
         workers=args.workers,
         replan_every=args.replan_every,

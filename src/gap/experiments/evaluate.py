@@ -21,7 +21,7 @@ from gap.errors import GapError
 from gap.experiments.stats import wilson_interval
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes
-from gap.planning.latent_mpc import COSTS, DYNAMICS, PRECISIONS
+from gap.planning.latent_mpc import COSTS, PRECISIONS
 from gap.viz.files import save_gif, temporary_twin
 
 TASKS = (1, 2, 3, 4)
@@ -35,12 +35,32 @@ class EvalConfig:
     batch: int = 50  # episodes planned together
     videos: int = 3
     cost: str = "latent"  # the latent planner's cost (gap.planning.latent_mpc.COSTS)
-    disagreement: float = 0.0  # weight of the ensemble-disagreement penalty (0: none)
-    dynamics: str = "model"  # what the latent cost rolls out (gap.planning.latent_mpc.DYNAMICS)
-    warm_start: bool = False  # CEM starts from the rest of the last plan (not in the paper)
     env_id: str | None = None  # the scene version played (None: the task's current one)
     cem: CEMConfig = CEMConfig()
     mpc: MPCConfig = MPCConfig()
+
+
+# The fields of the planner options removed from gap after they measured no gain
+# (docs/history.md) that a summary.json written before the removal stores, each with the
+# value that meant its option was off: EvalConfig's own, and its CEMConfig's.
+REMOVED_EVAL_FIELDS = {"disagreement": 0.0, "dynamics": "model", "warm_start": False}
+REMOVED_CEM_FIELDS = {"noise_beta": 0.0}
+
+
+def drop_off_fields(values: dict, removed: dict) -> dict:
+    """``values`` without those of the ``removed`` fields (name -> the value that meant off)
+    that hold their off value; one set to anything else stays, so that a stored config with
+    it matches no config gap writes now."""
+    return {k: v for k, v in values.items() if k not in removed or v != removed[k]}
+
+
+def stored_eval_config(stored: dict) -> dict:
+    """A summary.json's ``config`` as if written now: the removed options' fields dropped
+    where their option was off (`drop_off_fields`), in it and in its ``cem``."""
+    config = drop_off_fields(stored, REMOVED_EVAL_FIELDS)
+    if isinstance(config.get("cem"), dict):
+        config["cem"] = drop_off_fields(config["cem"], REMOVED_CEM_FIELDS)
+    return config
 
 
 @dataclass(frozen=True)
@@ -189,16 +209,11 @@ def build_planner(
     cem_config: CEMConfig,
     precision: str = "fp32",
     cost: str = "latent",
-    disagreement: float = 0.0,
-    dynamics: str = "model",
-    warm_start: bool = False,
     iteration: int | None = None,
 ):
     """The oracle, latent MPC with the model trained in ``run`` (its checkpoint, or the
-    weight snapshot of ``iteration``; rolled out at ``precision`` through ``dynamics``,
-    scored by ``cost`` plus ``disagreement`` times its ensemble's disagreement, CEM
-    warm-started from the last plan if ``warm_start``, see `gap.planning.latent_mpc`), or
-    the policy of a RIG run; and its name."""
+    weight snapshot of ``iteration``; rolled out at ``precision``, scored by ``cost``, see
+    `gap.planning.latent_mpc`), or the policy of a RIG run; and its name."""
     from gap.planning.latent_mpc import LatentPlanner
     from gap.planning.oracle import OraclePlanner
 
@@ -217,43 +232,8 @@ def build_planner(
             raise GapError(f"{run} is a RIG run: --iteration plans with a model's snapshots")
         policy = load_rig_policy(run, torch_device)
         return policy, policy.name
-    if iteration is not None and (cost == "image-blur-head" or disagreement or dynamics != "model"):
-        raise GapError(
-            "--iteration plans with a snapshot's model alone: the run's cost head and dynamics"
-            " ensemble were trained on its final checkpoint"
-        )
     model = load_model(run if iteration is None else model_file(run, iteration), torch_device)
-    extras = planner_extras(run, torch_device, cost, disagreement, dynamics)
-    planner = LatentPlanner(
-        model,
-        cem_config,
-        torch_device,
-        precision,
-        cost,
-        disagreement=disagreement,
-        dynamics=dynamics,
-        warm_start=warm_start,
-        **extras,
-    )
-    return planner, model.name
-
-
-def planner_extras(
-    run: str, device, cost: str, disagreement: float = 0.0, dynamics: str = "model"
-) -> dict:
-    """What latent MPC needs from a run directory beside its model, as `LatentPlanner`
-    keywords: its dynamics ensemble (`gap ensemble`) for a disagreement penalty or planning
-    through the members, its cost head (`gap cost-head`) for the ``image-blur-head`` cost."""
-    extras = {}
-    if disagreement > 0 or dynamics == "ensemble":
-        from gap.models.ensemble import load_ensemble
-
-        extras["ensemble"] = load_ensemble(run, device)
-    if cost == "image-blur-head":
-        from gap.models.cost_head import load_cost_head
-
-        extras["cost_head"] = load_cost_head(run, device)
-    return extras
+    return LatentPlanner(model, cem_config, torch_device, precision, cost), model.name
 
 
 def run_env_id(run: str | Path, task: int) -> str | None:
@@ -340,14 +320,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         default=CEMConfig.elites,
         help="CEM elites the Gaussian is refitted to (the paper's 10; at most --samples)",
     )
-    parser.add_argument(
-        "--noise-beta",
-        type=float,
-        default=CEMConfig.noise_beta,
-        metavar="BETA",
-        help="CEM samples coloured noise along the plan with spectrum 1/f^BETA (0: white, the"
-        " paper's; 1 pink, 2 brown: steps that keep pushing one way; docs/models.md)",
-    )
     parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument(
         "--precision",
@@ -362,30 +334,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         choices=COSTS,
         help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
         " latent-ramp (step h of H weighted by h), image-final (decoded last frame to the"
-        " goal image), image-blur (the same after a Gaussian blur of both), image-blur-head"
-        " (image-blur of only the candidates that the run's cost head, trained by `gap"
-        " cost-head`, rates best)",
-    )
-    parser.add_argument(
-        "--disagreement",
-        type=float,
-        default=0.0,
-        metavar="WEIGHT",
-        help="add WEIGHT times the disagreement of the run's dynamics ensemble (trained by"
-        " `gap ensemble`) to a latent cost (0: off, the paper's planner; docs/models.md)",
-    )
-    parser.add_argument(
-        "--dynamics",
-        default="model",
-        choices=DYNAMICS,
-        help="what a latent cost rolls out: the model's own dynamics (the paper's) or the"
-        " members of the run's dynamics ensemble, their costs averaged (docs/models.md)",
-    )
-    parser.add_argument(
-        "--warm-start",
-        action="store_true",
-        help="latent MPC: put the rest of the last plan among each replan's first CEM"
-        " samples (not in the paper)",
+        " goal image) or image-blur (the same after a Gaussian blur of both)",
     )
     parser.add_argument(
         "--replan-every",
@@ -426,19 +375,17 @@ def check_replan_every(value: int, horizon: int = CEMConfig.horizon) -> None:
 
 def cem_from_args(args: argparse.Namespace) -> CEMConfig:
     """The planner's CEM settings from `--plan-horizon`, `--samples`, `--cem-iterations`,
-    `--elites` and `--noise-beta`."""
+    and `--elites`."""
     try:
         return CEMConfig(
             horizon=args.plan_horizon,
             samples=args.samples,
             elites=min(args.elites, args.samples),
             iterations=args.cem_iterations,
-            noise_beta=args.noise_beta,
         )
     except ValueError as error:
         message = str(error).replace("CEMConfig.iterations", "--cem-iterations")
         message = message.replace("CEMConfig.horizon", "--plan-horizon")
-        message = message.replace("CEMConfig.noise_beta", "--noise-beta")
         raise GapError(message.replace("CEMConfig.", "--")) from None
 
 
@@ -447,13 +394,6 @@ def run(args: argparse.Namespace) -> int:
         raise GapError(f"--batch must be at least 1, got {args.batch}")
     cem_config = cem_from_args(args)
     check_replan_every(args.replan_every, cem_config.horizon)
-    if args.warm_start and (args.oracle or args.ray is not None):
-        raise GapError("--warm-start is a latent-MPC option: not with --oracle or --ray")
-    if (args.disagreement or args.dynamics != "model") and (args.oracle or args.ray is not None):
-        raise GapError(
-            "--disagreement and --dynamics ensemble plan with a run's ensemble: not with"
-            " --oracle or --ray"
-        )
     if args.iteration is not None:
         if args.oracle or args.run is None:
             raise GapError("--iteration picks a trained run's weight snapshots: give --run")
@@ -471,9 +411,6 @@ def run(args: argparse.Namespace) -> int:
         batch=args.batch,
         videos=args.videos,
         cost=args.cost,
-        disagreement=args.disagreement,
-        dynamics=args.dynamics,
-        warm_start=args.warm_start,
         env_id=env_id,
         cem=cem_config,
         mpc=MPCConfig(replan_every=args.replan_every),
@@ -512,15 +449,6 @@ def evaluate_source(
         )
         return ray_backend.evaluate(args.ray, spec, config, out, source=source)
     planner, name = build_planner(
-        args.run,
-        args.oracle,
-        args.device,
-        config.cem,
-        args.precision,
-        args.cost,
-        args.disagreement,
-        args.dynamics,
-        args.warm_start,
-        iteration,
+        args.run, args.oracle, args.device, config.cem, args.precision, args.cost, iteration
     )
     return evaluate(planner, name, config, out, source=source)

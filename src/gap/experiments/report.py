@@ -179,13 +179,7 @@ def _objective(out: Path, model: str) -> str:
     if model_config.consistency_weight > 0:
         scored = model_config.consistency_steps
         on = f" on {scored} random steps" if scored else ""
-        relative = " relative to copying z_t" if model_config.consistency_relative else ""
-        parts.append(f"latent consistency {model_config.consistency_weight:g}{on}{relative}")
-    if model_config.action_contrast_weight > 0:
-        parts.append(
-            f"action contrast {model_config.action_contrast_weight:g}"
-            f" against {model_config.action_contrast_negatives} other sequences"
-        )
+        parts.append(f"latent consistency {model_config.consistency_weight:g}{on}")
     if model_config.prediction_weight != 1.0:
         parts.append(f"prediction weight {model_config.prediction_weight:g}")
     if model_config.residual_dynamics:
@@ -195,32 +189,11 @@ def _objective(out: Path, model: str) -> str:
         parts.append("zero-initialised dynamics")
     elif scale != 1:
         parts.append(f"dynamics' last layer initialised at {scale:g} x He")
-    if not model_config.dynamics_trains_encoder:
-        parts.append("rollout from a stop-gradient latent")
     if model_config.action_history > 0:
         parts.append(f"action history {model_config.action_history}")
-    if model_config.dynamics_width != ModelConfig.dynamics_width:
-        parts.append(f"dynamics width {model_config.dynamics_width}")
-    if model_config.rollout_noise > 0:
-        parts.append(f"rollout noise {model_config.rollout_noise:g}")
     episode_goals = config.get("episode_goal_fraction", 0.0)  # absent in older run folders
     if episode_goals > 0:
-        source = config.get("episode_goals_from", "episode")
-        where = "the whole episode" if source == "episode" else "the past of their window"
-        parts.append(f"{episode_goals:g} of the goals from {where}")
-    sibling_goals = config.get("sibling_goal_fraction", 0.0)
-    if sibling_goals > 0:
-        parts.append(f"{sibling_goals:g} of the goals from an episode of the same reset")
-    start_windows = config.get("start_window_fraction", 0.0)
-    if start_windows > 0:
-        parts.append(f"{start_windows:g} of the windows at the episode's start")
-    push_windows = config.get("push_window_fraction", 0.0)
-    if push_windows > 0:
-        threshold = config.get("push_threshold", 0.1)
-        parts.append(f"{push_windows:g} of the windows pushing a block over {threshold:g}")
-    decay = config.get("lr_decay_iterations", 0)
-    if decay > 0:
-        parts.append(f"learning rate decayed over the last {decay} iterations")
+        parts.append(f"{episode_goals:g} of the goals from the whole episode")
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 

@@ -20,7 +20,8 @@ from pathlib import Path
 
 from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
 from gap.errors import GapError
-from gap.experiments.diagnose import DiagnoseConfig
+from gap.experiments.diagnose import REMOVED_DIAGNOSE_FIELDS, DiagnoseConfig
+from gap.experiments.evaluate import REMOVED_EVAL_FIELDS, drop_off_fields, stored_eval_config
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
 from gap.planning.latent_mpc import COSTS
@@ -496,7 +497,8 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
     config = replace(preset.diagnose, task=task, cost=preset.cost, env_id=_task_env(task))
     if summary.is_file():
         stored = json.loads(summary.read_text())
-        stored_config = {**asdict(DiagnoseConfig()), **stored.get("config", {})}
+        stored_values = drop_off_fields(stored.get("config", {}), REMOVED_DIAGNOSE_FIELDS)
+        stored_config = {**asdict(DiagnoseConfig()), **stored_values}
         same = sorted(stored["probes"]) == names and stored_config == asdict(config)
         if same and not _trained_since(summary, runs):
             print(f"{target} exists")
@@ -543,7 +545,11 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> 
 
 def _same_protocol(stored: dict, config) -> bool:
     """Whether a stored evaluation's config plans as ``config`` does (trials, seed, cost,
-    CEM and replanning; a summary from before a field existed has that field's default)."""
+    CEM and replanning; a summary from before a field existed has that field's default, and
+    one from before a planner option was removed plans as now only where it was off)."""
+    stored = stored_eval_config(stored)
+    if any(name in stored for name in REMOVED_EVAL_FIELDS):  # a removed option was on
+        return False
     expected = asdict(config)
     stored_mpc = {**asdict(MPCConfig()), **stored.get("mpc", {})}
     stored_cem = {**asdict(CEMConfig()), **stored.get("cem", {})}
@@ -582,8 +588,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--cost",
-        # image-blur-head plans with a head trained per run (`gap cost-head`): `gap eval` only
-        choices=[cost for cost in COSTS if cost != "image-blur-head"],
+        choices=COSTS,
         help="planning cost of every model's evaluations and diagnoses instead of the"
         " preset's (quick: latent-ramp; paper: latent, the paper's; docs/models.md, 'The"
         " planning cost, not the init'); rerunning into the same --out with another cost"

@@ -96,7 +96,6 @@ class LatentModel(nn.Module):
                 config.residual_dynamics,
                 config.action_history,
                 config.dynamics_init_scale,
-                config.dynamics_width,
             )
 
     # ---- the interface --------------------------------------------------------------------
@@ -161,24 +160,17 @@ class LatentModel(nn.Module):
         z: torch.Tensor,
         actions: torch.Tensor,
         history: torch.Tensor | None = None,
-        noise_std: torch.Tensor | None = None,
-        generator: torch.Generator | None = None,
     ) -> torch.Tensor:
         """Step the dynamics along actions (B, H, A): latents z_{t+1..t+H}, shape (B, H, L).
 
         ``history`` (B, K, A) holds the K actions before ``actions`` for a model with
         ``action_history`` K > 0 (None: zeros, as at an episode's start); others ignore it.
-        ``noise_std`` (L,): Gaussian noise of that scale (drawn with ``generator``) is added
-        to each latent before the dynamics steps from it (training only, `rollout_noise`).
         """
         if self.dynamics is None:
             raise GapError(f"model {self.name!r} has no latent dynamics")
         windows = self.dynamics.action_windows(actions, history)
         latents = []
         for h in range(actions.shape[1]):
-            if noise_std is not None:
-                noise = torch.randn(z.shape, generator=generator, device=z.device, dtype=z.dtype)
-                z = z + noise_std * noise
             z = self.dynamics(z, windows[:, h])
             latents.append(z)
         if not latents:
@@ -222,7 +214,6 @@ class LatentModel(nn.Module):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
-        consistency_scale: float = 1.0,
     ) -> LossOutput:
         """Training loss on a batch of sub-trajectories.
 
@@ -231,9 +222,8 @@ class LatentModel(nn.Module):
         actions (B, W, A) hold a_t..a_{t+W-1}; goal and start are the chunk's last and first
         frames, (B, 3, 64, 64). The latent is a reparameterised sample drawn with
         ``generator`` (``sample=False``: the posterior mean, for noise-free comparisons);
-        ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up) and
-        ``consistency_scale`` the latent consistency and action contrast weights (their
-        warm-up); ``history`` (B, K, A) holds the K actions before a_t (see `rollout`).
+        ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up); ``history``
+        (B, K, A) holds the K actions before a_t (see `rollout`).
         """
         raise NotImplementedError
 

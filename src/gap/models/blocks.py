@@ -148,8 +148,7 @@ class Decoder(nn.Module):
 
 
 class Dynamics(nn.Module):
-    """Deterministic latent forward model: FC 128, 128, 128, L on concat(z_t, a_t) (``width``
-    replaces the paper's 128 in the three hidden layers).
+    """Deterministic latent forward model: FC 128, 128, 128, L on concat(z_t, a_t).
 
     With ``history`` K > 0 (not in the paper) the input also holds the K previous actions,
     concat(z_t, a_{t-K}, ..., a_t): where the observed frame lags the commands (the Sawyer's
@@ -165,14 +164,12 @@ class Dynamics(nn.Module):
         residual: bool = False,
         history: int = 0,
         output_init_scale: float = 1.0,
-        width: int = DYNAMICS_FC[0],
     ) -> None:
         super().__init__()
         self.residual = residual
         self.history = history
         self.action_dim = action_dim
-        hidden = (width,) * len(DYNAMICS_FC)
-        self.net = mlp((latent_dim + action_dim * (history + 1), *hidden, latent_dim))
+        self.net = mlp((latent_dim + action_dim * (history + 1), *DYNAMICS_FC, latent_dim))
         he_init(self)
         with torch.no_grad():  # mlp ends in its output Linear, with no activation after it
             self.net[-1].weight.mul_(output_init_scale)

@@ -6,9 +6,21 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from gap.errors import GapError
+from gap.removed_options import drop_removed_fields
 
 IMAGE_SIZE = 64  # the encoder and decoder shapes below are exact for 64x64 frames
 IMAGE_CHANNELS = 3
+# Fields of removed options (docs/history.md), with the value that meant the option was off
+REMOVED_FIELDS = {
+    "dynamics_width": 128,
+    "residual_activation": "linear",
+    "consistency_relative": False,
+    "action_contrast_weight": 0.0,
+    "action_contrast_negatives": 4,
+    "dynamics_trains_encoder": True,
+    "rollout_noise": 0.0,
+    "inverse_sample": False,
+}
 
 
 @dataclass(frozen=True)
@@ -42,12 +54,6 @@ class ModelConfig:
     # z_{t+1} = f(z_t, a_{t-K..t}). The hand lags its commands, so one frame and one action
     # leave most of the next motion unexplained (docs/models.md).
     action_history: int = 0
-    # Units in each of the dynamics' three hidden layers (128 = the paper's; other widths are
-    # an option, measured in docs/models.md: 64 and 512 planned Task 1 worse).
-    dynamics_width: int = 128
-    # Last decoder layer where the target is a residual in [-1, 1]: "linear" (authors' code)
-    # or "tanh" (bounded). Image targets always use a sigmoid.
-    residual_activation: str = "linear"
     # Latent consistency (not in the paper; 0 = the paper's objective): the weight of
     # mean_h sum_d (z_{t+h} - sg(mu(s_{t+h})))^2, which ties each rolled-out latent to the
     # encoder's posterior mean of the frame it stands for (a stop-gradient target, as in
@@ -57,73 +63,36 @@ class ModelConfig:
     # without replacement (0 = all H). The term's target encodings are most of an iteration's
     # cost at H = 15; a random subset keeps the mean over steps unbiased at a fraction of it.
     consistency_steps: int = 0
-    # Whether the consistency term is divided by the same batch's error of copying the start
-    # latent, mean sum_d (mu(s_t) - sg(mu(s_{t+h})))^2 on the scored steps (False = the plain
-    # term; the gradient reaches the encoder through mu(s_t) when the dynamics trains it).
-    # The ratio is scale-free: shrinking every latent, which lowers the plain term and leads
-    # to GAP's goal-image plateau (docs/models.md), does not lower it.
-    consistency_relative: bool = False
-    # Action contrast (not in the paper; 0 = off): the weight of an InfoNCE term over action
-    # sequences. On the steps the consistency term scores, the rollout under the sample's own
-    # actions must land nearer the encoder's posterior mean of the true frame than rollouts
-    # from the same start under other samples' actions (``action_contrast_negatives`` of
-    # them), with distances in units of the batch's mean own-action distance. A dynamics
-    # that predicts the same future whatever the actions scores log(1 + negatives).
-    action_contrast_weight: float = 0.0
-    action_contrast_negatives: int = 4
-    # Whether the rollout's terms (decoded predictions, consistency) train the encoder through
-    # the rollout's start latent (True = the paper's joint training). False rolls out from
-    # sg(z_t): the encoder then learns from the reconstruction and the KL only, so the
-    # dynamics cannot reshape the latent space the planning cost is measured in. Models with
-    # an image decoder only (the inverse model has its own objective).
-    dynamics_trains_encoder: bool = True
     # Weight w of the decoded predictions h = 1..H against the reconstruction h = 0:
     # loss = (SSE_0 + w sum_h SSE_h) / (1 + w H). 1 = the paper's mean over h = 0..H; 0 decodes
     # only h = 0 and leaves the rollout to the consistency term (faster: one decoded frame).
     prediction_weight: float = 1.0
-    # Rollout noise (not in the paper; 0 = none): in the training loss each latent the
-    # dynamics steps from gets Gaussian noise of this many times the batch's spread of the
-    # start posterior means on that dimension (no gradient through the spread), so the
-    # dynamics learns to step back toward the encoder's latents from nearby latents that
-    # are not on them, as a planner's candidates drive it (docs/models.md, "Rollout noise").
-    rollout_noise: float = 0.0
     # Inverse model only: weights of its three terms (action SSE + latent dynamics + KL).
     inverse_dynamics_weight: float = 1.0
     inverse_beta: float = 0.001
-    inverse_sample: bool = False  # the action head sees posterior samples (True) or means
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.dynamics_init_scale <= 1.0:
             raise GapError(f"dynamics_init_scale must be in [0, 1], got {self.dynamics_init_scale}")
         if self.action_history < 0:
             raise GapError(f"action_history must be non-negative, got {self.action_history}")
-        if self.rollout_noise < 0:
-            raise GapError(f"rollout_noise must be non-negative, got {self.rollout_noise}")
-        if self.dynamics_width < 1:
-            raise GapError(f"dynamics_width must be positive, got {self.dynamics_width}")
         if self.consistency_steps < 0:
             raise GapError(f"consistency_steps must be non-negative, got {self.consistency_steps}")
-        if self.action_contrast_negatives < 1:
-            raise GapError(
-                f"action_contrast_negatives must be positive, got {self.action_contrast_negatives}"
-            )
         if self.latent_dim < 1 or self.action_dim < 1:
             raise GapError("latent_dim and action_dim must be positive")
         weights = (self.beta, self.inverse_beta, self.inverse_dynamics_weight)
-        weights += (self.consistency_weight, self.prediction_weight, self.action_contrast_weight)
+        weights += (self.consistency_weight, self.prediction_weight)
         if min(weights) < 0:
             raise GapError("loss weights must be non-negative")
-        if self.residual_activation not in ("linear", "tanh"):
-            raise GapError(
-                f"residual_activation must be 'linear' or 'tanh', not {self.residual_activation!r}"
-            )
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> ModelConfig:
-        values = dict(values)
+        """The config a run folder or checkpoint stored (fields of removed options at their
+        off values are dropped; `gap.removed_options`)."""
+        values = drop_removed_fields(values, REMOVED_FIELDS, "model config")
         if "zero_init_dynamics" in values:  # run folders written before the scale existed
             values["dynamics_init_scale"] = 0.0 if values.pop("zero_init_dynamics") else 1.0
         known = {f.name for f in fields(cls)}

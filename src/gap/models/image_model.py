@@ -11,10 +11,6 @@ from gap.models.base import LatentModel, LossOutput, float_images
 from gap.models.blocks import Decoder, Encoder
 from gap.models.config import ModelConfig
 
-# Added to the copying error that divides the relative consistency term (sum over the latent
-# dimensions): a batch whose frames do not move cannot blow the term up.
-RELATIVE_FLOOR = 1e-4
-
 
 class ImageModel(LatentModel):
     """enc(s_t [, c]) -> z_t; z_{t+h+1} = f(z_{t+h}, a_{t+h}); dec(z_{t+h}) -> target_{t+h}.
@@ -29,7 +25,7 @@ class ImageModel(LatentModel):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(config)
         self.encoder = Encoder(self.in_channels, config.latent_dim, config.init_log_var)
-        output = config.residual_activation if self.residual_target else "sigmoid"
+        output = "linear" if self.residual_target else "sigmoid"  # residuals: the authors' code
         self.decoder = Decoder(config.latent_dim, output)
 
     def target(
@@ -84,7 +80,6 @@ class ImageModel(LatentModel):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
-        consistency_scale: float = 1.0,
     ) -> LossOutput:
         batch = frames.shape[0]
         if not self.has_dynamics:
@@ -93,12 +88,7 @@ class ImageModel(LatentModel):
         posterior = self.encode(float_images(frames[:, 0]), goal, start)
         z = posterior.rsample(generator) if sample else posterior.mean
         if horizon > 0:
-            first = z if self.config.dynamics_trains_encoder else z.detach()
-            noise_std = None
-            if self.config.rollout_noise > 0 and batch > 1:
-                spread = posterior.mean.detach().float().std(dim=0)
-                noise_std = self.config.rollout_noise * spread
-            rolled = self.rollout(first, actions[:, :horizon], history, noise_std, generator)
+            rolled = self.rollout(z, actions[:, :horizon], history)
             latents = torch.cat([z.unsqueeze(1), rolled], dim=1)
         else:
             latents = z.unsqueeze(1)
@@ -117,58 +107,16 @@ class ImageModel(LatentModel):
         terms = {"recon": sse[:, 0].mean().detach(), "kl": kl.detach()}
         if horizon > 0 and decoded_steps > 1:
             terms["pred"] = sse[:, 1:].mean().detach()
-        consistency_on = self.config.consistency_weight > 0
-        contrast_on = self.config.action_contrast_weight > 0
-        if horizon > 0 and (consistency_on or contrast_on):
+        if horizon > 0 and self.config.consistency_weight > 0:
             rolled, future = latents[:, 1:], frames[:, 1:steps]
-            index = None
             scored = self.config.consistency_steps
             if 0 < scored < horizon:
                 index = random_steps(batch, horizon, scored, generator, rolled.device)
                 rolled, future = take_steps(rolled, index), take_steps(future, index)
-            with torch.no_grad():
-                target = self.posterior_means(float_images(future), goal, start)
-            if consistency_on:
-                start_mean = None
-                if self.config.consistency_relative:  # its gradient goes where the rollout's
-                    trains = self.config.dynamics_trains_encoder
-                    start_mean = posterior.mean if trains else posterior.mean.detach()
-                consistency = consistency_to(rolled, target, start_mean)
-                total = total + consistency_scale * self.config.consistency_weight * consistency
-                terms["consistency"] = consistency.detach()
-            if contrast_on:
-                negatives = self.negative_rollouts(first, actions[:, :horizon], history, generator)
-                if negatives is not None:
-                    if index is not None:
-                        negatives = torch.stack([take_steps(n, index) for n in negatives])
-                    contrast = action_contrast(rolled, negatives, target)
-                    weight = consistency_scale * self.config.action_contrast_weight
-                    total = total + weight * contrast
-                    terms["action_contrast"] = contrast.detach()
+            consistency = self.consistency(rolled, float_images(future), goal, start)
+            total = total + self.config.consistency_weight * consistency
+            terms["consistency"] = consistency.detach()
         return LossOutput(total, terms)
-
-    def negative_rollouts(
-        self,
-        first: torch.Tensor,
-        actions: torch.Tensor,
-        history: torch.Tensor | None,
-        generator: torch.Generator | None,
-    ) -> torch.Tensor | None:
-        """Rollouts from each sample's start latent ``first`` (B, L) under the action
-        sequences of ``action_contrast_negatives`` other samples of the batch (each a distinct
-        cyclic shift, so no sample gets its own): (N, B, H, L). The ``history`` before the
-        window is the sample's own past, and stays. None for a batch of one."""
-        batch = first.shape[0]
-        count = min(self.config.action_contrast_negatives, batch - 1)
-        if count == 0:
-            return None
-        shifts = torch.randperm(batch - 1, generator=generator, device=first.device)[:count] + 1
-        rows = (torch.arange(batch, device=first.device).unsqueeze(0) + shifts.unsqueeze(1)) % batch
-        others = actions[rows.flatten()]  # (N * B, H, A)
-        starts = first.repeat(count, 1)
-        past = None if history is None else history.repeat(count, 1, 1)
-        rolled = self.rollout(starts, others, past)
-        return rolled.reshape(count, batch, *rolled.shape[1:])
 
     def consistency(
         self,
@@ -176,48 +124,17 @@ class ImageModel(LatentModel):
         frames: torch.Tensor,
         goal: torch.Tensor | None,
         start: torch.Tensor | None,
-        start_mean: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Latent consistency: mean over samples and steps of sum_d (z_h - sg(mu_h))^2.
 
         ``rolled`` (B, H, L) are rolled-out latents and ``frames`` (B, H, 3, 64, 64) the true
         frames they stand for; mu_h is the encoder's posterior mean of frame h with the same
         conditioning image, computed without gradient (the target does not move toward the
-        rollout, so the encoder cannot collapse to make the term small). With ``start_mean``
-        (B, L), mu of the rollout's start frame, the term is divided by the mean of
-        sum_d (start_mean - mu_h)^2, the error of copying it (`consistency_relative`); its
-        gradient through ``start_mean`` makes the ratio, not only its value, scale-free.
+        rollout, so the encoder cannot collapse to make the term small).
         """
         with torch.no_grad():
             target = self.posterior_means(frames, goal, start)
-        return consistency_to(rolled, target, start_mean)
-
-
-def consistency_to(
-    rolled: torch.Tensor, target: torch.Tensor, start_mean: torch.Tensor | None = None
-) -> torch.Tensor:
-    """`ImageModel.consistency` given the posterior means ``target`` (B, S, L)."""
-    error = (rolled.float() - target).square().sum(-1).mean()
-    if start_mean is None:
-        return error
-    copying = (start_mean.float().unsqueeze(1) - target).square().sum(-1).mean()
-    return error / (copying + RELATIVE_FLOOR)
-
-
-def action_contrast(
-    rolled: torch.Tensor, negatives: torch.Tensor, target: torch.Tensor
-) -> torch.Tensor:
-    """InfoNCE over action sequences: ``rolled`` (B, S, L) under the samples' own actions,
-    ``negatives`` (N, B, S, L) under other samples' actions, ``target`` (B, S, L) the
-    posterior means of the true frames. Distances are sum_d squared errors divided by the
-    batch's mean own-action distance (without gradient), so the term is scale-free; it is
-    log(1 + N) where every sequence lands as near, and falls toward 0 as the own actions'
-    rollout lands nearer than the others'."""
-    own = (rolled.float() - target).square().sum(-1)  # (B, S)
-    other = (negatives.float() - target).square().sum(-1)  # (N, B, S)
-    scale = own.mean().detach() + RELATIVE_FLOOR
-    logits = -torch.cat([own.unsqueeze(0), other]) / scale
-    return -torch.log_softmax(logits, dim=0)[0].mean()
+        return (rolled.float() - target).square().sum(-1).mean()
 
 
 def random_steps(

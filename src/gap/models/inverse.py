@@ -60,16 +60,11 @@ class Inverse(LatentModel):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
-        consistency_scale: float = 1.0,  # unused: the inverse model has no consistency term
     ) -> LossOutput:
         batch = frames.shape[0]
         transitions = horizon + 1
         posterior = self.encode(float_images(frames[:, : transitions + 1]).flatten(0, 1))
-        if sample and self.config.inverse_sample:
-            z = posterior.rsample(generator)
-        else:
-            z = posterior.mean
-        z = z.reshape(batch, transitions + 1, -1)
+        z = posterior.mean.reshape(batch, transitions + 1, -1)  # the action head sees means
         mean = posterior.mean.reshape(batch, transitions + 1, -1).detach()
         taken = actions[:, :transitions]
         predicted = self.predict_action(z[:, :-1], z[:, 1:])

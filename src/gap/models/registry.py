@@ -15,6 +15,7 @@ from gap.models.gap_no_residual import GAPNoResidual
 from gap.models.inverse import Inverse
 from gap.models.standard import Standard
 from gap.models.vae import VAE
+from gap.removed_options import ARCHIVE_TAG
 
 MODELS: dict[str, type[LatentModel]] = {
     cls.name: cls for cls in (GAP, GAPNoGoal, GAPNoResidual, Standard, Inverse, VAE)
@@ -32,17 +33,22 @@ def build_model(name: str, config: ModelConfig | None = None) -> LatentModel:
 
 
 def load_model(path: str | Path, device: torch.device | str = "cpu") -> LatentModel:
-    """A trained model in eval mode from a run directory (its checkpoint) or a checkpoint file;
-    the weight average where the run kept one."""
+    """A trained model in eval mode from a run directory (its checkpoint) or a checkpoint
+    file; one whose model config holds a removed option's field, or that kept a weight
+    average (the removed ``ema_decay``), is refused in one line."""
     path = Path(path)
     file = path / "checkpoint.pt" if path.is_dir() else path
     if not file.is_file():
         raise GapError(f"no checkpoint at {file}")
     try:
         payload = torch.load(file, map_location=device, weights_only=True)
+        if "planning_model" in payload:
+            raise GapError(
+                f"{file} plans with a weight average (training config field ema_decay), an"
+                f" option removed from gap; the code that used it is at the git tag {ARCHIVE_TAG}"
+            )
         model = build_model(payload["model_name"], ModelConfig.from_dict(payload["model_config"]))
-        # a run that averages its weights plans with the average (TrainConfig.ema_decay)
-        model.load_state_dict(payload.get("planning_model", payload["model"]))
+        model.load_state_dict(payload["model"])
     except GapError:
         raise
     except Exception as error:  # a truncated or foreign file

@@ -8,19 +8,13 @@ mean and std per time step and action dimension), clipped to the box. The result
 lowest-cost sequence seen over all iterations, per problem. Random shooting is CEM with one
 iteration.
 
-Beyond the paper, ``CEMConfig.noise_beta`` draws every sample's deviations as coloured noise
-along the plan's time axis (power spectral density proportional to 1/f^beta, as iCEM, Pinneri
-et al. 2020, does): 0 is white noise, the paper's planner, bit for bit; 1 is pink and 2 brown
-noise, whose sequences keep pushing one way for several steps. Each time step's marginal is
-unchanged: uniform in the box for the first iteration, the fitted Gaussian after it.
-
 Everything runs on the device of the action box. A ``torch.Generator`` (or an int seed that
 builds one) drives all sampling, so a call reproduces exactly. The random numbers are drawn for
 the whole batch at once, so a problem's result depends on the batch it was solved in, not only
 on the seed.
 
-The building blocks (:func:`colored_normal`, :func:`sample_uniform`, :func:`sample_gaussian`,
-:func:`select_best`, :func:`select_elites`, :func:`gather_sequences`) are public. Studies that
+The building blocks (:func:`sample_uniform`, :func:`sample_gaussian`, :func:`select_best`,
+:func:`select_elites`, :func:`gather_sequences`) are public. Studies that
 need a custom cost (the Theorem 1 study adds noise to it) can then sample and select with
 exactly the planner's code.
 """
@@ -45,15 +39,12 @@ class CEMConfig:
     samples: int = 1000
     elites: int = 10
     iterations: int = 3
-    noise_beta: float = 0.0  # coloured-noise exponent of the samples (0: white, the paper's)
 
     def __post_init__(self) -> None:
         for name in ("horizon", "samples", "elites", "iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"CEMConfig.{name} must be a positive integer, got {value!r}")
-        if not 0.0 <= self.noise_beta <= 4.0:
-            raise ValueError(f"CEMConfig.noise_beta must be in [0, 4], got {self.noise_beta!r}")
         if self.elites > self.samples:
             raise ValueError(f"CEMConfig.elites ({self.elites}) exceeds samples ({self.samples})")
 
@@ -96,43 +87,6 @@ def make_generator(seed: int, device: torch.device | str = "cpu") -> torch.Gener
     return generator
 
 
-def colored_normal(
-    shape: Sequence[int],
-    beta: float,
-    generator: torch.Generator,
-    *,
-    device: torch.device | str,
-    dtype: torch.dtype,
-) -> Tensor:
-    """Standard-normal noise of ``shape [..., H, A]``, coloured along the time axis ``H``.
-
-    Its power spectral density falls as 1/f^beta (beta = 0: white, drawn as ``torch.randn``).
-    Each element is exactly N(0, 1): the spectrum is drawn with Gaussian real and imaginary
-    parts (Timmer and Koenig's method, the frequencies below 1/H held at 1/H, as the
-    ``colorednoise`` package does) and the inverse FFT is divided by its exact standard
-    deviation, which is the same at every step.
-    """
-    *lead, horizon, actions = shape
-    if beta == 0:
-        return torch.randn(tuple(shape), generator=generator, device=device, dtype=dtype)
-    frequencies = torch.fft.rfftfreq(horizon, device=device, dtype=torch.float64)
-    scale = frequencies.clamp(min=1.0 / horizon) ** (-beta / 2.0)
-    free_imaginary = torch.ones_like(scale)
-    free_imaginary[0] = 0.0  # the mean is real
-    if horizon % 2 == 0:
-        free_imaginary[-1] = 0.0  # so is the Nyquist frequency
-    # A real-only coefficient carries all its power in one part: sqrt(2) keeps the spectrum.
-    scale = scale * torch.where(free_imaginary > 0, 1.0, 2.0**0.5)
-    spectrum_shape = (*lead, actions, frequencies.numel(), 2)
-    parts = torch.randn(spectrum_shape, generator=generator, device=device, dtype=torch.float64)
-    real = parts[..., 0] * scale
-    imaginary = parts[..., 1] * scale * free_imaginary
-    series = torch.fft.irfft(torch.complex(real, imaginary), n=horizon, dim=-1)
-    weights = torch.where(free_imaginary > 0, 4.0, 1.0)  # 2 Re(X e^{i w t}) has variance 4 s^2
-    std = (weights * scale**2).sum().sqrt() / horizon
-    return (series / std).transpose(-1, -2).to(dtype)
-
-
 def sample_uniform(
     batch: int,
     samples: int,
@@ -140,17 +94,10 @@ def sample_uniform(
     low: Tensor,
     high: Tensor,
     generator: torch.Generator,
-    noise_beta: float = 0.0,
 ) -> Tensor:
-    """``[batch, samples, horizon, A]`` sequences uniform in the box ``[low, high]``; with
-    ``noise_beta > 0`` each step stays uniform but the steps are correlated (coloured noise
-    through the normal CDF)."""
+    """``[batch, samples, horizon, A]`` sequences uniform in the box ``[low, high]``."""
     shape = (batch, samples, horizon, low.numel())
-    if noise_beta == 0:
-        unit = torch.rand(shape, generator=generator, device=low.device, dtype=low.dtype)
-    else:
-        normal = colored_normal(shape, noise_beta, generator, device=low.device, dtype=low.dtype)
-        unit = 0.5 * (1.0 + torch.erf(normal / 2.0**0.5))
+    unit = torch.rand(shape, generator=generator, device=low.device, dtype=low.dtype)
     return low + (high - low) * unit
 
 
@@ -161,12 +108,10 @@ def sample_gaussian(
     low: Tensor,
     high: Tensor,
     generator: torch.Generator,
-    noise_beta: float = 0.0,
 ) -> Tensor:
-    """``samples`` draws from ``N(mean, std^2)`` per problem (``mean, std: [B, H, A]``), clipped;
-    with ``noise_beta > 0`` the deviations are coloured along the time axis."""
+    """``samples`` draws from ``N(mean, std^2)`` per problem (``mean, std: [B, H, A]``), clipped."""
     shape = (mean.shape[0], samples, *mean.shape[1:])
-    normal = colored_normal(shape, noise_beta, generator, device=mean.device, dtype=mean.dtype)
+    normal = torch.randn(shape, generator=generator, device=mean.device, dtype=mean.dtype)
     return torch.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * normal, min=low, max=high)
 
 
@@ -201,15 +146,12 @@ def cem(
     *,
     batch: int = 1,
     generator: torch.Generator | int = 0,
-    initial: Tensor | None = None,
 ) -> CEMResult:
     """Minimise ``cost_fn`` over ``batch`` independent problems with CEM.
 
     ``low``/``high`` give the action box (tensors set the device and dtype). ``config`` defaults
     to ``CEMConfig()``. ``generator`` is a ``torch.Generator`` on the box's device, or an int seed
-    for a fresh one. ``initial`` (``[batch, M, H, A]``, M < samples; not in the paper) replaces
-    the first M uniform samples of the first iteration, clipped to the box: a warm start from
-    an earlier plan. Runs without gradients.
+    for a fresh one. Runs without gradients.
     """
     config = config or CEMConfig()
     lo, hi = action_box(low, high)
@@ -219,17 +161,7 @@ def cem(
     best_cost = torch.full((batch,), float("inf"), device=lo.device, dtype=lo.dtype)
     best_actions = torch.zeros((batch, horizon, lo.numel()), device=lo.device, dtype=lo.dtype)
     with torch.no_grad():
-        actions = sample_uniform(batch, samples, horizon, lo, hi, generator, config.noise_beta)
-        if initial is not None:
-            if initial.shape[0] != batch or initial.shape[2:] != actions.shape[2:]:
-                raise ValueError(
-                    f"initial sequences of shape {tuple(initial.shape)} do not fit"
-                    f" {(batch, 'M', *actions.shape[2:])}"
-                )
-            if initial.shape[1] >= samples:
-                raise ValueError(f"{initial.shape[1]} initial sequences leave no uniform sample")
-            warm = torch.clamp(initial.to(actions), min=lo, max=hi)
-            actions = torch.cat([warm, actions[:, warm.shape[1] :]], dim=1)
+        actions = sample_uniform(batch, samples, horizon, lo, hi, generator)
         for iteration in range(config.iterations):
             costs = cost_fn(actions)
             if costs.shape != (batch, samples):
@@ -246,7 +178,7 @@ def cem(
             if iteration + 1 < config.iterations:
                 elites = gather_sequences(actions, select_elites(costs, config.elites))
                 mean, std = elites.mean(dim=1), elites.std(dim=1, correction=0)
-                actions = sample_gaussian(mean, std, samples, lo, hi, generator, config.noise_beta)
+                actions = sample_gaussian(mean, std, samples, lo, hi, generator)
     return CEMResult(actions=best_actions, cost=best_cost)
 
 

@@ -7,8 +7,7 @@ dimensions of ``(z_{t+h} - z_g)^2`` (the authors' code; the same ranking as the 
 sum). Documented alternatives (see `COSTS`): the last step's latent distance only, the
 steps' latent distances weighted by their step number, and the pixel distance of the
 decoded last frame to the goal image, plain or with both images blurred
-(`gap.planning.blur`), and the blurred one screened by a cost head
-(`gap.models.cost_head`): only the candidates it rates best are decoded.
+(`gap.planning.blur`).
 
 Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
 out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
@@ -35,12 +34,9 @@ PRECISIONS = ("fp32", "bf16")
 # Planning costs: "latent" (the paper's: mean over the H steps of the latent distance to the
 # goal latent), "latent-final" (the last step's latent distance), "latent-ramp" (step h of
 # H weighted by h), "image-final" (the predicted last frame's pixel distance to the goal
-# image; models with a decoder), "image-blur" (the same after a Gaussian blur of both) and
-# "image-blur-head" (the run's cost head's prediction of it: `gap cost-head`).
-COSTS = ("latent", "latent-final", "latent-ramp", "image-final", "image-blur", "image-blur-head")
+# image; models with a decoder) and "image-blur" (the same after a Gaussian blur of both).
+COSTS = ("latent", "latent-final", "latent-ramp", "image-final", "image-blur")
 IMAGE_COSTS = {"image-final": None, "image-blur": BLUR_SIGMA}  # cost -> blur sigma (None: none)
-# candidates per problem that the image-blur-head cost decodes: the head's best-rated
-HEAD_SCREEN = 300
 # the step weighting (gap.models.blocks.step_weights) of each latent cost
 LATENT_WEIGHTINGS = {"latent": "mean", "latent-final": "final", "latent-ramp": "ramp"}
 
@@ -147,48 +143,6 @@ def image_costs(
     return difference.square().mean(dim=(1, 2, 3))
 
 
-def head_cost_fn(
-    model: LatentModel,
-    head,
-    z: torch.Tensor,
-    z_goal: torch.Tensor,
-    goal: torch.Tensor | None = None,
-    start: torch.Tensor | None = None,
-    screen: int = 0,
-    history: torch.Tensor | None = None,
-    chunk_rows: int = 4096,
-):
-    """The ``image-blur-head`` cost over candidates (B, N, H, A), from a `CostHead`'s
-    prediction at each candidate's last latent.
-
-    ``screen`` 0: the head's predicted log cost (the same ranking as the cost it predicts).
-    Otherwise the ``screen`` candidates per problem the head rates best are decoded and get
-    their blurred pixel cost (the head's blur) against ``goal`` and ``start`` (B, 3, 64, 64);
-    the others get infinity, so CEM's elites and its chosen plan are always decoded.
-    """
-    batch = z.shape[0]
-
-    def cost(actions: torch.Tensor) -> torch.Tensor:
-        samples = actions.shape[1]
-        finals, predicted = [], []
-        for _, problem, final in final_latents(model, z, actions, history, chunk_rows):
-            predicted.append(head(final, z_goal[problem]).float())
-            finals.append(final)
-        predicted = torch.cat(predicted).reshape(batch, samples)
-        if screen == 0:
-            return predicted
-        best = predicted.topk(min(screen, samples), dim=1, largest=False).indices
-        rows = (best + samples * torch.arange(batch, device=z.device)[:, None]).flatten()
-        problem = rows // samples
-        total = torch.full((batch * samples,), torch.inf, device=z.device)
-        total[rows] = image_costs(
-            model, torch.cat(finals)[rows], goal[problem], start[problem], head.blur
-        )
-        return total.reshape(batch, samples)
-
-    return cost
-
-
 def planning_rollout_cost(model: LatentModel, precision: str = "fp32", weighting: str = "mean"):
     """The model's `rollout_cost` at a planning precision (see the module's docstring), its
     steps weighted by ``weighting`` (gap.models.blocks.step_weights)."""
@@ -229,33 +183,8 @@ def planning_rollout_cost(model: LatentModel, precision: str = "fp32", weighting
     return rollout_cost
 
 
-def penalised_rollout_cost(rollout_cost, ensemble, weight: float, weighting: str = "mean"):
-    """``rollout_cost`` plus ``weight`` times the ensemble's disagreement along the same
-    actions, its steps weighted alike (`gap.models.ensemble.DynamicsEnsemble.disagreement`)."""
-
-    def penalised(z, actions, target, history=None):
-        cost = rollout_cost(z, actions, target, history=history)
-        return cost + weight * ensemble.disagreement(z, actions, weighting, history)
-
-    return penalised
-
-
-# Which dynamics a latent cost rolls out: the model's own, or the members of its dynamics
-# ensemble (`gap ensemble`), each rolled out on its own and their costs averaged.
-DYNAMICS = ("model", "ensemble")
-
-
 class LatentPlanner:
-    """Plans B problems at once: one CEM call over the model's latent dynamics.
-
-    Beyond the paper, with a dynamics ``ensemble`` (`gap.models.ensemble`): a
-    ``disagreement`` weight above 0 charges each candidate the ensemble's disagreement
-    along it, so that CEM keeps to plans whose outcome the members agree on; and
-    ``dynamics="ensemble"`` scores candidates through the members instead of the model's
-    dynamics (the mean of their latent costs). With ``warm_start``, a plan that continues the
-    last one (its first actions are the ones executed since) starts CEM with the rest of that
-    plan, padded with zeros, among its first samples.
-    """
+    """Plans B problems at once: one CEM call over the model's latent dynamics."""
 
     def __init__(
         self,
@@ -264,11 +193,6 @@ class LatentPlanner:
         device: torch.device | str = "cpu",
         precision: str = "fp32",
         cost: str = "latent",
-        ensemble=None,
-        disagreement: float = 0.0,
-        dynamics: str = "model",
-        cost_head=None,
-        warm_start: bool = False,
     ):
         if not model.has_dynamics:
             raise ValueError(f"model {model.name!r} has no latent dynamics to plan with")
@@ -276,45 +200,15 @@ class LatentPlanner:
             raise GapError(f"unknown planning cost {cost!r}; choose one of {', '.join(COSTS)}")
         if cost in IMAGE_COSTS and not model.has_decoder:
             raise GapError(f"the {cost} cost needs a decoder, which {model.name!r} lacks")
-        if (cost == "image-blur-head") != (cost_head is not None):
-            raise GapError("the image-blur-head cost, and only it, plans with a cost head")
-        self.cost_head = None if cost_head is None else cost_head.to(device).eval()
         self.model = model.eval()
-        if cost in IMAGE_COSTS or cost == "image-blur-head":  # decodes: 1.5x faster on a CPU
+        if cost in IMAGE_COSTS:  # decodes: 1.5x faster on a CPU
             self.model.to(memory_format=torch.channels_last)
         self.config = config
         self.device = torch.device(device)
         self.precision = precision
         self.cost = cost
-        if disagreement < 0:
-            raise GapError(f"the disagreement weight must be at least 0, got {disagreement}")
-        if dynamics not in DYNAMICS:
-            raise GapError(f"unknown dynamics {dynamics!r}; choose one of {', '.join(DYNAMICS)}")
-        uses_ensemble = disagreement > 0 or dynamics == "ensemble"
-        if uses_ensemble and (ensemble is None or cost not in LATENT_WEIGHTINGS):
-            raise GapError(
-                "a disagreement penalty or planning through the ensemble needs a dynamics"
-                " ensemble and a latent cost"
-            )
-        if dynamics == "ensemble" and precision != "fp32":
-            raise GapError("planning through the ensemble runs in fp32 only")
-        self.ensemble = None if ensemble is None else ensemble.to(self.device).eval()
-        self.warm_start = warm_start
-        self._last_plan: tuple[int, np.ndarray] | None = None  # (actions executed before, plan)
-        self.dynamics = dynamics
         weighting = LATENT_WEIGHTINGS.get(cost, "mean")
-        if dynamics == "ensemble":
-
-            def through_members(z, actions, target, history=None):
-                return self.ensemble.rollout_cost(z, actions, target, weighting, history)
-
-            self.rollout_cost = through_members
-        else:
-            self.rollout_cost = planning_rollout_cost(self.model, precision, weighting)
-        if disagreement > 0:
-            self.rollout_cost = penalised_rollout_cost(
-                self.rollout_cost, self.ensemble, disagreement, weighting
-            )
+        self.rollout_cost = planning_rollout_cost(self.model, precision, weighting)
 
     @torch.no_grad()
     def latents(self, images: np.ndarray, goals: np.ndarray, starts: np.ndarray):
@@ -340,11 +234,6 @@ class LatentPlanner:
             goal, start = (images_to_tensor(x, self.device) for x in (goals, starts))
             blur = IMAGE_COSTS[self.cost]
             return image_cost_fn(self.model, z, goal, start, history=past, blur=blur)
-        if self.cost_head is not None:
-            goal, start = (images_to_tensor(x, self.device) for x in (goals, starts))
-            return head_cost_fn(
-                self.model, self.cost_head, z, z_goal, goal, start, HEAD_SCREEN, past
-            )
         return latent_cost_fn(
             self.rollout_cost, z, z_goal, pad_chunks=self.precision != "fp32", history=past
         )
@@ -375,28 +264,8 @@ class LatentPlanner:
         goals = np.stack([o["desired_goal"] for o in observations])
         cost = self.cost_function(images, goals, starts, history)
         low = torch.full((4,), -1.0, device=self.device)
-        initial = self._continued_plan(history) if self.warm_start else None
-        result = cem(
-            cost, low, -low, self.config, batch=len(images), generator=generator, initial=initial
-        )
-        actions = result.actions.cpu().numpy()
-        if self.warm_start:
-            self._last_plan = (0 if history is None else history.shape[1], actions)
-        return actions, result.cost.cpu().numpy()
-
-    def _continued_plan(self, history: np.ndarray | None) -> torch.Tensor | None:
-        """The last plan's unexecuted actions, zero-padded to a full plan (B, 1, H, A), when
-        the actions executed since it was made are its first ones; else None."""
-        if self._last_plan is None or history is None:
-            return None
-        before, plan = self._last_plan
-        done = history.shape[1] - before
-        if plan.shape[0] != history.shape[0] or not 0 < done < plan.shape[1]:
-            return None
-        if not np.array_equal(history[:, before:], plan[:, :done]):
-            return None
-        rest = np.concatenate([plan[:, done:], np.zeros_like(plan[:, :done])], axis=1)
-        return torch.as_tensor(rest[:, None], device=self.device)
+        result = cem(cost, low, -low, self.config, batch=len(images), generator=generator)
+        return result.actions.cpu().numpy(), result.cost.cpu().numpy()
 
     @torch.no_grad()
     def predict_images(
@@ -421,10 +290,7 @@ class LatentPlanner:
         z = self.model.encode(image, goal, first).mean
         actions_t = torch.as_tensor(actions[None], dtype=torch.float32, device=self.device)
         past = None if history is None else self._history(history[None])
-        if self.dynamics == "ensemble":  # what the planner predicted: the members' mean
-            latents = self.ensemble.rollouts(z, actions_t, past).mean(dim=0)[0]
-        else:
-            latents = self.model.rollout(z, actions_t, past)[0]
+        latents = self.model.rollout(z, actions_t, past)[0]
         decoded = self.model.decode(latents)
         pictures = self.model.prediction_to_image(
             decoded, goal.expand_as(decoded), first.expand_as(decoded)

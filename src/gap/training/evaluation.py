@@ -182,19 +182,37 @@ class HeldOutEvaluator:
             model.train(was_training)
 
 
-def collapse_warning(metrics: dict[str, float]) -> str | None:
-    """A warning when the held-out predictions are the goal image whatever the frame and the
-    actions (a goal-conditioned model whose decoded residual collapsed to zero); else None."""
+def on_goal_plateau(metrics: dict[str, float]) -> bool:
+    """Whether the held-out predictions are the goal image whatever the frame and the actions
+    (a goal-conditioned model whose decoded residual is still zero: the goal-image plateau)."""
     goal, image = metrics.get("heldout/baseline_goal_mse"), metrics.get("heldout/image_mse")
     gap = metrics.get("heldout/shuffled_actions_gap")
     if goal is None or image is None or gap is None:
+        return False
+    return abs(image - goal) <= COLLAPSE_TOLERANCE * goal and abs(gap) <= COLLAPSE_TOLERANCE
+
+
+def collapse_warning(metrics: dict[str, float], iteration: int, final: bool) -> str | None:
+    """What to tell the user of a model on the goal-image plateau at ``iteration`` (None: it
+    is not there). Early in a run that is expected: the quick preset's GAP leaves it at about
+    3,000 iterations; only a run that ends there (``final``) will not plan."""
+    if not on_goal_plateau(metrics):
         return None
-    if abs(image - goal) > COLLAPSE_TOLERANCE * goal or abs(gap) > COLLAPSE_TOLERANCE:
-        return None
+    goal, image = metrics["heldout/baseline_goal_mse"], metrics["heldout/image_mse"]
+    gap = metrics["heldout/shuffled_actions_gap"]
+    seen = (
+        f"the held-out predictions are the goal image (image MSE {image:.5f}, outputting the"
+        f" goal {goal:.5f}) and ignore the actions (shuffled-action gap {gap:+.2%})"
+    )
+    if final:
+        return (
+            f"warning: at iteration {iteration}, the end of the run, {seen}: the model ended"
+            " on the goal-image plateau and will not plan; train longer (docs/history.md)"
+        )
     return (
-        f"warning: the held-out predictions are the goal image (image MSE {image:.5f}, outputting"
-        f" the goal {goal:.5f}) and ignore the actions (shuffled-action gap {gap:+.2%}): the"
-        " model has collapsed and will not plan; see docs/models.md"
+        f"note: at iteration {iteration} {seen}: the model is still on the goal-image plateau,"
+        " which the quick preset's models leave at about iteration 3,000; it will not plan"
+        " only if it is still there at the end"
     )
 
 

@@ -8,7 +8,7 @@ import sys
 from gap.env_ids import ENV_IDS
 from gap.errors import GapError
 from gap.models.registry import MODEL_NAMES
-from gap.training.config import DEVICES, GOAL_SOURCES, PRECISIONS
+from gap.training.config import DEVICES, PRECISIONS
 from gap.training.presets import PRESETS
 
 
@@ -47,50 +47,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " chunk's last (0: the paper's hindsight relabelling; docs/models.md)",
     )
     parser.add_argument(
-        "--episode-goals-from",
-        choices=GOAL_SOURCES,
-        help="where --episode-goals draws its goals: episode (any frame, the quick preset's) or"
-        " past (a frame at or before the window's first; docs/models.md)",
-    )
-    parser.add_argument(
-        "--sibling-goals",
-        type=float,
-        metavar="Q",
-        help="fraction of samples that start an episode sharing its reset with others (data"
-        " of `gap collect --branches K`) and take a sibling's chunk-end frame as the goal"
-        " (0: the paper's; docs/models.md)",
-    )
-    parser.add_argument(
-        "--start-windows",
-        type=float,
-        metavar="F",
-        help="fraction of samples whose window starts the episode, with the chunk-end goal:"
-        " the states planning starts from (0: the paper's sampler; docs/models.md)",
-    )
-    parser.add_argument(
-        "--push-windows",
-        type=float,
-        metavar="F",
-        help="fraction of samples whose window pushes a block more than --push-threshold"
-        " along +x, -x, +y or -y, the four equally often (block data only; 0: the paper's"
-        ' sampler; docs/models.md, "Push windows")',
-    )
-    parser.add_argument(
-        "--push-threshold",
-        type=float,
-        metavar="M",
-        help="the net displacement, in metres over the window, that makes a push window"
-        " (default 0.1)",
-    )
-    parser.add_argument(
-        "--lr-decay",
-        type=int,
-        metavar="N",
-        help="the learning rate falls to 0 along a half cosine over the last N iterations"
-        " (0: constant, the paper's); may change when a run resumes, so a decay can branch"
-        " off a constant-rate run's checkpoint",
-    )
-    parser.add_argument(
         "--snapshot-every",
         type=int,
         metavar="N",
@@ -98,47 +54,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " `gap eval --iteration` (0: none); may change when a run resumes",
     )
     parser.add_argument(
-        "--ema",
-        type=float,
-        help="decay of a moving average of the weights that evaluation and planning use"
-        " (0: off, the paper's; e.g. 0.999)",
-    )
-    parser.add_argument(
         "--consistency",
         type=float,
         help="weight of the latent consistency term (0: the paper's objective; docs/models.md)",
     )
     parser.add_argument(
-        "--consistency-warmup",
-        type=int,
-        metavar="N",
-        help="the consistency weight ramps linearly from 0 over the first N iterations"
-        " (0: full weight from the start; docs/models.md)",
-    )
-    parser.add_argument(
         "--consistency-steps",
         type=int,
         help="rollout steps the consistency term scores per sample, drawn at random (0: all)",
-    )
-    parser.add_argument(
-        "--consistency-relative",
-        choices=("on", "off"),
-        help="on: divide the consistency term by the batch's error of copying z_t, a"
-        " scale-free term (off: the plain one; docs/models.md)",
-    )
-    parser.add_argument(
-        "--action-contrast",
-        type=float,
-        metavar="W",
-        help="weight of an InfoNCE term: the rollout under a sample's own actions must land"
-        " nearer the encoder's latent of the true frames than under other samples' actions"
-        " (0: off, the paper's; docs/models.md)",
-    )
-    parser.add_argument(
-        "--action-contrast-negatives",
-        type=int,
-        metavar="N",
-        help="other samples' action sequences each sample is contrasted with (default 4)",
     )
     parser.add_argument(
         "--prediction-weight",
@@ -152,18 +75,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="previous actions the dynamics also sees (0: the paper's; docs/models.md)",
     )
     parser.add_argument(
-        "--dynamics-width",
-        type=int,
-        help="units in each of the dynamics' three hidden layers (the paper's 128)",
-    )
-    parser.add_argument(
-        "--rollout-noise",
-        type=float,
-        metavar="S",
-        help="Gaussian noise on each latent the dynamics steps from while training, S times"
-        " the batch's spread per dimension (0: none, the paper's; docs/models.md)",
-    )
-    parser.add_argument(
         "--residual-dynamics",
         choices=("on", "off"),
         help="z_{t+1} = z_t + f(z_t, a_t) (on) or f(z_t, a_t) (off, the paper's)",
@@ -175,13 +86,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="scale of the dynamics' He-initialised last layer, in [0, 1]: 1 = He init (the"
         " paper's), 0 = zero init (the quick preset's; with residual dynamics rollouts then"
         " start as copies of z_t)",
-    )
-    parser.add_argument(
-        "--dynamics-trains-encoder",
-        choices=("on", "off"),
-        help="on (the paper's): the rollout's losses train the encoder through the start"
-        " latent; off: the rollout starts from a stop-gradient latent, so only the"
-        " reconstruction and the KL shape the encoder",
     )
     parser.add_argument(
         "--env",
@@ -221,31 +125,17 @@ def build_config(args: argparse.Namespace):
         horizon_every=args.horizon_every,
         horizon_cap=args.horizon_cap,
         episodes=args.episodes,
-        ema_decay=args.ema,
-        lr_decay_iterations=args.lr_decay,
         snapshot_every=args.snapshot_every,
         episode_goal_fraction=args.episode_goals,
-        episode_goals_from=args.episode_goals_from,
-        sibling_goal_fraction=args.sibling_goals,
-        start_window_fraction=args.start_windows,
-        push_window_fraction=args.push_windows,
-        push_threshold=args.push_threshold,
-        consistency_warmup=args.consistency_warmup,
     )
     model_overrides = {
         "beta": args.beta,
         "consistency_weight": args.consistency,
         "consistency_steps": args.consistency_steps,
-        "consistency_relative": switch(args.consistency_relative),
-        "action_contrast_weight": args.action_contrast,
-        "action_contrast_negatives": args.action_contrast_negatives,
         "prediction_weight": args.prediction_weight,
         "action_history": args.action_history,
-        "dynamics_width": args.dynamics_width,
-        "rollout_noise": args.rollout_noise,
         "residual_dynamics": switch(args.residual_dynamics),
         "dynamics_init_scale": args.dynamics_init_scale,
-        "dynamics_trains_encoder": switch(args.dynamics_trains_encoder),
     }
     model_overrides = {k: v for k, v in model_overrides.items() if v is not None}
     if model_overrides:

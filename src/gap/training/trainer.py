@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm import tqdm
 
 from gap.data.dataset import Dataset
@@ -43,7 +42,7 @@ from gap.training import checkpoint as ckpt
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
 from gap.training.config import TrainConfig, config_differences
 from gap.training.distributed import DistributedContext, NullWriter
-from gap.training.evaluation import HeldOutEvaluator, collapse_warning
+from gap.training.evaluation import HeldOutEvaluator, collapse_warning, on_goal_plateau
 from gap.training.runtime import Runtime, resolve_runtime
 from gap.training.signals import stop_signals
 
@@ -84,14 +83,6 @@ def check_env(dataset: Dataset, expected_env: str | None) -> None:
         raise GapError(
             f"dataset is from env {dataset.env_id!r}, but {expected_env!r} was asked for"
         )
-
-
-def weight_average(model: torch.nn.Module, decay: float) -> AveragedModel | None:
-    """An exponential moving average of ``model``'s weights and buffers (None when decay is
-    0), kept by torch's AveragedModel."""
-    if decay == 0.0:
-        return None
-    return AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
 def make_adam(model: torch.nn.Module, lr: float, eps: float) -> torch.optim.Adam:
@@ -138,26 +129,17 @@ class Trainer:
         # `gap train --nproc`: model.loss through DistributedDataParallel
         self._parallel_loss = None if distributed is None else distributed.data_parallel(model)
         self.optimizer = make_adam(self.model, config.lr, config.adam_eps)
-        self.average = weight_average(self.model, config.ema_decay)
         self.rng = np.random.default_rng(config.seed)
         self.noise = torch.Generator(device=device)
         self.noise.manual_seed(config.seed)
         history = config.model_config.action_history
         self.sampler = SubTrajectorySampler(
-            train,
-            config.chunk_length,
-            history,
-            config.episode_goal_fraction,
-            config.episode_goals_from,
-            config.sibling_goal_fraction,
-            config.start_window_fraction,
-            config.push_window_fraction,
-            config.push_threshold,
+            train, config.chunk_length, history, config.episode_goal_fraction
         )
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
             held_out,
-            self.evaluated_model,
+            self.model,
             config.chunk_length,
             config.eval_horizon,
             config.eval_samples,
@@ -166,7 +148,7 @@ class Trainer:
         )
         self.iteration = 0
         self.metrics: dict[str, float] = {}
-        self._collapse_warned = False
+        self._plateau_noted = False
         self._stop_requested = False
         self._stop_reason: str | None = None
         self._data_info = {
@@ -250,22 +232,10 @@ class Trainer:
         ]
         path.write_text("".join(line + "\n" for line in kept))
 
-    @property
-    def evaluated_model(self) -> LatentModel:
-        """The weights the held-out metrics and the planners use: the average when on."""
-        return self.model if self.average is None else self.average.module
-
     def _state(self) -> dict[str, Any]:
-        average = {}
-        if self.average is not None:  # the planners load "planning_model" (registry.load_model)
-            average = {
-                "average": self.average.state_dict(),
-                "planning_model": self.average.module.state_dict(),
-            }
         return {
             **self._model_header(),
             "model": self.model.state_dict(),
-            **average,
             "optimizer": self.optimizer.state_dict(),
             "rng": ckpt.rng_state(self.rng, self.noise),
             "metrics": self.metrics,
@@ -277,7 +247,7 @@ class Trainer:
 
     def save_snapshot(self) -> None:
         """The planning weights of this iteration, alone: what `registry.load_model` reads."""
-        snapshot = {**self._model_header(), "model": self.evaluated_model.state_dict()}
+        snapshot = {**self._model_header(), "model": self.model.state_dict()}
         ckpt.save_checkpoint(ckpt.snapshot_path(self.run_dir, self.iteration), snapshot)
 
     def _model_header(self) -> dict[str, Any]:
@@ -291,8 +261,6 @@ class Trainer:
     def _load(self, path: Path) -> None:
         state = ckpt.load_checkpoint(path, self.runtime.device)
         self.model.load_state_dict(state["model"])
-        if self.average is not None:
-            self.average.load_state_dict(state["average"])
         self.optimizer.load_state_dict(state["optimizer"])
         ckpt.restore_rng_state(state["rng"], self.rng, self.noise)
         self.iteration = int(state["iteration"])
@@ -331,7 +299,6 @@ class Trainer:
                 self.noise,
                 kl_scale=config.kl_scale(self.iteration),
                 history=batch.history,
-                consistency_scale=config.consistency_scale(self.iteration),
             )
         total = out.total.detach()
         if not bool(torch.isfinite(total)):
@@ -342,11 +309,7 @@ class Trainer:
             )
         self.optimizer.zero_grad(set_to_none=True)
         out.total.backward()
-        for group in self.optimizer.param_groups:
-            group["lr"] = config.learning_rate(self.iteration)
         self.optimizer.step()
-        if self.average is not None:
-            self.average.update_parameters(self.model)
         return {"total": total, **out.terms}
 
     def _last_saved_description(self) -> str:
@@ -410,8 +373,6 @@ class Trainer:
                         rate = count / max(train_seconds, 1e-9)
                         writer.add_scalar("perf/iterations_per_s", rate, self.iteration)
                         writer.add_scalar("curriculum/horizon", horizon, self.iteration)
-                        learning_rate = config.learning_rate(self.iteration - 1)
-                        writer.add_scalar("train/learning_rate", learning_rate, self.iteration)
                         bar.set_postfix(loss=f"{means['total']:.4g}", H=horizon, refresh=False)
                         sums, count, train_seconds = {}, 0, 0.0
                     self._periodic(writer)
@@ -454,21 +415,25 @@ class Trainer:
             self._saved_iteration = self.iteration
 
     def _evaluate(self, writer: Any) -> None:
-        metrics = self.evaluator.evaluate(self.evaluated_model)
+        metrics = self.evaluator.evaluate(self.model)
         for key, value in metrics.items():
             writer.add_scalar(key, value, self.iteration)
         writer.flush()
         self.metrics = {"iteration": self.iteration, **metrics}
-        warning = collapse_warning(metrics)
-        if warning and not self._collapse_warned and self.iteration >= self.config.iterations // 4:
-            tqdm.write(f"iteration {self.iteration}: {warning}", file=sys.stderr)
-            self._collapse_warned = True
+        final = self.iteration >= self.config.iterations
+        warning = collapse_warning(metrics, self.iteration, final)
+        if warning and (final or not self._plateau_noted):
+            tqdm.write(warning, file=sys.stderr)
+            self._plateau_noted = True
+        elif self._plateau_noted and not on_goal_plateau(metrics):
+            tqdm.write(f"iteration {self.iteration}: left the goal-image plateau", file=sys.stderr)
+            self._plateau_noted = False
         line = json.dumps(self.metrics, sort_keys=True)
         with open(self.run_dir / METRICS_LOG, "a") as file:
             file.write(line + "\n")
         ckpt.write_json(self.run_dir / METRICS, self.metrics)
 
     def _images(self, writer: Any) -> None:
-        grid = self.evaluator.image_grid(self.evaluated_model)
+        grid = self.evaluator.image_grid(self.model)
         if grid is not None:
             writer.add_image("predictions", grid.clamp(0, 1), self.iteration)
