@@ -24,7 +24,7 @@ def collection(root: Path) -> dict:
     import ray
 
     from gap.data.collect import CollectConfig, collect
-    from gap.scaleout.ray_backend import WORKER_ENV
+    from gap.scaleout.ray_cluster import WORKER_ENV
 
     config = CollectConfig("blocks", episodes=40, steps=50, workers=2, shard_episodes=5)
     began = time.perf_counter()
@@ -43,17 +43,17 @@ def collection(root: Path) -> dict:
 def evaluation(root: Path, run: str) -> dict:
     import ray
 
+    from gap.experiments import evaluate_ray
     from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
-    from gap.scaleout import ray_backend
 
     config = EvalConfig(task=1, trials=20, batch=10, videos=0)
     planner, name = build_planner(run, False, "cpu", config.cem)
     began = time.perf_counter()
     evaluate(planner, name, config, root / "eval-local", progress=False)
     local = time.perf_counter() - began
-    spec = ray_backend.PlannerSpec(run, False, "cpu")
+    spec = evaluate_ray.PlannerSpec(run, False, "cpu")
     began = time.perf_counter()
-    ray_backend.evaluate("local", spec, config, root / "eval-ray", progress=False)
+    evaluate_ray.evaluate("local", spec, config, root / "eval-ray", progress=False)
     remote = time.perf_counter() - began
     ray.shutdown()
     rows = [
@@ -70,9 +70,9 @@ def evaluation(root: Path, run: str) -> dict:
 def training(root: Path, data: str) -> dict:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    from gap.commands.train import train
     from gap.training.distributed import spawn
     from gap.training.presets import quick
-    from gap.training.train_cli import train
 
     never = 10**6
     config = replace(

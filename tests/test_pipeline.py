@@ -15,10 +15,9 @@ import pytest
 import torch
 
 from gap.envs import make_task_env
-from gap.experiments.evaluate import trial_seed
 from gap.experiments.reproduce import PRESETS, VideoData, reproduce, train_config
 from gap.planning.cem import CEMConfig, make_generator
-from gap.planning.episodes import MPCConfig, run_episodes
+from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.planning.oracle import OraclePlanner
 
 
@@ -420,7 +419,7 @@ def copy_evaluation(evaluation: Path, folder: Path, column: str, values: list) -
 
 
 def test_compare_against_tests_two_groups_of_runs(smoke_reproduction, tmp_path, capsys):
-    from gap.experiments.stats import compare_runs
+    from gap.stats import compare_runs
 
     out, _ = smoke_reproduction
     source = out / "eval" / "standard" / "task1"

@@ -21,15 +21,16 @@ from pathlib import Path
 import pytest
 import torch
 
+from gap.commands.train import train
 from gap.data.collect import CollectConfig, collect
 from gap.errors import GapError
+from gap.experiments import evaluate_ray
 from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
 from gap.experiments.reproduce import PRESETS, _train
 from gap.planning.cem import CEMConfig
-from gap.scaleout import ray_backend
+from gap.scaleout import ray_cluster as cluster_support
 from gap.training.distributed import spawn
 from gap.training.presets import smoke
-from gap.training.train_cli import train
 
 GAP = [sys.executable, "-m", "gap.cli"]
 SMALL = CollectConfig("blocks", episodes=4, steps=3, workers=1, shard_episodes=1)
@@ -87,7 +88,9 @@ def smoke_run(tmp_path_factory, tiny_blocks_path):
 def ray_cluster():
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, runtime_env={"env_vars": ray_backend.WORKER_ENV})
+    ray.init(
+        num_cpus=2, include_dashboard=False, runtime_env={"env_vars": cluster_support.WORKER_ENV}
+    )
     yield ray
     ray.shutdown()
 
@@ -131,8 +134,8 @@ def test_ray_evaluation_matches_local(ray_cluster, smoke_run, tmp_path):
     config = EvalConfig(task=1, trials=3, batch=2, videos=1, cem=CEM)  # two batches
     planner, name = build_planner(str(smoke_run), False, "cpu", CEM)
     local = evaluate(planner, name, config, tmp_path / "local", progress=False)
-    spec = ray_backend.PlannerSpec(str(smoke_run), oracle=False, device="cpu")
-    remote = ray_backend.evaluate("local", spec, config, tmp_path / "ray", progress=False)
+    spec = evaluate_ray.PlannerSpec(str(smoke_run), oracle=False, device="cpu")
+    remote = evaluate_ray.evaluate("local", spec, config, tmp_path / "ray", progress=False)
     assert trials(tmp_path / "ray") == trials(tmp_path / "local")
     assert (remote.successes, remote.mean_final_distance) == (
         local.successes,
@@ -146,7 +149,7 @@ def test_ray_evaluation_of_a_weight_snapshot_matches_local(ray_cluster, smoke_ru
 
     from gap.models.config import ModelConfig
     from gap.models.registry import build_model
-    from gap.training.checkpoint import save_checkpoint, snapshot_path
+    from gap.runs import save_checkpoint, snapshot_path
 
     run = tmp_path / "run"
     shutil.copytree(smoke_run, run)
@@ -161,8 +164,8 @@ def test_ray_evaluation_of_a_weight_snapshot_matches_local(ray_cluster, smoke_ru
     for name, iteration in (("checkpoint", None), ("local", 1)):
         planner, planner_name = build_planner(str(run), False, "cpu", CEM, iteration=iteration)
         evaluate(planner, planner_name, config, tmp_path / name, progress=False)
-    spec = ray_backend.PlannerSpec(str(run), oracle=False, device="cpu", iteration=1)
-    ray_backend.evaluate("local", spec, config, tmp_path / "ray", progress=False)
+    spec = evaluate_ray.PlannerSpec(str(run), oracle=False, device="cpu", iteration=1)
+    evaluate_ray.evaluate("local", spec, config, tmp_path / "ray", progress=False)
     assert trials(tmp_path / "ray") == trials(tmp_path / "local")
     assert trials(tmp_path / "local") != trials(tmp_path / "checkpoint")
 
@@ -184,12 +187,12 @@ def _ray_worker_pids(name: str) -> list[int]:
 def test_killed_training_task_is_retried_and_resumes(ray_cluster, tiny_blocks_path, tmp_path):
     # a checkpoint every 3; no per-scene budget, so the blocks train for 30
     preset = replace(PRESETS["smoke"], iterations=30, scene_budgets={})
-    job = ray_backend.Job(
+    job = cluster_support.Job(
         "train gap", _train, (preset, tmp_path, "blocks", "gap", tiny_blocks_path, "cpu", False)
     )
     done: dict = {}
     runner = threading.Thread(
-        target=lambda: done.update(ray_backend.fan_out("local", [job], "train"))
+        target=lambda: done.update(cluster_support.fan_out("local", [job], "train"))
     )
     runner.start()
     checkpoint = tmp_path / "runs" / "blocks-gap" / "checkpoint.pt"
@@ -292,13 +295,13 @@ def test_missing_ray_is_one_clear_line(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with (
         pytest.raises(GapError, match=r"--ray needs the ray package: pip install"),
-        ray_backend.cluster("auto"),
+        cluster_support.cluster("auto"),
     ):
         pass
 
 
 def test_training_imports_no_mujoco():
-    code = "import sys, gap.training.trainer, gap.training.train_cli, gap.data; "
+    code = "import sys, gap.training.trainer, gap.commands.train, gap.data; "
     code += "print('mujoco' in sys.modules)"
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from gap.experiments.stats import compare_runs
+from gap.stats import compare_runs
 
 
 def brute_force_p(first: list[float], second: list[float]) -> float:

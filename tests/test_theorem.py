@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 
 from gap.errors import GapError
 from gap.experiments import theorem
-from gap.experiments.stats import mcnemar_exact, wilson_interval
 from gap.experiments.theorem import (
     NavigationTask,
     StudyConfig,
@@ -23,6 +22,7 @@ from gap.experiments.theorem import (
     theorem_bounds,
 )
 from gap.planning.cem import action_box, make_generator, sample_uniform, select_best
+from gap.stats import mcnemar_exact, wilson_interval
 
 # ---------------------------------------------------------------- Theorem 1 as properties
 

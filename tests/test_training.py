@@ -152,9 +152,9 @@ def test_refuses_to_resume_with_other_config_or_data(tmp_path, tiny_blocks_datas
     run_dir = tmp_path / "run"
     config = replace(smoke("standard"), iterations=1)
     Trainer(config, tiny_blocks_dataset, run_dir, progress=False).run()
-    with pytest.raises(GapError, match="different configuration.*lr"):
+    with pytest.raises(GapError, match="other settings.*lr"):
         Trainer(replace(config, lr=0.5), tiny_blocks_dataset, run_dir, progress=False)
-    with pytest.raises(GapError, match="different data"):
+    with pytest.raises(GapError, match="other settings.*data"):
         Trainer(config, labelled_dataset(episodes=4, steps=35), run_dir, progress=False)
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
@@ -238,7 +238,7 @@ def test_interrupted_and_resumed_run_is_bit_identical(tmp_path, tiny_blocks_data
 def test_snapshots_keep_each_iterations_planning_weights_and_change_nothing_else(
     tmp_path, tiny_blocks_dataset
 ):
-    from gap.training.checkpoint import model_file, snapshot_iterations
+    from gap.runs import model_file, snapshot_iterations
 
     config = replace(smoke("gap"), iterations=6)
     plain = Trainer(config, tiny_blocks_dataset, tmp_path / "plain", progress=False)

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
+from gap.commands.video import configure_parser, run
 from gap.data.storage import write_dataset
 from gap.errors import GapError
-from gap.training.checkpoint import CHECKPOINT, CONFIG, load_checkpoint
+from gap.runs import CHECKPOINT, CONFIG, load_checkpoint
 from gap.training.synthetic import toy_dataset
 from gap.training.trainer import TrainingInterrupted
-from gap.video.cli import configure_parser, run
 from gap.video.datasets import WindowSpec
 from gap.video.error import CSV_NAME, GRID_NAME, METRICS, PLOT_NAME, SUMMARIES, per_step_errors
 from gap.video.sources import load_held_out, load_sequences
@@ -153,12 +153,12 @@ def test_ctrl_c_saves_and_the_rerun_is_bit_identical(data_path, svg_run, tmp_pat
 
 
 def test_a_different_config_or_a_foreign_dir_is_refused(data_path, svg_run, tmp_path):
-    with pytest.raises(GapError, match="different configuration"):
+    with pytest.raises(GapError, match="other settings"):
         train(data_path, svg_run, model="svg-gap")
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("not a run")
-    with pytest.raises(GapError, match="not a video training run"):
+    with pytest.raises(GapError, match="not a training run directory"):
         train(data_path, foreign)
     latent = tmp_path / "latent"
     latent.mkdir()

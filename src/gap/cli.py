@@ -10,11 +10,11 @@ from gap.errors import GapError
 
 # subcommand -> module exposing `configure_parser(parser)` and `run(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "collect": ("gap.data.collect_cli", "collect random-policy episodes in a scene"),
+    "collect": ("gap.commands.collect", "collect random-policy episodes in a scene"),
     "show": ("gap.viz.tasks_figure", "write a picture of Tasks 1-4 (start, goal, random frames)"),
     "theorem": ("gap.experiments.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
-    "train": ("gap.training.train_cli", "train a latent dynamics model (GAP or a baseline)"),
-    "eval": ("gap.experiments.evaluate", "success rate of latent MPC or the oracle on a task"),
+    "train": ("gap.commands.train", "train a latent dynamics model (GAP or a baseline)"),
+    "eval": ("gap.commands.eval", "success rate of latent MPC or the oracle on a task"),
     "compare": (
         "gap.experiments.compare",
         "success of `gap eval` runs: paired on the same trials (McNemar), or over training runs",
@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "gap.experiments.diagnose",
         "which link of a model's planning loop is weakest: its cost or its dynamics",
     ),
-    "video": ("gap.video.cli", "Experiment 3: train SVG-LP / GAP video models and score them"),
+    "video": ("gap.commands.video", "Experiment 3: train SVG-LP / GAP video models and score them"),
     "reproduce": (
         "gap.experiments.reproduce",
         "the whole pipeline, resumable, ending in report.md",

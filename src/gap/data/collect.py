@@ -6,8 +6,8 @@ done they are packed into a Minari dataset at ``<out>.tmp`` which is then rename
 ``<out>``. An interrupted run (Ctrl-C or kill -9) therefore never leaves a dataset under the
 final name, and rerunning the same command resumes from the shards already written. Episode
 ``i`` is seeded from (seed, i) alone, so the data do not depend on the number of workers,
-nor on whether Ray tasks collected them (``collect(..., ray=ADDRESS)``,
-`gap.scaleout.ray_backend`).
+nor on whether Ray tasks collected them (``collect(..., ray=ADDRESS)``: one task per shard,
+the shards written here as they come back).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import os
 import shutil
 import signal
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -27,7 +28,9 @@ from tqdm import tqdm
 
 from gap.envs import ENV_IDS, KNOWN_ENV_IDS
 from gap.errors import GapError
-from gap.scaleout.threads import share_threads
+from gap.files import atomic_open
+from gap.scaleout.ray_cluster import RETRIES, cluster, cpus, get
+from gap.scaleout.threads import set_threads, share_threads
 
 
 @dataclass(frozen=True)
@@ -122,12 +125,29 @@ def collect_shard(env_id: str, seed: int, start: int, stop: int, steps: int):
     return arrays
 
 
+def _collect_task(env_id: str, seed: int, start: int, stop: int, steps: int):
+    set_threads(1)
+    return start, collect_shard(env_id, seed, start, stop, steps)
+
+
+def collect_shards(address: str, jobs: Sequence[tuple[str, int, int, int, int]]) -> Iterator:
+    """(first episode, arrays) of each shard ``(env id, seed, start, stop, steps)`` collected
+    by Ray tasks, as they finish (at most two per CPU in flight, so results do not pile up)."""
+    with cluster(address) as ray:
+        task = ray.remote(num_cpus=1, max_retries=RETRIES)(_collect_task)
+        queue, pending = list(jobs), []
+        limit = 2 * cpus(ray)
+        while queue or pending:
+            while queue and len(pending) < limit:
+                pending.append(task.remote(*queue.pop(0)))
+            done, pending = ray.wait(pending, num_returns=1)
+            yield get(ray, done[0])
+
+
 def write_shard(shard_dir: Path, start: int, arrays: dict[str, np.ndarray]) -> None:
-    """Write one finished shard atomically (a temporary name, then a rename)."""
-    final = shard_dir / f"shard_{start:07d}.npz"
-    temporary = final.with_suffix(".tmp.npz")
-    np.savez(temporary, **arrays)
-    os.replace(temporary, final)
+    """Write one finished shard atomically (`gap.files`)."""
+    with atomic_open(shard_dir / f"shard_{start:07d}.npz", binary=True) as file:
+        np.savez(file, **arrays)
 
 
 def _shard_episodes(path: Path):
@@ -181,8 +201,6 @@ def collect(
     done_frames = total_frames - sum((job[3] - job[2]) * (config.steps + 1) for job in jobs)
     connection = contextlib.nullcontext()
     if jobs and ray is not None:  # connect first: an unreachable cluster fails before the bar
-        from gap.scaleout.ray_backend import cluster, collect_shards
-
         connection = cluster(ray)
     with (
         connection,
@@ -230,6 +248,6 @@ def _prepare_partial(partial: Path, config: CollectConfig) -> None:
     if partial.exists() and (not config_file.is_file() or config_file.read_text() != wanted):
         shutil.rmtree(partial)
     partial.mkdir(parents=True, exist_ok=True)
-    for leftover in partial.glob("*.tmp.npz"):
+    for leftover in partial.glob(".shard_*.tmp-*"):  # a write a kill cut short
         leftover.unlink()
     config_file.write_text(wanted)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gap.errors import GapError
-from gap.experiments.stats import compare_runs, mcnemar_exact, wilson_interval
+from gap.stats import compare_runs, mcnemar_exact, wilson_interval
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -39,7 +38,9 @@ from tqdm import tqdm
 
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
-from gap.viz.files import save_figure, temporary_twin
+from gap.files import atomic_open, write_text
+from gap.runs import CONFIG, METRICS, read_json
+from gap.viz.files import save_figure
 
 
 @dataclass(frozen=True)
@@ -227,7 +228,6 @@ def probe_models(
     plans scored as `planning_rows` scores them), and the scene check of the pixel costs on
     those sequences."""
     from gap.envs import make_task_env
-    from gap.experiments.evaluate import trial_seed
     from gap.experiments.model_error import true_rollouts
     from gap.models.base import images_to_tensor
     from gap.models.diagnostics import (
@@ -236,6 +236,7 @@ def probe_models(
     )
     from gap.planning.blur import blurred_pixel_frame_cost
     from gap.planning.cem import CEMConfig, cem, make_generator
+    from gap.planning.episodes import trial_seed
     from gap.planning.oracle import pixel_frame_cost
 
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
@@ -337,9 +338,8 @@ def probe_models(
 def heldout_closeness(run: Path, model) -> dict[str, int]:
     """`Probes.heldout_steps_closer` and `heldout_steps` from a run folder's last held-out
     evaluation; empty where the run logged none (older runs, or a bare checkpoint file)."""
-    from gap.training.checkpoint import read_json
 
-    metrics, config = run / "metrics.json", run / "config.json"
+    metrics, config = run / METRICS, run / CONFIG
     if not (metrics.is_file() and config.is_file()):
         return {}
     closer = read_json(metrics).get("heldout/latent_steps_closer")
@@ -464,8 +464,7 @@ def write_outputs(
 ) -> None:
     out.mkdir(parents=True, exist_ok=True)
     table = out / "diagnose.csv"
-    temporary = temporary_twin(table)
-    with open(temporary, "w", newline="") as file:
+    with atomic_open(table) as file:
         writer = csv.writer(file)
         writer.writerow(["section", "name", "metric", "step", "value"])
         for name, summary in rows.items():
@@ -494,7 +493,6 @@ def write_outputs(
             if probe.heldout_steps_closer is not None:
                 row = ["probe", label, "heldout_steps_closer", "", probe.heldout_steps_closer]
                 writer.writerow(row)
-    os.replace(temporary, table)
     lines = verdict(rows, probes, scene, config.cost)
     for name, text in (
         ("verdict.txt", "\n".join(lines) + "\n"),
@@ -518,9 +516,7 @@ def write_outputs(
             ),
         ),
     ):
-        temporary = temporary_twin(out / name)
-        temporary.write_text(text)
-        os.replace(temporary, out / name)
+        write_text(out / name, text)
     _plot(rows, probes, config, out / "diagnose.png")
 
 

@@ -6,23 +6,21 @@ a summary JSON and an animated GIF (goal | actual | the model's predicted frame)
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
-import os
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
-from gap.experiments.stats import wilson_interval
+from gap.files import atomic_open, write_text
 from gap.planning.cem import CEMConfig, make_generator
-from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes
-from gap.planning.latent_mpc import COSTS, PRECISIONS
-from gap.viz.files import save_gif, temporary_twin
+from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes, trial_seed
+from gap.runs import CONFIG, model_file, read_json
+from gap.stats import wilson_interval
+from gap.viz.files import save_gif
 
 TASKS = (1, 2, 3, 4)
 
@@ -76,11 +74,6 @@ class EvalSummary:
     mean_planning_seconds: float
     # the success rate under the task's other thresholds, by name (the door: the authors')
     other_rates: dict[str, float] = field(default_factory=dict)
-
-
-def trial_seed(seed: int, trial: int) -> int:
-    """Reset seed of one trial: depends on (seed, trial) only, the same for every model."""
-    return int(np.random.SeedSequence([seed, 7, trial]).generate_state(1)[0])
 
 
 def validate(config: EvalConfig) -> None:
@@ -172,8 +165,7 @@ def write_outputs(
     table = out / "trials.csv"
     extra = list(records[0].distances)[1:]  # the first is final_distance
     thresholds = list(records[0].successes)
-    temporary = temporary_twin(table)
-    with open(temporary, "w", newline="") as file:
+    with atomic_open(table) as file:
         writer = csv.writer(file)
         header = ["trial", "seed", "success", *thresholds, "final_distance", *extra]
         writer.writerow([*header, "planning_seconds"])
@@ -189,14 +181,11 @@ def write_outputs(
                     f"{r.planning_seconds:.4f}",
                 ]
             )
-    os.replace(temporary, table)
     summary_file = out / "summary.json"
-    temporary = temporary_twin(summary_file)
     values = {**asdict(summary), "config": asdict(config)}
     if source is not None:
         values["model"] = source
-    temporary.write_text(json.dumps(values, indent=2))
-    os.replace(temporary, summary_file)
+    write_text(summary_file, json.dumps(values, indent=2))
     frames = [f for r in records for f in r.frames]
     if frames:
         save_gif(frames, out / "episodes.gif")
@@ -223,7 +212,6 @@ def build_planner(
         raise GapError("give --run RUN_DIR (a trained model) or --oracle")
     from gap.models.registry import load_model
     from gap.rig.policy import is_rig_run, load_rig_policy
-    from gap.training.checkpoint import model_file
     from gap.training.runtime import resolve_device
 
     torch_device = resolve_device(device)
@@ -240,9 +228,8 @@ def run_env_id(run: str | Path, task: int) -> str | None:
     """The scene version a run was trained on (None: its folder records none); refuses a
     model trained on the other scene's data, in one line."""
     from gap.env_ids import SCENE_VERSIONS, TASK_ENV
-    from gap.training.checkpoint import read_json
 
-    config_file = Path(run) / "config.json"
+    config_file = Path(run) / CONFIG
     if not config_file.is_file():
         return None
     env_id = read_json(config_file).get("data", {}).get("env_id")
@@ -268,187 +255,9 @@ def task_env_id(run: str | None, task: int, asked: str | None) -> str:
     return trained or ENV_IDS[TASK_ENV[task]]
 
 
-def default_output(run: str | None, oracle: bool, task: int, iteration: int | None = None) -> Path:
-    """RUN_DIR/eval/taskN for a model (taskN-iterI for its snapshot of iteration I),
-    .../taskN-oracle or out/oracle/taskN for the oracle."""
-    if run is None:
-        return Path("out") / "oracle" / f"task{task}"
-    if oracle:
-        return Path(run) / "eval" / f"task{task}-oracle"
-    return (
-        Path(run) / "eval" / (f"task{task}" if iteration is None else f"task{task}-iter{iteration}")
-    )
-
-
-def output_folder(args: argparse.Namespace, iteration: int | None) -> Path:
-    """--out, or OUT/iterI when several iterations are evaluated, or the default."""
-    if not args.out:
-        return default_output(args.run, args.oracle, args.task, iteration)
-    several = args.iteration is not None and len(args.iteration) > 1
-    return Path(args.out) / f"iter{iteration}" if several else Path(args.out)
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run", help="run directory of a trained model")
-    parser.add_argument("--task", type=int, required=True, choices=TASKS)
-    parser.add_argument("--trials", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--oracle", action="store_true", help="score candidates in the simulator")
-    parser.add_argument(
-        "--env",
-        choices=KNOWN_ENV_IDS,
-        help="the scene version to play the task in (default: the run's, else the current"
-        " one: gap/Door-v2 for Tasks 3 and 4)",
-    )
-    parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
-    parser.add_argument("--samples", type=int, default=CEMConfig.samples, help="CEM samples")
-    parser.add_argument(
-        "--plan-horizon",
-        type=int,
-        default=CEMConfig.horizon,
-        help="actions in each plan (the paper's 15; at least --replan-every)",
-    )
-    parser.add_argument(
-        "--cem-iterations",
-        type=int,
-        default=CEMConfig.iterations,
-        help="CEM refits per plan (the paper's 3)",
-    )
-    parser.add_argument(
-        "--elites",
-        type=int,
-        default=CEMConfig.elites,
-        help="CEM elites the Gaussian is refitted to (the paper's 10; at most --samples)",
-    )
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    parser.add_argument(
-        "--precision",
-        default="fp32",
-        choices=PRECISIONS,
-        help="latent rollout precision: bf16 runs a compiled bfloat16 copy of the dynamics "
-        "(about 3x faster planning on a CPU with AMX; needs a C++ compiler)",
-    )
-    parser.add_argument(
-        "--cost",
-        default="latent",
-        choices=COSTS,
-        help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
-        " latent-ramp (step h of H weighted by h), image-final (decoded last frame to the"
-        " goal image) or image-blur (the same after a Gaussian blur of both)",
-    )
-    parser.add_argument(
-        "--replan-every",
-        type=int,
-        default=MPCConfig.replan_every,
-        help="execute this many actions of each plan before replanning (the paper's 15: "
-        "replan once per 30-step episode; smaller is receding-horizon MPC)",
-    )
-    parser.add_argument("--videos", type=int, default=3, help="episodes in the GIF")
-    parser.add_argument(
-        "--iteration",
-        type=int,
-        nargs="+",
-        metavar="I",
-        help="plan with the run's weight snapshots of these iterations (`gap train"
-        " --snapshot-every`), each evaluated on the same trials, instead of its checkpoint",
-    )
-    parser.add_argument(
-        "--out",
-        help="output folder (default RUN_DIR/eval/taskN, or taskN-iterI; with several"
-        " --iteration, OUT/iterI each)",
-    )
-    parser.add_argument(
-        "--ray",
-        metavar="ADDRESS",
-        help="plan the batches on a Ray cluster (auto, local or host:port): one planner per"
-        " CPU, the same trials and seeds",
-    )
-
-
 def check_replan_every(value: int, horizon: int = CEMConfig.horizon) -> None:
     """Refuse a `--replan-every` outside 1 .. the plan's horizon, with one clear line."""
     if not 1 <= value <= horizon:
         raise GapError(
             f"--replan-every must be between 1 and the plan's {horizon} steps, got {value}"
         )
-
-
-def cem_from_args(args: argparse.Namespace) -> CEMConfig:
-    """The planner's CEM settings from `--plan-horizon`, `--samples`, `--cem-iterations`,
-    and `--elites`."""
-    try:
-        return CEMConfig(
-            horizon=args.plan_horizon,
-            samples=args.samples,
-            elites=min(args.elites, args.samples),
-            iterations=args.cem_iterations,
-        )
-    except ValueError as error:
-        message = str(error).replace("CEMConfig.iterations", "--cem-iterations")
-        message = message.replace("CEMConfig.horizon", "--plan-horizon")
-        raise GapError(message.replace("CEMConfig.", "--")) from None
-
-
-def run(args: argparse.Namespace) -> int:
-    if args.batch < 1:
-        raise GapError(f"--batch must be at least 1, got {args.batch}")
-    cem_config = cem_from_args(args)
-    check_replan_every(args.replan_every, cem_config.horizon)
-    if args.iteration is not None:
-        if args.oracle or args.run is None:
-            raise GapError("--iteration picks a trained run's weight snapshots: give --run")
-        if len(set(args.iteration)) < len(args.iteration):
-            raise GapError("--iteration lists an iteration twice")
-        from gap.training.checkpoint import model_file
-
-        for iteration in args.iteration:  # every snapshot is there before any is planned with
-            model_file(args.run, iteration)
-    env_id = task_env_id(None if args.oracle else args.run, args.task, args.env)
-    config = EvalConfig(
-        task=args.task,
-        trials=args.trials,
-        seed=args.seed,
-        batch=args.batch,
-        videos=args.videos,
-        cost=args.cost,
-        env_id=env_id,
-        cem=cem_config,
-        mpc=MPCConfig(replan_every=args.replan_every),
-    )
-    rates = []
-    for iteration in args.iteration or [None]:
-        out = output_folder(args, iteration)
-        summary = evaluate_source(args, config, iteration, out)
-        rates.append(summary.rate)
-        at = "" if iteration is None else f" at iteration {iteration}"
-        print(
-            f"task {summary.task} {summary.planner}{at}: success {summary.successes}/"
-            f"{summary.trials} = {summary.rate:.1%} (95% CI {summary.low:.1%}-{summary.high:.1%}),"
-            f" planning {summary.mean_planning_seconds:.2f} s/trial; wrote {out}"
-            + "".join(f"; {name}: {rate:.1%}" for name, rate in summary.other_rates.items())
-        )
-    if len(rates) > 1:
-        print(
-            f"mean over the {len(rates)} snapshots: {np.mean(rates):.1%}"
-            f" (from {min(rates):.0%} to {max(rates):.0%})"
-        )
-    return 0
-
-
-def evaluate_source(
-    args: argparse.Namespace, config: EvalConfig, iteration: int | None, out: Path
-) -> EvalSummary:
-    """One evaluation of the planner that ``args`` name, with the run's checkpoint or its
-    snapshot of ``iteration``, locally or on a Ray cluster."""
-    source = model_source(args.run, args.oracle, iteration)
-    if args.ray is not None:
-        from gap.scaleout import ray_backend
-
-        spec = ray_backend.PlannerSpec(
-            args.run, args.oracle, args.device, args.precision, args.cost, iteration
-        )
-        return ray_backend.evaluate(args.ray, spec, config, out, source=source)
-    planner, name = build_planner(
-        args.run, args.oracle, args.device, config.cem, args.precision, args.cost, iteration
-    )
-    return evaluate(planner, name, config, out, source=source)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +20,9 @@ import torch
 from tqdm import tqdm
 
 from gap.errors import GapError
-from gap.viz.files import save_figure, temporary_twin
+from gap.files import atomic_open
+from gap.stats import standard_error
+from gap.viz.files import save_figure
 
 
 @dataclass(frozen=True)
@@ -138,8 +139,7 @@ def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
 
     out.mkdir(parents=True, exist_ok=True)
     table = out / "model_error.csv"
-    temporary = temporary_twin(table)
-    with open(temporary, "w", newline="") as file:
+    with atomic_open(table) as file:
         writer = csv.writer(file)
         writer.writerow(["model", "group", "step", "sequences", "mse_mean", "mse_se"])
         for name, groups in results.items():
@@ -159,7 +159,6 @@ def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
                             f"{standard_error(v):.6f}",
                         ]
                     )
-    os.replace(temporary, table)
 
     figure, (bars, curves) = plt.subplots(1, 2, figsize=(11, 4))
     width = 0.8 / len(results)
@@ -187,10 +186,6 @@ def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
     figure.tight_layout()
     save_figure(figure, out / "model_error.png", dpi=120)
     plt.close(figure)
-
-
-def standard_error(values: np.ndarray) -> float:
-    return float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

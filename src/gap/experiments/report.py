@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from pathlib import Path
 
 from gap.experiments.compare import paired, read_successes
-from gap.experiments.stats import wilson_interval
+from gap.experiments.reproduce_presets import train_config
+from gap.files import write_text
 from gap.models.config import ModelConfig
-from gap.viz.files import temporary_twin
+from gap.stats import wilson_interval
 
 PAPER_SUCCESS = (
     "GAP best on every task, +10-20 points absolute over the comparisons on 3 of 4 tasks, "
@@ -349,16 +349,12 @@ def write_report(
     lines += ["", "## Time per stage", "", "| stage | minutes |", "|---|---|"]
     lines += [f"| {name} | {_stage_minutes(seconds)} |" for name, seconds in timings.items()]
     report = out / "report.md"
-    temporary = temporary_twin(report)
-    temporary.write_text("\n".join(lines) + "\n")
-    os.replace(temporary, report)
+    write_text(report, "\n".join(lines) + "\n")
     return report
 
 
 def _budgets(preset) -> str:
     """Each scene's episodes and training iterations."""
-    from gap.experiments.reproduce import train_config
-
     parts = []
     for scene in ("blocks", "door"):
         iterations = train_config(preset, scene, "gap").iterations

@@ -6,7 +6,7 @@ optionally the oracle), then ``report.md``. Each is skipped when its output exis
 rerun resumes where it stopped; an output older than the checkpoint of a model it used (a
 larger budget resumed that training) is made again. With ``--ray ADDRESS`` the collections
 run on the cluster, every training is a task of its own, and then the theorem study,
-Experiment 1 and every evaluation run side by side (`gap.scaleout.ray_backend`); the
+Experiment 1 and every evaluation run side by side (`gap.scaleout.ray_cluster`); the
 diagnosis, Experiment 3 and the report run here.
 """
 
@@ -15,60 +15,21 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
 from gap.errors import GapError
 from gap.experiments.diagnose import REMOVED_DIAGNOSE_FIELDS, DiagnoseConfig
 from gap.experiments.evaluate import REMOVED_EVAL_FIELDS, drop_off_fields, stored_eval_config
+from gap.experiments.report import FOUND_DONE_SECONDS, write_report
+from gap.experiments.reproduce_presets import PRESETS, SCENE_TASKS, ReproducePreset, train_config
+from gap.experiments.theorem import StudyConfig, plot_study, run_study, write_csv
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
 from gap.planning.latent_mpc import COSTS
-
-SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
-
-
-@dataclass(frozen=True)
-class ReproducePreset:
-    """What one reproduction runs; `train` names the training preset of every model."""
-
-    name: str
-    episodes: int
-    steps: int
-    models: tuple[str, ...]
-    train: str
-    iterations: int | None  # None: the training preset's own
-    eval_trials: int
-    oracle_trials: int
-    error_sequences: int
-    error_starts: int
-    theorem_trials: int
-    tasks: tuple[int, ...] = (1, 2, 3, 4)
-    workers: int = 2
-    cem: CEMConfig = CEMConfig()  # the planner's settings in Experiment 2
-    cost: str = "latent"  # the planning cost (gap.planning.latent_mpc.COSTS); paper: latent
-    # actions executed of each plan before replanning in Experiment 2 (the paper's 15: one
-    # replan per 30-step episode); `gap diagnose` keeps its own (`diagnose.replan_every`)
-    replan_every: int = 15
-    # `gap diagnose` of every model, on these tasks (one per scene), with these settings
-    diagnose_tasks: tuple[int, ...] = ()
-    diagnose: DiagnoseConfig = DiagnoseConfig()
-    # Experiment 3 (`gap video train` preset of every SVG variant, and the prior samples per
-    # held-out window of `gap video error`); `gap reproduce --no-video` skips the stage
-    video: str = "quick"
-    video_samples: int = 5
-    # Scenes whose data and training budget differ from `episodes` and `iterations`:
-    # scene -> (episodes, iterations); every model of the scene gets the same budget.
-    scene_budgets: dict[str, tuple[int, int | None]] = field(default_factory=dict)
-
-    def budget(self, scene: str) -> tuple[int, int | None]:
-        """(episodes, iterations) of ``scene``; iterations None: the training preset's own."""
-        return self.scene_budgets.get(scene, (self.episodes, self.iterations))
-
-    def episodes_for(self, scene: str) -> int:
-        """Episodes collected and trained on in ``scene``."""
-        return self.budget(scene)[0]
+from gap.runs import CHECKPOINT
+from gap.scaleout.ray_cluster import Job, cluster, fan_out
 
 
 @dataclass(frozen=True)
@@ -77,84 +38,6 @@ class VideoData:
 
     path: Path
     format: str
-
-
-PRESETS = {
-    # Measured on the 2-core CPU: see the README's "Quick reproduction" section.
-    "quick": ReproducePreset(
-        name="quick",
-        episodes=400,
-        steps=50,
-        models=("gap", "standard"),
-        train="quick",
-        iterations=None,
-        eval_trials=100,
-        oracle_trials=0,
-        error_sequences=1000,
-        error_starts=1,
-        theorem_trials=500,
-        # Replanning every 3 steps (tuned on other trial seeds, docs/models.md "Replanning
-        # every 3 steps"): GAP 38 -> 58 % on Task 1, 66 -> 94 % on Task 4; Standard no lower
-        replan_every=3,
-        # step h of the plan weighted by h (docs/models.md, "The planning cost, not the
-        # init"): no worse than the paper's mean over steps in any model and task measured
-        # (Standard Task 4 34 -> 52 %, Task 1 12 -> 29 %; GAP Task 1 44 -> 53 %, Task 4 100
-        # -> 99 %), and the same on other trial seeds (Standard Task 4 27 -> 48 %, GAP Task 1
-        # 43 -> 48 %); the paper preset keeps the paper's
-        cost="latent-ramp",
-        # every task: the report then says why a model fails where it does (the costs or
-        # the dynamics; Task 2 is where GAP and Standard trade places from seed to seed and
-        # host to host); 5-6 minutes each on the 2-core CPU, replanning at the paper's 15 in
-        # every row (at 3 it took 4.1x as long)
-        diagnose_tasks=(1, 2, 3, 4),
-        diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
-        # 4x the data on both scenes (docs/models.md, "Replanning more often, fewer CEM
-        # samples, more data": Task 4 17 % on 400 episodes, 77 % on 1,600). With the
-        # zero-initialised dynamics GAP's held-out errors at 5,000 block iterations beat
-        # those of the He-initialised 8,000, and it planned Task 1 at 15 and 44 % (training
-        # seeds 1 and 2). The door keeps 5,000: at 3,000 GAP opened it in 100 % of the
-        # trials but Standard in 16 %. Even at 5,000 Standard opens it in 34 % with the
-        # paper's mean-over-steps cost, and in 93 % with the last step's (docs/models.md,
-        # "The planning cost, not the init"). The blocks then doubled to 10,000: GAP's Task 1
-        # went from 22 / 34 / 8 % to 41 / 47 / 47 % on training seeds 0 / 1 / 2 (resumed
-        # from 5,000 on a float32 host; docs/models.md, "The block budget").
-        scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
-    ),
-    "paper": ReproducePreset(
-        name="paper",
-        episodes=2000,
-        steps=50,
-        models=("gap", "gap-no-goal", "gap-no-residual", "standard", "inverse", "rig"),
-        train="paper",
-        iterations=None,
-        eval_trials=200,
-        oracle_trials=20,
-        error_sequences=1000,
-        error_starts=5,
-        theorem_trials=500,
-        diagnose_tasks=(1, 2, 3, 4),
-        video="paper",
-    ),
-    "smoke": ReproducePreset(
-        name="smoke",
-        episodes=4,
-        steps=35,
-        models=("gap", "standard"),
-        train="smoke",
-        iterations=None,
-        eval_trials=2,
-        oracle_trials=0,
-        error_sequences=12,
-        error_starts=1,
-        theorem_trials=20,
-        cem=CEMConfig(samples=40, elites=4),
-        diagnose_tasks=(1,),
-        diagnose=DiagnoseConfig(trials=2, samples=20, sequences=6, starts=1, workers=1),
-        video="smoke",
-        video_samples=2,
-        scene_budgets={"blocks": (5, 4)},  # exercises a per-scene budget
-    ),
-}
 
 
 def _stage(name: str) -> None:
@@ -172,8 +55,6 @@ def reproduce(
     Experiment 3 on that data as well; ``ray``: fan the stages out on that Ray cluster."""
     if ray is None:
         return _reproduce(preset, out, device, video, None)
-    from gap.scaleout.ray_backend import cluster
-
     with cluster(ray):
         return _reproduce(preset, out, device, video, ray)
 
@@ -218,8 +99,6 @@ def _reproduce(
     if video is not None:
         timed("experiment 3: video models", lambda: _video(preset, out, video, device))
     _stage("report")
-    from gap.experiments.report import FOUND_DONE_SECONDS, write_report
-
     log = out / "timings.json"
     previous = json.loads(log.read_text()) if log.exists() else {}
     previous.update(
@@ -261,8 +140,6 @@ def _fan_out(preset, out: Path, datasets: dict, device: str, ray: str, timings: 
     """Every training as a Ray task (a GPU each where the cluster has them), then the
     theorem study, Experiment 1 and every evaluation side by side; the runs and the results
     as the local stages give them, and each stage's time into ``timings``."""
-    from gap.scaleout.ray_backend import Job, fan_out
-
     trainings = {
         f"train {model} on {scene}": (scene, model, data_path)
         for scene, data_path in datasets.items()
@@ -368,7 +245,7 @@ def _train(
     if model == "rig":  # the VAE, then SAC in the scene (gap.rig)
         return _train_rig(preset, run_dir, data_path, ENV_IDS[scene], device, progress)
     config = train_config(preset, scene, model, device)
-    done = run_dir / "checkpoint.pt"
+    done = run_dir / CHECKPOINT
     if done.exists() and _trained_iterations(run_dir) >= config.iterations:
         print(f"{run_dir} is trained")
         return run_dir
@@ -382,16 +259,6 @@ def _train(
     )
     trainer.run()
     return run_dir
-
-
-def train_config(preset: ReproducePreset, scene: str, model: str, device: str = "auto"):
-    """The TrainConfig of ``model`` in ``scene``: the training preset with the scene's budget."""
-    from gap.training.presets import PRESETS as TRAIN_PRESETS
-
-    config = TRAIN_PRESETS[preset.train](model)
-    episodes, iterations = preset.budget(scene)
-    config = replace(config, device=device, episodes=episodes)
-    return config if iterations is None else replace(config, iterations=iterations)
 
 
 def _train_rig(
@@ -409,22 +276,21 @@ def _trained_iterations(run_dir: Path) -> int:
     import torch
 
     try:
-        payload = torch.load(run_dir / "checkpoint.pt", map_location="cpu", weights_only=True)
+        payload = torch.load(run_dir / CHECKPOINT, map_location="cpu", weights_only=True)
         return int(payload["iteration"])
     except Exception:
         return -1
 
 
 def _theorem(preset: ReproducePreset, out: Path) -> None:
-    from gap.cli import main
-
     target = out / "theorem"
     if (target / "theorem.csv").is_file():
         print(f"{target} exists")
         return
-    code = main(["theorem", "--trials", str(preset.theorem_trials), "--out", str(target)])
-    if code:
-        raise GapError("the theorem study failed")
+    target.mkdir(parents=True, exist_ok=True)
+    rows = run_study(StudyConfig(trials=preset.theorem_trials), threads=1)
+    write_csv(rows, target / "theorem.csv")
+    plot_study(rows, target / "theorem.png")
 
 
 def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) -> None:
@@ -473,7 +339,7 @@ def _checkpoint_file(run: Path) -> Path:
     checkpoint, or the pointer to a RIG run's newest policy checkpoint."""
     from gap.rig.checkpoint import LATEST, POLICY
 
-    checkpoint = run / "checkpoint.pt"
+    checkpoint = run / CHECKPOINT
     return checkpoint if checkpoint.is_file() else run / POLICY / LATEST
 
 
@@ -590,7 +456,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--cost",
         choices=COSTS,
         help="planning cost of every model's evaluations and diagnoses instead of the"
-        " preset's (quick: latent-ramp; paper: latent, the paper's; docs/models.md, 'The"
+        " preset's (quick: latent-ramp; paper: latent, the paper's; docs/history.md, 'The"
         " planning cost, not the init'); rerunning into the same --out with another cost"
         " plans again without retraining",
     )

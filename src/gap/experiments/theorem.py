@@ -30,21 +30,19 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import os
-import secrets
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
 
 import torch
 from torch import Tensor
 from tqdm import tqdm
 
 from gap.errors import GapError
-from gap.experiments.stats import wilson_interval
+from gap.files import atomic_open
 from gap.planning.cem import make_generator, random_shooting, select_best
+from gap.stats import wilson_interval
 
 MODES = ("cost", "state")
 REFERENCE = "reference"
@@ -266,9 +264,8 @@ CSV_FIELDS = ("mode", "eps", "decile", "trials", "successes", "rate", "ci_low", 
 
 
 def write_csv(rows: Sequence[StudyRow], path: Path) -> None:
-    """Write the rows to ``path`` atomically (temp file in the same folder, then rename)."""
-
-    def write(handle: IO[Any]) -> None:
+    """Write the rows to ``path`` atomically (`gap.files`)."""
+    with atomic_open(path) as handle:
         writer = csv.writer(handle, lineterminator="\n")
         writer.writerow(CSV_FIELDS)
         for row in rows:
@@ -285,8 +282,6 @@ def write_csv(rows: Sequence[StudyRow], path: Path) -> None:
                     f"{high:.4f}",
                 ]
             )
-
-    _atomic_write(path, write, text=True)
 
 
 def plot_study(rows: Sequence[StudyRow], path: Path) -> None:
@@ -319,21 +314,8 @@ def plot_study(rows: Sequence[StudyRow], path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel(f"success rate ({reference.trials} trials, 95 % Wilson)")
     axes[1].legend(loc="lower right", fontsize=8)
-    _atomic_write(path, lambda handle: figure.savefig(handle, format="png", dpi=120), text=False)
-
-
-def _atomic_write(path: Path, write: Callable[[IO[Any]], None], text: bool) -> None:
-    """Write through ``write(handle)`` to a temp file beside ``path``, then rename over it."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        # mode "x" creates the file with the usual umask permissions (mkstemp would use 0600)
-        with open(tmp, "x" if text else "xb", **({"newline": ""} if text else {})) as handle:
-            write(handle)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_open(path, binary=True) as handle:
+        figure.savefig(handle, format="png", dpi=120)
 
 
 def summary(rows: Sequence[StudyRow]) -> str:

@@ -1,16 +1,13 @@
 """Latent dynamics models: GAP, its ablations and the baselines, behind one interface."""
 
-from gap.models.base import LatentModel, LossOutput, images_to_tensor
-from gap.models.blocks import DiagonalGaussian
+from gap.models.base import LatentModel, images_to_tensor
 from gap.models.config import ModelConfig
 from gap.models.registry import MODEL_NAMES, MODELS, build_model, load_model
 
 __all__ = [
     "MODELS",
     "MODEL_NAMES",
-    "DiagonalGaussian",
     "LatentModel",
-    "LossOutput",
     "ModelConfig",
     "build_model",
     "images_to_tensor",

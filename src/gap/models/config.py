@@ -47,7 +47,7 @@ class ModelConfig:
     residual_dynamics: bool = False
     # Scale of the dynamics' He-initialised last layer (not in the paper; 1 = He init like
     # every layer, 0 = zero init): with residual dynamics a small scale starts rollouts near
-    # copies of z_t instead of growing 2e4- to 5e5-fold in scale over 15 steps (docs/models.md,
+    # copies of z_t instead of growing 2e4- to 5e5-fold in scale over 15 steps (docs/history.md,
     # "Zero-initialised dynamics over training seeds").
     dynamics_init_scale: float = 1.0
     # Actions before a_t that the dynamics also sees (not in the paper; 0 = the paper's):

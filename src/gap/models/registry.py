@@ -16,6 +16,7 @@ from gap.models.inverse import Inverse
 from gap.models.standard import Standard
 from gap.models.vae import VAE
 from gap.removed_options import ARCHIVE_TAG
+from gap.runs import CHECKPOINT
 
 MODELS: dict[str, type[LatentModel]] = {
     cls.name: cls for cls in (GAP, GAPNoGoal, GAPNoResidual, Standard, Inverse, VAE)
@@ -37,7 +38,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> LatentMo
     file; one whose model config holds a removed option's field, or that kept a weight
     average (the removed ``ema_decay``), is refused in one line."""
     path = Path(path)
-    file = path / "checkpoint.pt" if path.is_dir() else path
+    file = path / CHECKPOINT if path.is_dir() else path
     if not file.is_file():
         raise GapError(f"no checkpoint at {file}")
     try:

@@ -1,31 +1,3 @@
-"""Planning: the cross-entropy method over action sequences (latent MPC builds on it)."""
-
-from gap.planning.cem import (
-    CEMConfig,
-    CEMResult,
-    CostFn,
-    action_box,
-    cem,
-    gather_sequences,
-    make_generator,
-    random_shooting,
-    sample_gaussian,
-    sample_uniform,
-    select_best,
-    select_elites,
-)
-
-__all__ = [
-    "CEMConfig",
-    "CEMResult",
-    "CostFn",
-    "action_box",
-    "cem",
-    "gather_sequences",
-    "make_generator",
-    "random_shooting",
-    "sample_gaussian",
-    "sample_uniform",
-    "select_best",
-    "select_elites",
-]
+"""Planning: the cross-entropy method over action sequences (`cem`), latent MPC with a
+trained model (`latent_mpc`), CEM in the true simulator (`oracle`) and the MPC episode
+loop (`episodes`)."""

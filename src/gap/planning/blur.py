@@ -4,7 +4,7 @@ A pixel distance to the goal image changes only where an object's current and go
 footprints overlap, so a block pushed halfway to its goal scores like one left in place, and
 one pushed out of its start footprint the wrong way scores like half a success. Blurring
 both images first spreads each object over a few pixels, so the distance falls smoothly as
-the object nears its goal position (docs/models.md, "A blurred pixel cost").
+the object nears its goal position (docs/history.md, "A blurred pixel cost").
 """
 
 from __future__ import annotations

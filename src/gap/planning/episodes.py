@@ -52,6 +52,11 @@ class EpisodeRecord:
         return next(iter(self.distances.values()))
 
 
+def trial_seed(seed: int, trial: int) -> int:
+    """Reset seed of one trial: depends on (seed, trial) only, the same for every model."""
+    return int(np.random.SeedSequence([seed, 7, trial]).generate_state(1)[0])
+
+
 def run_episodes(
     envs, planner, seeds, config: MPCConfig, generator: torch.Generator, record: int = 0
 ) -> list[EpisodeRecord]:

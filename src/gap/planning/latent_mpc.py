@@ -12,7 +12,7 @@ decoded last frame to the goal image, plain or with both images blurred
 Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
 out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
 so most layers run matmul, bias and ReLU as one oneDNN call), and returns float32 costs. On
-a CPU with AMX it plans about 3x faster; the README's benchmark section measures its effect
+a CPU with AMX it plans about 3x faster; docs/benchmarks.md measures its effect
 on success rates.
 """
 

@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from gap.env_ids import TASK_ENV, scene_of
 from gap.planning.cem import make_generator
-from gap.planning.episodes import MPCConfig, run_episodes
+from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.rig.checkpoint import save_checkpoint
 from gap.rig.env import LatentGoalVecEnv
 from gap.rig.policy import RigPolicy
@@ -114,7 +114,6 @@ class RigCallback(BaseCallback):
         """Success of the deterministic policy on each of the scene's tasks (30 steps, the
         task's goal image), logged to TensorBoard and ``eval.jsonl``."""
         from gap.envs import make_task_env
-        from gap.experiments.evaluate import trial_seed
 
         began = time.perf_counter()
         policy = RigPolicy(self.latent_env.coder, self.model)

@@ -13,7 +13,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from gap.training import checkpoint as ckpt
+import gap.runs as ckpt
 
 POLICY = "policy"
 LATEST = "latest.json"

@@ -7,7 +7,6 @@ image and acts with SAC's mean action (deterministic). `gap eval` runs it with
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -15,19 +14,17 @@ import torch
 
 from gap.errors import GapError
 from gap.rig.latent import LatentCoder
+from gap.runs import CONFIG, read_json
 
 RUN_MODEL = "rig"  # config.json's config.model of a RIG run
 
 
 def is_rig_run(run: str | Path) -> bool:
     """Whether ``run`` is a RIG run directory (its config.json says so)."""
-    config_file = Path(run) / "config.json"
+    config_file = Path(run) / CONFIG
     if not config_file.is_file():
         return False
-    try:
-        return json.loads(config_file.read_text()).get("config", {}).get("model") == RUN_MODEL
-    except json.JSONDecodeError:
-        return False
+    return read_json(config_file).get("config", {}).get("model") == RUN_MODEL
 
 
 class RigPolicy:
@@ -66,7 +63,7 @@ def load_rig_policy(run: str | Path, device: torch.device) -> RigPolicy:
     from gap.rig.sac import load_actor
 
     run = Path(run)
-    stored = json.loads((run / "config.json").read_text())
+    stored = read_json(run / CONFIG)
     checkpoint = latest_checkpoint(run)
     if checkpoint is None:
         raise GapError(f"{run} has no policy checkpoint yet; train it with `gap train`")

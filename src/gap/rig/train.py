@@ -14,16 +14,15 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass, replace
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+import gap.runs as ckpt
 from gap.errors import GapError
 from gap.rig.config import RigConfig, config_differences
-from gap.training import checkpoint as ckpt
 from gap.training.signals import stop_signals
 
 VAE_DIR = "vae"
@@ -91,45 +90,25 @@ class RigTrainer:
 
     # ---- run directory -----------------------------------------------------------------------
     def _prepare_run_dir(self) -> None:
-        config_file = self.run_dir / ckpt.CONFIG
-        history: list[dict[str, Any]] = []
         vae = VAE_DIR if self.own_vae else str(self.vae_run)
-        if config_file.exists():
-            stored = ckpt.read_json(config_file)
+
+        def differences(stored: dict[str, Any]) -> list[str]:
             if stored.get("config", {}).get("model") != "rig":
                 raise GapError(f"{self.run_dir} holds a run of another model; use another --out")
             old = RigConfig.from_dict({k: v for k, v in stored["config"].items() if k != "model"})
-            differences = config_differences(old, self.config)
+            found = config_differences(old, self.config)
             if stored["vae"]["run"] != vae:
-                differences.append(f"vae: {stored['vae']['run']} -> {vae}")
+                found.append(f"vae: {stored['vae']['run']} -> {vae}")
             if stored["data"]["fingerprint"] != self.data_info["fingerprint"]:
-                differences.append(f"data: {stored['data']['path']} -> {self.data_info['path']}")
-            if differences:
-                raise GapError(
-                    f"{self.run_dir} holds a RIG run with other settings"
-                    f" ({'; '.join(differences)}); use another --out"
-                )
-            history = stored.get("history", [])
-        elif self.run_dir.exists() and any(self.run_dir.iterdir()):
-            raise GapError(f"{self.run_dir} exists and is not a training run directory")
-        history.append(
-            {
-                "started": datetime.now(UTC).isoformat(timespec="seconds"),
-                "steps": self.config.steps,
-                "git_commit": ckpt.git_commit(),
-                "command": " ".join(sys.argv),
-            }
-        )
-        ckpt.write_json(
-            config_file,
-            {
-                "config": {"model": "rig", **self.config.to_dict()},
-                "vae": {"run": vae, "own": self.own_vae},
-                "data": self.data_info,
-                "git_commit": history[-1]["git_commit"],
-                "history": history,
-            },
-        )
+                found.append(f"data: {stored['data']['path']} -> {self.data_info['path']}")
+            return found
+
+        record = {
+            "config": {"model": "rig", **self.config.to_dict()},
+            "vae": {"run": vae, "own": self.own_vae},
+            "data": self.data_info,
+        }
+        ckpt.prepare_run_dir(self.run_dir, differences, record, {"steps": self.config.steps})
 
     # ---- the VAE -----------------------------------------------------------------------------
     def train_vae(self) -> Path:

@@ -1,5 +1,3 @@
-"""Scale-out: worker threads sized to their machine, and the Ray backend of `--ray ADDRESS`.
-
-`gap.scaleout.ray_backend` imports Ray only when called, so the library works without the
-`gap[ray]` extra.
-"""
+"""Scale-out: worker threads sized to their machine (`threads`) and Ray for `--ray ADDRESS`
+(`ray_cluster`), which imports Ray only when called, so the library works without the
+`gap[ray]` extra."""

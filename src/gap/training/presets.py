@@ -37,11 +37,11 @@ def paper(model: str) -> TrainConfig:
     )
 
 
-# The objective of the quick preset, beyond the paper (docs/models.md, "Dynamics a planner
+# The objective of the quick preset, beyond the paper (docs/history.md, "Dynamics a planner
 # can use"): the rollout is tied to the encoder by the latent consistency term instead of
 # decoded predictions, scored on 3 random steps of each sample; the dynamics is residual,
 # sees the last 8 actions, and starts as the identity (its last layer zero-initialised:
-# docs/models.md, "Zero-initialised dynamics over training seeds").
+# docs/history.md, "Zero-initialised dynamics over training seeds").
 QUICK_MODEL = ModelConfig(
     consistency_weight=1.0,
     consistency_steps=3,
@@ -62,15 +62,15 @@ def quick(model: str) -> TrainConfig:
     schedule (K = 400, cap 6): docs/models.md has the table. Scoring 3 random consistency
     steps instead of all 15 runs an iteration at H = 15 about 1.6x faster with the same
     held-out latent error at equal iterations, which pays for the 5,000 iterations (4,000 at
-    all steps: 17 % on Task 1; 5,000 at 3 steps: see the README). Earlier choices, by the
+    all steps: 17 % on Task 1; 5,000 at 3 steps: docs/history.md). Earlier choices, by the
     held-out image error on 400 block episodes: lr 3e-4 leaves the "mean target" plateau
     after 300-400 iterations; at 1e-3 the encoder's ReLUs died (before He init).
     `gap reproduce --preset quick` sets its own budget per scene: 1,600 episodes of each, and
     10,000 iterations on the blocks, where GAP planned Task 1 about twice as often as after
-    5,000 (docs/models.md, "The block budget").
+    5,000 (docs/history.md, "The block budget").
 
     Models that condition on the goal image take half their goals from anywhere in the
-    episode (`episode_goal_fraction` 0.5; docs/models.md, "Hindsight goals let GAP learn that
+    episode (`episode_goal_fraction` 0.5; docs/history.md, "Hindsight goals let GAP learn that
     any push helps"); the others keep 0, so their batches are the paper's sampler's.
     """
     goal_conditioned = model in MODELS and MODELS[model].conditioning == "goal"

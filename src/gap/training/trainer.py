@@ -25,7 +25,6 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -33,12 +32,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+import gap.runs as ckpt
 from gap.data.dataset import Dataset
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.models.base import LatentModel
 from gap.models.registry import build_model
-from gap.training import checkpoint as ckpt
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
 from gap.training.config import TrainConfig, config_differences
 from gap.training.distributed import DistributedContext, NullWriter
@@ -47,8 +46,6 @@ from gap.training.runtime import Runtime, resolve_runtime
 from gap.training.signals import stop_signals
 
 HELD_OUT_SPLIT_SEED = 0  # one split for every model and seed, so their errors compare
-METRICS_LOG = "metrics.jsonl"
-METRICS = "metrics.json"
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -170,59 +167,33 @@ class Trainer:
     # ---- run directory -----------------------------------------------------------------------
 
     def _prepare_run_dir(self) -> int:
-        config_path = self.run_dir / ckpt.CONFIG
-        checkpoint_path = self.run_dir / ckpt.CHECKPOINT
-        history: list[dict[str, Any]] = []
-        if config_path.exists():
-            stored = ckpt.read_json(config_path)
-            old = TrainConfig.from_dict(stored["config"])
-            differences = config_differences(old, self.config)
-            if differences:
-                raise GapError(
-                    f"{self.run_dir} holds a run with a different configuration"
-                    f" ({'; '.join(differences)}); use another --out"
-                )
-            old_data = stored.get("data", {}).get("fingerprint")
-            if old_data != self._data_info["fingerprint"]:
-                raise GapError(
-                    f"{self.run_dir} was trained on different data"
-                    f" ({stored.get('data', {}).get('path')}); use another --out"
-                )
-            history = stored.get("history", [])
-        elif self.run_dir.exists() and any(self.run_dir.iterdir()):
-            raise GapError(f"{self.run_dir} exists and is not a training run directory")
+        def differences(stored: dict[str, Any]) -> list[str]:
+            found = config_differences(TrainConfig.from_dict(stored["config"]), self.config)
+            data = stored.get("data", {})
+            if data.get("fingerprint") != self._data_info["fingerprint"]:
+                found.append(f"data: {data.get('path')} -> {self._data_info['path']}")
+            return found
 
+        record = {
+            "config": self.config.to_dict(),
+            "runtime": self.runtime.describe(),
+            "data": self._data_info,
+        }
+        stored = ckpt.prepare_run_dir(self.run_dir, differences, record, {}, write=False)
         resumed_from = 0
-        if config_path.exists() and checkpoint_path.exists():
-            self._load(checkpoint_path)
+        if stored is not None and (self.run_dir / ckpt.CHECKPOINT).exists():
+            self._load(self.run_dir / ckpt.CHECKPOINT)
             resumed_from = self.iteration
         if not self.is_main:  # rank 0 writes the run directory
             return resumed_from
-        history.append(
-            {
-                "started": datetime.now(UTC).isoformat(timespec="seconds"),
-                "from_iteration": resumed_from,
-                "iterations": self.config.iterations,
-                "git_commit": ckpt.git_commit(),
-                "command": " ".join(sys.argv),
-            }
-        )
-        ckpt.write_json(
-            config_path,
-            {
-                "config": self.config.to_dict(),
-                "git_commit": history[-1]["git_commit"],
-                "runtime": self.runtime.describe(),
-                "data": self._data_info,
-                "history": history,
-            },
-        )
+        entry = {"from_iteration": resumed_from, "iterations": self.config.iterations}
+        ckpt.prepare_run_dir(self.run_dir, differences, record, entry)
         self._truncate_metrics_log(resumed_from)
         return resumed_from
 
     def _truncate_metrics_log(self, iteration: int) -> None:
         """Drop held-out lines written after the checkpoint that the run resumes from."""
-        path = self.run_dir / METRICS_LOG
+        path = self.run_dir / ckpt.METRICS_LOG
         if not path.exists():
             return
         kept = [
@@ -429,9 +400,9 @@ class Trainer:
             tqdm.write(f"iteration {self.iteration}: left the goal-image plateau", file=sys.stderr)
             self._plateau_noted = False
         line = json.dumps(self.metrics, sort_keys=True)
-        with open(self.run_dir / METRICS_LOG, "a") as file:
+        with open(self.run_dir / ckpt.METRICS_LOG, "a") as file:
             file.write(line + "\n")
-        ckpt.write_json(self.run_dir / METRICS, self.metrics)
+        ckpt.write_json(self.run_dir / ckpt.METRICS, self.metrics)
 
     def _images(self, writer: Any) -> None:
         grid = self.evaluator.image_grid(self.model)

@@ -22,7 +22,6 @@ windows and its standard error. Every run draws its samples from a generator see
 from __future__ import annotations
 
 import csv
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,11 +32,12 @@ from skimage.metrics import structural_similarity
 from tqdm import tqdm
 
 from gap.errors import GapError
-from gap.experiments.model_error import standard_error
+from gap.files import atomic_open
+from gap.stats import standard_error
 from gap.training.runtime import resolve_device
 from gap.video.datasets import VideoSequences
 from gap.video.train import load_model, to_tensors
-from gap.viz.files import save_figure, temporary_twin
+from gap.viz.files import save_figure
 
 METRICS = ("mse", "psnr", "ssim")
 SUMMARIES = ("best", "mean")
@@ -135,8 +135,7 @@ def run_errors(
 def write_csv(results: Sequence[RunErrors], path: Path) -> Path:
     """Rows (run, variant, step, metric, mean, se) over every run, step and metric."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = temporary_twin(path)
-    with open(temporary, "w", newline="") as file:
+    with atomic_open(path) as file:
         writer = csv.writer(file)
         writer.writerow(["run", "variant", "step", "metric", "mean", "se"])
         for result in results:
@@ -144,7 +143,6 @@ def write_csv(results: Sequence[RunErrors], path: Path) -> Path:
                 for step, column in enumerate(values.T, start=1):
                     mean, se = f"{column.mean():.6g}", f"{standard_error(column):.6g}"
                     writer.writerow([result.run, result.variant, step, name, mean, se])
-    os.replace(temporary, path)
     return path
 
 

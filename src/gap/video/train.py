@@ -22,7 +22,6 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields, replace
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +29,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+import gap.runs as ckpt
 from gap.errors import GapError
-from gap.training import checkpoint as ckpt
 from gap.training.config import DEVICES, PRECISIONS, config_differences
 from gap.training.runtime import Runtime, resolve_runtime
 from gap.training.signals import stop_signals
@@ -41,7 +40,6 @@ from gap.video.sources import fingerprint
 from gap.video.svg import SVGConfig, SVGModel, build_svg, make_optimizer
 
 RUN_KIND = "video"
-METRICS = "metrics.json"
 
 
 @dataclass(frozen=True)
@@ -323,47 +321,27 @@ class VideoTrainer:
         self._saved_iteration = self.resumed_from
 
     def _prepare_run_dir(self) -> int:
-        config_path = self.run_dir / ckpt.CONFIG
-        history: list[dict[str, Any]] = []
-        if config_path.exists():
-            stored = read_run(self.run_dir)
-            differences = config_differences(stored["config"], self.config)
-            if differences:
-                raise GapError(
-                    f"{self.run_dir} holds a video run with a different configuration"
-                    f" ({'; '.join(differences)}); use another --out"
-                )
+        def differences(stored: dict[str, Any]) -> list[str]:
+            if stored.get("kind") != RUN_KIND:
+                raise GapError(f"{self.run_dir} holds a run that is not a video run")
+            old = VideoTrainConfig.from_dict(stored["config"])
+            found = config_differences(old, self.config)
             if stored["data"]["train_fingerprint"] != self._data["train_fingerprint"]:
-                raise GapError(
-                    f"{self.run_dir} was trained on different data ({stored['data']['path']});"
-                    " use another --out"
-                )
-            history = stored["history"]
-        elif self.run_dir.exists() and any(self.run_dir.iterdir()):
-            raise GapError(f"{self.run_dir} exists and is not a video training run")
+                found.append(f"data: {stored['data']['path']} -> {self._data['path']}")
+            return found
+
+        record = {
+            "kind": RUN_KIND,
+            "config": self.config.to_dict(),
+            "runtime": self.runtime.describe(),
+            "data": self._data,
+        }
+        stored = ckpt.prepare_run_dir(self.run_dir, differences, record, {}, write=False)
         checkpoint = self.run_dir / ckpt.CHECKPOINT
-        if config_path.exists() and checkpoint.exists():
+        if stored is not None and checkpoint.exists():
             self._load(checkpoint)
-        history.append(
-            {
-                "started": datetime.now(UTC).isoformat(timespec="seconds"),
-                "from_iteration": self.iteration,
-                "iterations": self.config.iterations,
-                "git_commit": ckpt.git_commit(),
-                "command": " ".join(sys.argv),
-            }
-        )
-        ckpt.write_json(
-            config_path,
-            {
-                "kind": RUN_KIND,
-                "config": self.config.to_dict(),
-                "git_commit": history[-1]["git_commit"],
-                "runtime": self.runtime.describe(),
-                "data": self._data,
-                "history": history,
-            },
-        )
+        entry = {"from_iteration": self.iteration, "iterations": self.config.iterations}
+        ckpt.prepare_run_dir(self.run_dir, differences, record, entry)
         return self.iteration
 
     def save(self) -> None:
@@ -469,4 +447,4 @@ class VideoTrainer:
         writer.add_scalar("held_out/mse", mse, self.iteration)
         writer.flush()
         self.metrics = {"iteration": self.iteration, "held_out/mse": mse}
-        ckpt.write_json(self.run_dir / METRICS, self.metrics)
+        ckpt.write_json(self.run_dir / ckpt.METRICS, self.metrics)

@@ -1,24 +1,17 @@
-"""Atomic writes: a figure or table appears under its final name only when complete."""
+"""Figures and episode GIFs, written atomically (`gap.files`)."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
-
-def temporary_twin(path: str | Path) -> Path:
-    """A sibling name to write to before ``os.replace`` onto ``path`` (same suffix)."""
-    path = Path(path)
-    return path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+from gap.files import atomic_open
 
 
 def save_figure(figure, path: str | Path, **kwargs) -> Path:
-    """Save a matplotlib figure atomically, creating the parent folder."""
+    """Save a matplotlib figure atomically (its format from the suffix), creating the folder."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = temporary_twin(path)
-    figure.savefig(temporary, **kwargs)
-    os.replace(temporary, path)
+    with atomic_open(path, binary=True) as file:
+        figure.savefig(file, format=path.suffix.lstrip("."), **kwargs)
     return path
 
 
@@ -37,13 +30,13 @@ def save_gif(frames, path: str | Path, scale: int = 3, frame_seconds: float = 0.
         images.append(
             small.resize((small.width * scale, small.height * scale), Image.Resampling.NEAREST)
         )
-    temporary = temporary_twin(path)
-    images[0].save(
-        temporary,
-        save_all=True,
-        append_images=images[1:],
-        duration=round(frame_seconds * 1000),
-        loop=0,
-    )
-    os.replace(temporary, path)
+    with atomic_open(path, binary=True) as file:
+        images[0].save(
+            file,
+            format="GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=round(frame_seconds * 1000),
+            loop=0,
+        )
     return path

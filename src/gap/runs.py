@@ -1,11 +1,19 @@
-"""Atomic checkpoint files, weight snapshots and the run directory's metadata (resolved
-config, git commit)."""
+"""The run folder's format, one place for it: its file names, atomic writes, checkpoints,
+weight snapshots, the resolved config with the git commit (`prepare_run_dir`), and reading
+any of them back with one clear line when the file is damaged.
+
+A latent model's run folder (`gap train`) holds ``config.json``, ``checkpoint.pt``,
+``metrics.json`` and ``metrics.jsonl`` (held-out evaluations), ``snapshots/`` and ``tb/``;
+a RIG run and a video model's run keep the same ``config.json`` and ``checkpoint.pt`` names.
+"""
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
+import sys
+from collections.abc import Callable
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -13,31 +21,20 @@ import numpy as np
 import torch
 
 from gap.errors import GapError
+from gap.files import atomic_open, write_text
 
 CHECKPOINT = "checkpoint.pt"
 CONFIG = "config.json"
+METRICS = "metrics.json"  # the latest held-out evaluation
+METRICS_LOG = "metrics.jsonl"  # one line per held-out evaluation
 # weights only, one file per snapshot iteration (TrainConfig.snapshot_every)
 SNAPSHOTS = "snapshots"
 
 
-def atomic_write_bytes(path: Path, write: Any) -> None:
-    """Call ``write(file)`` on a temporary file beside ``path``, then rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as file:
-            write(file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write ``payload`` with torch.save so that a crash never leaves a half-written file."""
-    atomic_write_bytes(path, lambda file: torch.save(payload, file))
+    with atomic_open(path, binary=True) as file:
+        torch.save(payload, file)
 
 
 def load_checkpoint(path: Path, device: torch.device) -> dict[str, Any]:
@@ -82,14 +79,55 @@ def model_file(run_dir: Path, iteration: int | None = None) -> Path:
 
 def write_json(path: Path, values: dict[str, Any]) -> None:
     text = json.dumps(values, indent=2, sort_keys=True) + "\n"
-    atomic_write_bytes(path, lambda file: file.write(text.encode()))
+    write_text(path, text)
 
 
 def read_json(path: Path) -> dict[str, Any]:
+    """A run folder's JSON file, or one line naming it when it is missing or damaged."""
     try:
         return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as error:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         raise GapError(f"cannot read {path}: {error}") from error
+
+
+def prepare_run_dir(
+    run_dir: Path,
+    differences: Callable[[dict[str, Any]], list[str]],
+    record: dict[str, Any],
+    entry: dict[str, Any],
+    write: bool = True,
+) -> dict[str, Any] | None:
+    """Start or resume the run in ``run_dir``; returns the stored record (None: a new run).
+
+    A folder that holds a run is resumed only when ``differences(stored)`` is empty (else
+    one line lists them); any other non-empty folder is refused. With ``write`` the folder's
+    ``config.json`` becomes ``record`` plus the git commit and the history of starts, the
+    last of them ``entry`` with the time, the commit and the command line.
+    """
+    config_path = Path(run_dir) / CONFIG
+    stored, history = None, []
+    if config_path.exists():
+        stored = read_json(config_path)
+        found = differences(stored)
+        if found:
+            raise GapError(
+                f"{run_dir} holds a run with other settings ({'; '.join(found)}); use another --out"
+            )
+        history = stored.get("history", [])
+    elif Path(run_dir).exists() and any(Path(run_dir).iterdir()):
+        raise GapError(f"{run_dir} exists and is not a training run directory")
+    if write:
+        commit = git_commit()
+        history.append(
+            {
+                "started": datetime.now(UTC).isoformat(timespec="seconds"),
+                **entry,
+                "git_commit": commit,
+                "command": " ".join(sys.argv),
+            }
+        )
+        write_json(config_path, {**record, "git_commit": commit, "history": history})
+    return stored
 
 
 def git_commit() -> str:

@@ -5,11 +5,16 @@ from __future__ import annotations
 import argparse
 import sys
 
+from gap.data import load
 from gap.env_ids import ENV_IDS
 from gap.errors import GapError
 from gap.models.registry import MODEL_NAMES
+from gap.rig.config import PRESETS as RIG_PRESETS
+from gap.rig.train import RigTrainer
 from gap.training.config import DEVICES, PRECISIONS
+from gap.training.distributed import check_nproc, spawn
 from gap.training.presets import PRESETS
+from gap.training.trainer import Trainer
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -145,13 +150,6 @@ def build_config(args: argparse.Namespace):
 
 def train(context, config, data_path: str, out: str, expected_env: str | None, progress: bool):
     """Train one run: in this process (``context`` None) or as one rank of `--nproc`."""
-    from gap import data  # the lead's loader; imported here so this module always imports
-
-    load = getattr(data, "load", None)
-    if load is None:
-        raise GapError("this build has no dataset loader (gap.data.load)")
-    from gap.training.trainer import Trainer
-
     trainer = Trainer(
         config,
         load(data_path),
@@ -167,8 +165,6 @@ def train(context, config, data_path: str, out: str, expected_env: str | None, p
 
 
 def run(args: argparse.Namespace) -> int:
-    from gap.training.distributed import check_nproc, spawn
-
     if args.model == "rig":
         return _run_rig(args)
     config = build_config(args)
@@ -187,9 +183,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_rig(args: argparse.Namespace) -> int:
     """RIG: the VAE (the VAE flags above apply to it) and then SAC in the live scene."""
-    from gap.rig.config import PRESETS as RIG_PRESETS
-    from gap.rig.train import RigTrainer
-
     config = RIG_PRESETS[args.preset]().with_overrides(
         steps=args.steps, seed=args.seed, device=args.device, vae_iterations=args.iterations
     )

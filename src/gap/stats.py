@@ -1,5 +1,6 @@
-"""Small statistics shared by the experiments: confidence intervals for success rates and
-the tests that compare planners: paired on the same trials, or over training runs."""
+"""Small statistics shared by the experiments: standard errors, confidence intervals for
+success rates and the tests that compare planners: paired on the same trials, or over
+training runs."""
 
 from __future__ import annotations
 
@@ -8,6 +9,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+
+def standard_error(values: np.ndarray) -> float:
+    """The standard error of the mean of ``values`` (0 for fewer than two)."""
+    return float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:

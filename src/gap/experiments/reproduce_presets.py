@@ -1,0 +1,139 @@
+"""The presets of `gap reproduce`: what one reproduction runs, and each model's training."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from gap.experiments.diagnose import DiagnoseConfig
+from gap.planning.cem import CEMConfig
+from gap.training.presets import PRESETS as TRAIN_PRESETS
+
+SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
+
+
+@dataclass(frozen=True)
+class ReproducePreset:
+    """What one reproduction runs; `train` names the training preset of every model."""
+
+    name: str
+    episodes: int
+    steps: int
+    models: tuple[str, ...]
+    train: str
+    iterations: int | None  # None: the training preset's own
+    eval_trials: int
+    oracle_trials: int
+    error_sequences: int
+    error_starts: int
+    theorem_trials: int
+    tasks: tuple[int, ...] = (1, 2, 3, 4)
+    workers: int = 2
+    cem: CEMConfig = CEMConfig()  # the planner's settings in Experiment 2
+    cost: str = "latent"  # the planning cost (gap.planning.latent_mpc.COSTS); paper: latent
+    # actions executed of each plan before replanning in Experiment 2 (the paper's 15: one
+    # replan per 30-step episode); `gap diagnose` keeps its own (`diagnose.replan_every`)
+    replan_every: int = 15
+    # `gap diagnose` of every model, on these tasks (one per scene), with these settings
+    diagnose_tasks: tuple[int, ...] = ()
+    diagnose: DiagnoseConfig = DiagnoseConfig()
+    # Experiment 3 (`gap video train` preset of every SVG variant, and the prior samples per
+    # held-out window of `gap video error`); `gap reproduce --no-video` skips the stage
+    video: str = "quick"
+    video_samples: int = 5
+    # Scenes whose data and training budget differ from `episodes` and `iterations`:
+    # scene -> (episodes, iterations); every model of the scene gets the same budget.
+    scene_budgets: dict[str, tuple[int, int | None]] = field(default_factory=dict)
+
+    def budget(self, scene: str) -> tuple[int, int | None]:
+        """(episodes, iterations) of ``scene``; iterations None: the training preset's own."""
+        return self.scene_budgets.get(scene, (self.episodes, self.iterations))
+
+    def episodes_for(self, scene: str) -> int:
+        """Episodes collected and trained on in ``scene``."""
+        return self.budget(scene)[0]
+
+
+PRESETS = {
+    # Measured on the 2-core CPU: docs/history.md has every demo.
+    "quick": ReproducePreset(
+        name="quick",
+        episodes=400,
+        steps=50,
+        models=("gap", "standard"),
+        train="quick",
+        iterations=None,
+        eval_trials=100,
+        oracle_trials=0,
+        error_sequences=1000,
+        error_starts=1,
+        theorem_trials=500,
+        # Replanning every 3 steps (tuned on other trial seeds, docs/history.md "Replanning
+        # every 3 steps"): GAP 38 -> 58 % on Task 1, 66 -> 94 % on Task 4; Standard no lower
+        replan_every=3,
+        # step h of the plan weighted by h (docs/history.md, "The planning cost, not the
+        # init"): no worse than the paper's mean over steps in any model and task measured
+        # (Standard Task 4 34 -> 52 %, Task 1 12 -> 29 %; GAP Task 1 44 -> 53 %, Task 4 100
+        # -> 99 %), and the same on other trial seeds (Standard Task 4 27 -> 48 %, GAP Task 1
+        # 43 -> 48 %); the paper preset keeps the paper's
+        cost="latent-ramp",
+        # every task: the report then says why a model fails where it does (the costs or
+        # the dynamics; Task 2 is where GAP and Standard trade places from seed to seed and
+        # host to host); 5-6 minutes each on the 2-core CPU, replanning at the paper's 15 in
+        # every row (at 3 it took 4.1x as long)
+        diagnose_tasks=(1, 2, 3, 4),
+        diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
+        # 4x the data on both scenes (docs/history.md, "Replanning more often, fewer CEM
+        # samples, more data": Task 4 17 % on 400 episodes, 77 % on 1,600). With the
+        # zero-initialised dynamics GAP's held-out errors at 5,000 block iterations beat
+        # those of the He-initialised 8,000, and it planned Task 1 at 15 and 44 % (training
+        # seeds 1 and 2). The door keeps 5,000: at 3,000 GAP opened it in 100 % of the
+        # trials but Standard in 16 %. Even at 5,000 Standard opens it in 34 % with the
+        # paper's mean-over-steps cost, and in 93 % with the last step's (docs/history.md,
+        # "The planning cost, not the init"). The blocks then doubled to 10,000: GAP's Task 1
+        # went from 22 / 34 / 8 % to 41 / 47 / 47 % on training seeds 0 / 1 / 2 (resumed
+        # from 5,000 on a float32 host; docs/history.md, "The block budget").
+        scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
+    ),
+    "paper": ReproducePreset(
+        name="paper",
+        episodes=2000,
+        steps=50,
+        models=("gap", "gap-no-goal", "gap-no-residual", "standard", "inverse", "rig"),
+        train="paper",
+        iterations=None,
+        eval_trials=200,
+        oracle_trials=20,
+        error_sequences=1000,
+        error_starts=5,
+        theorem_trials=500,
+        diagnose_tasks=(1, 2, 3, 4),
+        video="paper",
+    ),
+    "smoke": ReproducePreset(
+        name="smoke",
+        episodes=4,
+        steps=35,
+        models=("gap", "standard"),
+        train="smoke",
+        iterations=None,
+        eval_trials=2,
+        oracle_trials=0,
+        error_sequences=12,
+        error_starts=1,
+        theorem_trials=20,
+        cem=CEMConfig(samples=40, elites=4),
+        diagnose_tasks=(1,),
+        diagnose=DiagnoseConfig(trials=2, samples=20, sequences=6, starts=1, workers=1),
+        video="smoke",
+        video_samples=2,
+        scene_budgets={"blocks": (5, 4)},  # exercises a per-scene budget
+    ),
+}
+
+
+def train_config(preset: ReproducePreset, scene: str, model: str, device: str = "auto"):
+    """The TrainConfig of ``model`` in ``scene``: the training preset with the scene's budget."""
+    config = TRAIN_PRESETS[preset.train](model)
+    episodes, iterations = preset.budget(scene)
+    config = replace(config, device=device, episodes=episodes)
+    return config if iterations is None else replace(config, iterations=iterations)
