@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml scripts/setup.sh
 	touch $(STAMP)
 
 # The quick reproduction: data, GAP and Standard on both scenes, the theorem study,
-# Experiments 1 and 2, `gap diagnose` on Tasks 1, 2 and 4, then reproduce/quick/report.md
+# Experiments 1 and 2, `gap diagnose` on Tasks 1-4, then reproduce/quick/report.md
 # (Experiment 3, the video models, is left to `gap reproduce --preset quick`: 25 min more).
 # Resumes where it stopped.
 demo: $(STAMP)

@@ -54,7 +54,8 @@ class ReproducePreset:
 
 
 PRESETS = {
-    # Measured on the 2-core CPU: docs/history.md has every demo.
+    # Every setting beyond the paper is measured: docs/models.md, "Why the quick preset is
+    # what it is" (the table), and docs/history.md (the measurements and every demo).
     "quick": ReproducePreset(
         name="quick",
         episodes=400,
@@ -67,31 +68,10 @@ PRESETS = {
         error_sequences=1000,
         error_starts=1,
         theorem_trials=500,
-        # Replanning every 3 steps (tuned on other trial seeds, docs/history.md "Replanning
-        # every 3 steps"): GAP 38 -> 58 % on Task 1, 66 -> 94 % on Task 4; Standard no lower
         replan_every=3,
-        # step h of the plan weighted by h (docs/history.md, "The planning cost, not the
-        # init"): no worse than the paper's mean over steps in any model and task measured
-        # (Standard Task 4 34 -> 52 %, Task 1 12 -> 29 %; GAP Task 1 44 -> 53 %, Task 4 100
-        # -> 99 %), and the same on other trial seeds (Standard Task 4 27 -> 48 %, GAP Task 1
-        # 43 -> 48 %); the paper preset keeps the paper's
         cost="latent-ramp",
-        # every task: the report then says why a model fails where it does (the costs or
-        # the dynamics; Task 2 is where GAP and Standard trade places from seed to seed and
-        # host to host); 5-6 minutes each on the 2-core CPU, replanning at the paper's 15 in
-        # every row (at 3 it took 4.1x as long)
         diagnose_tasks=(1, 2, 3, 4),
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
-        # 4x the data on both scenes (docs/history.md, "Replanning more often, fewer CEM
-        # samples, more data": Task 4 17 % on 400 episodes, 77 % on 1,600). With the
-        # zero-initialised dynamics GAP's held-out errors at 5,000 block iterations beat
-        # those of the He-initialised 8,000, and it planned Task 1 at 15 and 44 % (training
-        # seeds 1 and 2). The door keeps 5,000: at 3,000 GAP opened it in 100 % of the
-        # trials but Standard in 16 %. Even at 5,000 Standard opens it in 34 % with the
-        # paper's mean-over-steps cost, and in 93 % with the last step's (docs/history.md,
-        # "The planning cost, not the init"). The blocks then doubled to 10,000: GAP's Task 1
-        # went from 22 / 34 / 8 % to 41 / 47 / 47 % on training seeds 0 / 1 / 2 (resumed
-        # from 5,000 on a float32 host; docs/history.md, "The block budget").
         scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
     ),
     "paper": ReproducePreset(

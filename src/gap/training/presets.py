@@ -53,25 +53,12 @@ QUICK_MODEL = ModelConfig(
 
 
 def quick(model: str) -> TrainConfig:
-    """The quick reproduction's schedule: about 7 minutes per model on the 2-core CPU.
-
-    Every model alike: 5,000 iterations at batch 32, lr 3e-4, on the first 400 episodes, the
-    horizon growing by one every 150 iterations to 15 (the planning horizon), with the
-    objective `QUICK_MODEL`. Measured with `gap diagnose` on Task 1 (20 trials, CEM with 300
-    samples, the same seeds in every row) against the paper's objective at the old quick
-    schedule (K = 400, cap 6): docs/models.md has the table. Scoring 3 random consistency
-    steps instead of all 15 runs an iteration at H = 15 about 1.6x faster with the same
-    held-out latent error at equal iterations, which pays for the 5,000 iterations (4,000 at
-    all steps: 17 % on Task 1; 5,000 at 3 steps: docs/history.md). Earlier choices, by the
-    held-out image error on 400 block episodes: lr 3e-4 leaves the "mean target" plateau
-    after 300-400 iterations; at 1e-3 the encoder's ReLUs died (before He init).
-    `gap reproduce --preset quick` sets its own budget per scene: 1,600 episodes of each, and
-    10,000 iterations on the blocks, where GAP planned Task 1 about twice as often as after
-    5,000 (docs/history.md, "The block budget").
-
-    Models that condition on the goal image take half their goals from anywhere in the
-    episode (`episode_goal_fraction` 0.5; docs/history.md, "Hindsight goals let GAP learn that
-    any push helps"); the others keep 0, so their batches are the paper's sampler's.
+    """The quick reproduction's schedule, every model alike: 5,000 iterations at batch 32,
+    lr 3e-4, on the first 400 episodes, the horizon growing by one every 150 iterations to
+    15 (the planning horizon), with the objective `QUICK_MODEL`; the models that condition
+    on the goal image take half their goals from anywhere in the episode. `gap reproduce
+    --preset quick` sets its own budget per scene. Each choice's measurement:
+    docs/models.md, "Why the quick preset is what it is".
     """
     goal_conditioned = model in MODELS and MODELS[model].conditioning == "goal"
     return TrainConfig(

@@ -199,26 +199,6 @@ def train_step(
     return {"total": total.detach(), **terms}
 
 
-def seconds_per_iteration(config: VideoTrainConfig, iterations: int = 3) -> float:
-    """Mean wall seconds of a training iteration of ``config`` on random data, after one
-    warm-up iteration: how the quick preset's iteration count is sized."""
-    runtime = resolve_runtime(config.device, config.precision)
-    torch.manual_seed(config.seed)
-    model = build_svg(config.svg).to(runtime.device).train()
-    optimizer = make_optimizer(model, config.svg)
-    noise = torch.Generator(device=runtime.device).manual_seed(config.seed)
-    batch, length, device = config.svg.batch_size, config.svg.length, runtime.device
-    frames = torch.rand(batch, length, 3, 64, 64, generator=noise, device=device)
-    actions = torch.rand(batch, length - 1, config.svg.action_dim, generator=noise, device=device)
-    train_step(model, optimizer, frames, actions, noise, runtime)
-    started = time.perf_counter()
-    for _ in range(iterations):
-        train_step(model, optimizer, frames, actions, noise, runtime)
-    if runtime.device.type == "cuda":
-        torch.cuda.synchronize(runtime.device)
-    return (time.perf_counter() - started) / iterations
-
-
 @torch.no_grad()
 def held_out_mse(
     model: SVGModel, test: VideoSequences, windows: int, seed: int, device: torch.device
