@@ -22,7 +22,7 @@ from gap.training.trainer import TrainingInterrupted
 from gap.video.datasets import WindowSpec
 from gap.video.error import CSV_NAME, GRID_NAME, METRICS, PLOT_NAME, SUMMARIES, per_step_errors
 from gap.video.sources import load_held_out, load_sequences
-from gap.video.train import VideoTrainer, load_model, seconds_per_iteration, smoke, to_tensors
+from gap.video.train import VideoTrainer, load_model, smoke, to_tensors
 
 torch.set_num_threads(1)
 
@@ -223,7 +223,3 @@ def test_bad_inputs_are_clear_errors(data_path, tmp_path):
         run(parse("error", "--runs", str(empty), "--out", str(tmp_path / "report")))
     with pytest.raises(SystemExit):
         parse("train", "--data", str(data_path), "--format", "mp4", "--model", "svg")
-
-
-def test_iteration_timer_measures_a_smoke_step():
-    assert seconds_per_iteration(smoke("svg", WINDOW), iterations=1) > 0

@@ -1,11 +1,13 @@
-"""The atomic file writers of gap.viz.files."""
+"""The atomic writes of gap.files and the figure and GIF writers of gap.viz.files."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from gap.envs import make_task_env
+from gap.files import atomic_open, write_text
 from gap.viz.files import save_gif
 
 
@@ -26,3 +28,16 @@ def test_gif_holds_every_rendered_frame_enlarged_and_close_in_colour(tmp_path):
             shown = np.asarray(gif.convert("RGB")).astype(int)
             assert np.array_equal(shown[::3, ::3], shown[2::3, 2::3])  # 3 x 3 blocks
             assert np.abs(shown[::3, ::3] - frame).mean() < 3  # 256 colours per frame
+
+
+def test_an_interrupted_atomic_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
+    target = tmp_path / "sub" / "table.csv"
+    write_text(target, "old\n")  # creates the folder
+    with pytest.raises(RuntimeError), atomic_open(target) as file:
+        file.write("half a table")
+        raise RuntimeError("killed mid-write")
+    assert target.read_text() == "old\n"
+    assert [p.name for p in target.parent.iterdir()] == ["table.csv"]
+    with atomic_open(target, binary=True) as file:
+        file.write(b"new")
+    assert target.read_bytes() == b"new"
