@@ -32,11 +32,11 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from gap.data.dataset import Dataset
 from gap.models.registry import MODEL_NAMES, build_model
 from gap.training.batches import to_device
 from gap.training.presets import PRESETS
 from gap.training.runtime import cpu_name, native_bf16
-from gap.training.synthetic import toy_dataset
 from gap.training.trainer import Trainer
 
 
@@ -135,7 +135,12 @@ def main() -> None:
         peak_name, peak = "fp32", fp32_peak
     print(f"matmul {args.matmul_size}^2: fp32 {fp32_peak:.0f} GFLOP/s, {peak_name} {peak:.0f}")
 
-    dataset = toy_dataset(episodes=40, steps=50, blocks=3)
+    rng = np.random.default_rng(0)  # the step's cost does not depend on what the frames show
+    dataset = Dataset(
+        env_id="gap/Blocks-v0",
+        frames=rng.integers(0, 256, size=(40, 51, 64, 64, 3), dtype=np.uint8),
+        actions=rng.uniform(-1, 1, size=(40, 50, 4)).astype(np.float32),
+    )
     config = replace(
         PRESETS[args.preset](args.model),
         batch_size=args.batch_size,

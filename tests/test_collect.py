@@ -29,7 +29,6 @@ def test_dataset_shapes_and_states(tiny_blocks_dataset):
     assert data.states["hand_pos"].shape == (6, 36, 3)
     assert data.states["block_pos"].shape == (6, 36, 3, 2)
     assert data.frames.flags.c_contiguous
-    assert list(data.episode_starts) == [0, 36, 72, 108, 144, 180, 216]
 
 
 def test_episode_boundaries_match_fresh_resets(tiny_blocks_dataset):

@@ -343,7 +343,7 @@ def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_pat
     import json
     from dataclasses import asdict
 
-    import gap.experiments.evaluate as evaluate_module
+    import gap.experiments.diagnose as diagnose_module
     from gap.experiments.diagnose import DiagnoseConfig, _run_row
     from gap.experiments.evaluate import EvalConfig
     from gap.experiments.reproduce import _same_protocol
@@ -366,7 +366,7 @@ def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_pat
     stored["cem"] = {**stored["cem"], "noise_beta": 0.0}
     (tmp_path / "summary.json").write_text(json.dumps({"config": stored, "successes": 1}))
     evaluated = []
-    monkeypatch.setattr(evaluate_module, "evaluate", lambda *args: evaluated.append(args))
+    monkeypatch.setattr(diagnose_module, "evaluate", lambda *args: evaluated.append(args))
     assert _run_row(None, "row", config, tmp_path, 10)["successes"] == 1
     assert not evaluated
     other = {"config": {**stored, "disagreement": 3.0}, "successes": 1}

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_equivalence import skip_on_another_kind_of_host
 
 from gap.envs import make_task_env
 from gap.experiments.reproduce import PRESETS, VideoData, reproduce, train_config
@@ -65,6 +66,7 @@ def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
 def test_smoke_reproduction_plans_the_trials_the_code_before_the_cleanup_planned(
     smoke_reproduction,
 ):
+    skip_on_another_kind_of_host()
     out, report = smoke_reproduction
     recorded = Path(__file__).parent / "data" / "equivalence" / "smoke"
     tables = sorted(recorded.glob("*/task*/trials.csv"))

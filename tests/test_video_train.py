@@ -12,12 +12,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from toy_world import toy_dataset
 
 from gap.commands.video import configure_parser, run
 from gap.data.storage import write_dataset
 from gap.errors import GapError
 from gap.runs import CHECKPOINT, CONFIG, load_checkpoint
-from gap.training.synthetic import toy_dataset
 from gap.training.trainer import TrainingInterrupted
 from gap.video.datasets import WindowSpec
 from gap.video.error import CSV_NAME, GRID_NAME, METRICS, PLOT_NAME, SUMMARIES, per_step_errors

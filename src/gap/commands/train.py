@@ -10,7 +10,6 @@ from gap.env_ids import ENV_IDS
 from gap.errors import GapError
 from gap.models.registry import MODEL_NAMES
 from gap.rig.config import PRESETS as RIG_PRESETS
-from gap.rig.train import RigTrainer
 from gap.training.config import DEVICES, PRECISIONS
 from gap.training.distributed import check_nproc, spawn
 from gap.training.presets import PRESETS
@@ -183,6 +182,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_rig(args: argparse.Namespace) -> int:
     """RIG: the VAE (the VAE flags above apply to it) and then SAC in the live scene."""
+    # imported here only: SAC trains in the live scene, which brings MuJoCo, and training a
+    # latent model must run where MuJoCo cannot (tests/test_scaleout.py)
+    from gap.rig.train import RigTrainer
+
     config = RIG_PRESETS[args.preset]().with_overrides(
         steps=args.steps, seed=args.seed, device=args.device, vae_iterations=args.iterations
     )

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from gap.errors import GapError
 from gap.training.config import DEVICES
+from gap.video.error import per_step_errors  # skimage and matplotlib, only when scoring
 from gap.video.sources import FORMAT_WINDOWS, FORMATS, fingerprint, load_held_out, load_sequences
 from gap.video.svg import VARIANTS
 from gap.video.train import PRESETS, VideoTrainer, read_run, with_data
@@ -79,8 +80,6 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_error(args: argparse.Namespace) -> int:
     """`gap video error`: score the runs on the held-out windows they were trained beside."""
-    from gap.video.error import per_step_errors  # skimage and matplotlib, only when scoring
-
     stored = [read_run(run) for run in args.runs]
     sources = {(s["data"]["path"], s["data"]["format"], s["config"].window) for s in stored}
     if len(sources) > 1:

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+import gap.envs  # noqa: F401  (registers the environments in this worker)
+from gap.data.storage import write_dataset
 from gap.envs import ENV_IDS, KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.files import atomic_open
@@ -108,8 +110,6 @@ def collect_shard(env_id: str, seed: int, start: int, stop: int, steps: int):
     """Episodes ``start .. stop - 1`` of one run as the arrays of one shard file."""
     import gymnasium as gym
 
-    import gap.envs  # noqa: F401  (registers the environments in this worker)
-
     env = gym.make(env_id).unwrapped
     try:
         episodes = [collect_episode(env, episode_seed(seed, i), steps) for i in range(start, stop)]
@@ -170,8 +170,6 @@ def collect(
     ``ray``: run the shards as tasks on the Ray cluster at this address (``auto``, ``local``
     or host:port) instead of ``config.workers`` local processes; the shards they return are
     written here as they arrive, so the dataset is the same byte for byte."""
-    from gap.data.storage import write_dataset
-
     config.validate()
     out = Path(out)
     if out.exists():

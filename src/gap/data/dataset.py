@@ -31,11 +31,6 @@ class Dataset:
         """Actions per episode (frames per episode is one more)."""
         return self.actions.shape[1]
 
-    @property
-    def episode_starts(self) -> np.ndarray:
-        """Index of each episode's first frame in the flattened frame array, plus the end."""
-        return np.arange(self.num_episodes + 1) * (self.steps + 1)
-
     def split(self, held_out_fraction: float, seed: int = 0) -> tuple[Dataset, Dataset]:
         """Split by episode into (train, held_out); the held-out set gets at least one episode."""
         order = np.random.default_rng(seed).permutation(self.num_episodes)

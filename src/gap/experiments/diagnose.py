@@ -37,9 +37,27 @@ import torch
 from tqdm import tqdm
 
 from gap.env_ids import KNOWN_ENV_IDS
+from gap.envs import make_task_env
 from gap.errors import GapError
+from gap.experiments.evaluate import (
+    EvalConfig,
+    check_replan_every,
+    evaluate,
+    stored_eval_config,
+    task_env_id,
+)
+from gap.experiments.model_error import true_rollouts
 from gap.files import atomic_open, write_text
+from gap.models.base import images_to_tensor
+from gap.models.diagnostics import latent_rollout_errors, shuffled_action_errors
+from gap.models.registry import load_model
+from gap.planning.blur import blurred_pixel_frame_cost
+from gap.planning.cem import CEMConfig, cem, make_generator
+from gap.planning.episodes import MPCConfig, trial_seed
+from gap.planning.latent_mpc import COSTS, PRECISIONS, LatentPlanner
+from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
 from gap.runs import CONFIG, METRICS, read_json
+from gap.training.runtime import resolve_device
 from gap.viz.files import save_figure
 
 
@@ -65,8 +83,6 @@ class DiagnoseConfig:
                 raise GapError(f"--{name} must be at least 1, got {getattr(self, name)}")
         if self.sequences < 2:
             raise GapError("--sequences must be at least 2 (the probes shuffle actions)")
-        from gap.experiments.evaluate import check_replan_every
-
         check_replan_every(self.replan_every)
 
 
@@ -118,7 +134,6 @@ class SceneCheck:
 
 def _latent_frame_cost(model, device):
     """A `FrameCost`: the model's latent distance of each final frame to its goal latent."""
-    from gap.models.base import images_to_tensor
 
     @torch.no_grad()
     def cost(frames: np.ndarray, goals: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -140,10 +155,6 @@ def _run_row(
 ) -> dict:
     """Success of one planning row; reuses a finished row with the same settings. ``cost``
     is recorded for the learned rows (the simulator rows ignore it)."""
-    from gap.experiments.evaluate import EvalConfig, evaluate, stored_eval_config
-    from gap.planning.cem import CEMConfig
-    from gap.planning.episodes import MPCConfig
-
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
     eval_config = EvalConfig(
         task=config.task,
@@ -171,10 +182,6 @@ def _run_row(
 
 def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> dict[str, dict]:
     """Row name -> eval summary: the oracle, sim + pixel, and per model its two rows."""
-    from gap.planning.blur import blurred_pixel_frame_cost
-    from gap.planning.cem import CEMConfig
-    from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
-
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
     simulated = {
         ("oracle", "oracle"): None,
@@ -201,8 +208,6 @@ def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> di
 
 def learned_planner(model, cem_config, config: DiagnoseConfig, device):
     """Latent MPC with the model's dynamics and ``config.cost``."""
-    from gap.planning.latent_mpc import LatentPlanner
-
     return LatentPlanner(model, cem_config, device, config.precision, config.cost)
 
 
@@ -227,18 +232,6 @@ def probe_models(
     """Run the dynamics probes of every model on the same random sequences and starts (its
     plans scored as `planning_rows` scores them), and the scene check of the pixel costs on
     those sequences."""
-    from gap.envs import make_task_env
-    from gap.experiments.model_error import true_rollouts
-    from gap.models.base import images_to_tensor
-    from gap.models.diagnostics import (
-        latent_rollout_errors,
-        shuffled_action_errors,
-    )
-    from gap.planning.blur import blurred_pixel_frame_cost
-    from gap.planning.cem import CEMConfig, cem, make_generator
-    from gap.planning.episodes import trial_seed
-    from gap.planning.oracle import pixel_frame_cost
-
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
     low = torch.full((4,), -1.0, device=device)
     env = make_task_env(config.task, config.env_id)
@@ -338,7 +331,6 @@ def probe_models(
 def heldout_closeness(run: Path, model) -> dict[str, int]:
     """`Probes.heldout_steps_closer` and `heldout_steps` from a run folder's last held-out
     evaluation; empty where the run logged none (older runs, or a bare checkpoint file)."""
-
     metrics, config = run / METRICS, run / CONFIG
     if not (metrics.is_file() and config.is_file()):
         return {}
@@ -562,10 +554,6 @@ def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -
 def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "auto") -> list:
     """Every row and probe for the models in ``runs`` (none: the simulator rows and the
     scene check alone); returns the verdict lines."""
-    from gap.experiments.evaluate import task_env_id
-    from gap.models.registry import load_model
-    from gap.training.runtime import resolve_device
-
     config.validate()
     env_ids = {task_env_id(run, config.task, config.env_id) for run in runs}
     if len(env_ids) > 1:
@@ -592,8 +580,6 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    from gap.planning.latent_mpc import COSTS, PRECISIONS
-
     defaults = DiagnoseConfig()
     parser.add_argument(
         "--run",

@@ -14,12 +14,19 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
+from gap.envs import make_task_env
 from gap.errors import GapError
 from gap.files import atomic_open, write_text
+from gap.models.registry import load_model
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes, trial_seed
+from gap.planning.latent_mpc import LatentPlanner
+from gap.planning.oracle import OraclePlanner
+from gap.rig.policy import is_rig_run, load_rig_policy
 from gap.runs import CONFIG, model_file, read_json
 from gap.stats import wilson_interval
+from gap.training.runtime import resolve_device
 from gap.viz.files import save_gif
 
 TASKS = (1, 2, 3, 4)
@@ -94,8 +101,6 @@ def evaluate(
 ):
     """Run ``config.trials`` episodes of ``config.task``; write CSV, JSON and GIF into ``out``
     (the JSON records ``source``, the model's run and iteration, when given)."""
-    from gap.envs import make_task_env
-
     validate(config)
     if getattr(planner, "acts_per_step", False):  # a policy (RIG) acts after every step
         config = replace(config, mpc=replace(config.mpc, replan_every=1))
@@ -203,16 +208,10 @@ def build_planner(
     """The oracle, latent MPC with the model trained in ``run`` (its checkpoint, or the
     weight snapshot of ``iteration``; rolled out at ``precision``, scored by ``cost``, see
     `gap.planning.latent_mpc`), or the policy of a RIG run; and its name."""
-    from gap.planning.latent_mpc import LatentPlanner
-    from gap.planning.oracle import OraclePlanner
-
     if oracle:
         return OraclePlanner(cem_config), "oracle"
     if run is None:
         raise GapError("give --run RUN_DIR (a trained model) or --oracle")
-    from gap.models.registry import load_model
-    from gap.rig.policy import is_rig_run, load_rig_policy
-    from gap.training.runtime import resolve_device
 
     torch_device = resolve_device(device)
     if is_rig_run(run):  # a policy, not a model to plan with: acts on every step
@@ -227,8 +226,6 @@ def build_planner(
 def run_env_id(run: str | Path, task: int) -> str | None:
     """The scene version a run was trained on (None: its folder records none); refuses a
     model trained on the other scene's data, in one line."""
-    from gap.env_ids import SCENE_VERSIONS, TASK_ENV
-
     config_file = Path(run) / CONFIG
     if not config_file.is_file():
         return None
@@ -242,8 +239,6 @@ def run_env_id(run: str | Path, task: int) -> str | None:
 def task_env_id(run: str | None, task: int, asked: str | None) -> str:
     """The scene version to play ``task`` in: ``asked`` (`--env`), else the run's, else the
     task's current one; a run and an ``asked`` version that differ are refused."""
-    from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
-
     trained = run_env_id(run, task) if run is not None else None
     if asked is not None:
         if asked not in SCENE_VERSIONS[TASK_ENV[task]]:

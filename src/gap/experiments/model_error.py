@@ -19,9 +19,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from gap.envs import make_task_env
 from gap.errors import GapError
 from gap.files import atomic_open
+from gap.models.base import images_to_tensor
+from gap.models.registry import load_model
 from gap.stats import standard_error
+from gap.training.runtime import resolve_device
 from gap.viz.files import save_figure
 
 
@@ -59,8 +63,6 @@ def prediction_errors(
     model, observation, actions: np.ndarray, true_frames: np.ndarray, device, chunk: int = 200
 ) -> np.ndarray:
     """Per-sequence, per-step image MSE (N, H) of a model's predictions from one state."""
-    from gap.models.base import images_to_tensor
-
     image = images_to_tensor(observation["observation"][None], device)
     goal = images_to_tensor(observation["desired_goal"][None], device)
     z0 = model.encode(image, goal, image).mean
@@ -86,10 +88,6 @@ def model_label(model_name: str, run: str | Path) -> str:
 
 def run_experiment(runs: list[str], config: ModelErrorConfig, device: str = "auto"):
     """Per model and group: (per-step mean, per-step s.e., overall mean, overall s.e.)."""
-    from gap.envs import make_task_env
-    from gap.models.registry import load_model
-    from gap.training.runtime import resolve_device
-
     config.validate()
     torch_device = resolve_device(device)
     models = {}

@@ -13,23 +13,51 @@ diagnosis, Experiment 3 and the report run here.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import torch
+
+from gap.data import load
+from gap.data.collect import CollectConfig, collect
 from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
 from gap.errors import GapError
-from gap.experiments.diagnose import REMOVED_DIAGNOSE_FIELDS, DiagnoseConfig
-from gap.experiments.evaluate import REMOVED_EVAL_FIELDS, drop_off_fields, stored_eval_config
+from gap.experiments.diagnose import REMOVED_DIAGNOSE_FIELDS, DiagnoseConfig, diagnose
+from gap.experiments.evaluate import (
+    REMOVED_EVAL_FIELDS,
+    EvalConfig,
+    build_planner,
+    drop_off_fields,
+    evaluate,
+    stored_eval_config,
+)
+from gap.experiments.model_error import (
+    ModelErrorConfig,
+    model_label,
+    run_experiment,
+    write_outputs,
+)
 from gap.experiments.report import FOUND_DONE_SECONDS, write_report
 from gap.experiments.reproduce_presets import PRESETS, SCENE_TASKS, ReproducePreset, train_config
 from gap.experiments.theorem import StudyConfig, plot_study, run_study, write_csv
+from gap.models.registry import MODEL_NAMES, MODELS
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
 from gap.planning.latent_mpc import COSTS
+from gap.rig.checkpoint import LATEST, POLICY
+from gap.rig.config import PRESETS as RIG_PRESETS
+from gap.rig.train import RigTrainer
 from gap.runs import CHECKPOINT
 from gap.scaleout.ray_cluster import Job, cluster, fan_out
+from gap.training.trainer import Trainer
+from gap.video.error import CSV_NAME, GRID_NAME, PLOT_NAME, per_step_errors
+from gap.video.sources import FORMAT_WINDOWS, load_sequences
+from gap.video.svg import VARIANTS
+from gap.video.train import PRESETS as VIDEO_PRESETS
+from gap.video.train import VideoTrainer, with_data
 
 
 @dataclass(frozen=True)
@@ -62,8 +90,6 @@ def reproduce(
 def _reproduce(
     preset: ReproducePreset, out: Path, device: str, video: VideoData | None, ray: str | None
 ) -> Path:
-    from gap.models.registry import MODELS
-
     out.mkdir(parents=True, exist_ok=True)
     (out / "preset.json").write_text(json.dumps(asdict(preset), indent=2))
     timings: dict[str, float] = {}
@@ -175,12 +201,6 @@ def _fan_out(preset, out: Path, datasets: dict, device: str, ray: str, timings: 
 
 def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) -> None:
     """Train the three SVG variants on the same windows, then score them side by side."""
-    from gap.video.error import CSV_NAME, GRID_NAME, PLOT_NAME, per_step_errors
-    from gap.video.sources import FORMAT_WINDOWS, load_sequences
-    from gap.video.svg import VARIANTS
-    from gap.video.train import PRESETS as VIDEO_PRESETS
-    from gap.video.train import VideoTrainer, with_data
-
     configs = {v: VIDEO_PRESETS[preset.video](v, FORMAT_WINDOWS[video.format]) for v in VARIANTS}
     train, test = load_sequences(video.path, video.format, configs["svg"].window)
     runs = []
@@ -205,8 +225,6 @@ def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) ->
 
 
 def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = None) -> Path:
-    from gap.data.collect import CollectConfig, collect
-
     path = out / "data" / scene
     if (path / "metadata.json").is_file():
         stored = json.loads((path / "metadata.json").read_text())
@@ -238,9 +256,6 @@ def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = N
 def _train(
     preset, out: Path, scene: str, model: str, data_path: Path, device: str, progress: bool = True
 ) -> Path:
-    from gap.data import load
-    from gap.training.trainer import Trainer
-
     run_dir = out / "runs" / f"{scene}-{model}"
     if model == "rig":  # the VAE, then SAC in the scene (gap.rig)
         return _train_rig(preset, run_dir, data_path, ENV_IDS[scene], device, progress)
@@ -264,17 +279,12 @@ def _train(
 def _train_rig(
     preset, run_dir: Path, data_path: Path, env_id: str, device: str, progress: bool
 ) -> Path:
-    from gap.rig.config import PRESETS as RIG_PRESETS
-    from gap.rig.train import RigTrainer
-
     config = RIG_PRESETS[preset.train]().with_overrides(device=device)
     RigTrainer(config, data_path, run_dir, expected_env=env_id, progress=progress).run()
     return run_dir
 
 
 def _trained_iterations(run_dir: Path) -> int:
-    import torch
-
     try:
         payload = torch.load(run_dir / CHECKPOINT, map_location="cpu", weights_only=True)
         return int(payload["iteration"])
@@ -294,14 +304,6 @@ def _theorem(preset: ReproducePreset, out: Path) -> None:
 
 
 def _model_error(preset: ReproducePreset, out: Path, runs: dict, device: str) -> None:
-    from gap.experiments.model_error import (
-        ModelErrorConfig,
-        model_label,
-        run_experiment,
-        write_outputs,
-    )
-    from gap.models.registry import MODELS
-
     target = out / "model-error"
     blocks_runs = {
         m: runs["blocks", m] for m in preset.models if ("blocks", m) in runs and m in MODELS
@@ -337,16 +339,12 @@ def _trained_since(output: Path, runs) -> bool:
 def _checkpoint_file(run: Path) -> Path:
     """The file a run rewrites whenever its model trains further: a latent model's
     checkpoint, or the pointer to a RIG run's newest policy checkpoint."""
-    from gap.rig.checkpoint import LATEST, POLICY
-
     checkpoint = run / CHECKPOINT
     return checkpoint if checkpoint.is_file() else run / POLICY / LATEST
 
 
 def _table_models(table: Path) -> set[str]:
     """The models an earlier Experiment 1 table holds (an extra model reruns it)."""
-    import csv
-
     if not table.is_file():
         return set()
     with open(table) as file:
@@ -355,8 +353,6 @@ def _table_models(table: Path) -> set[str]:
 
 def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> list[str]:
     """`gap diagnose` of the scene's models on ``task``; reuses the verdict when done."""
-    from gap.experiments.diagnose import diagnose
-
     target = out / "diagnose" / f"task{task}"
     summary = target / "summary.json"
     names = sorted(run.name for run in runs)
@@ -374,8 +370,6 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
 
 
 def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> dict:
-    from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
-
     target = out / "eval" / name / f"task{task}"
     summary_file = target / "summary.json"
     trials = preset.oracle_trials if name == "oracle" else preset.eval_trials
@@ -482,8 +476,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def _model_list(text: str) -> tuple[str, ...]:
-    from gap.models.registry import MODEL_NAMES
-
     models = tuple(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
     names = (*(m for m in MODEL_NAMES if m != "vae"), "rig")
     unknown = [m for m in models if m not in names]

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from gap.envs import make_task_env
 from gap.planning.cem import CEMConfig, cem
 
 FrameCost = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -47,8 +48,6 @@ _WORKER_ENV = None
 def _start_worker(task: int, env_id: str) -> None:
     global _WORKER_ENV
     import torch as worker_torch
-
-    from gap.envs import make_task_env
 
     worker_torch.set_num_threads(1)
     _WORKER_ENV = make_task_env(task, env_id)

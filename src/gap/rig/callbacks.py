@@ -18,6 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tqdm import tqdm
 
 from gap.env_ids import TASK_ENV, scene_of
+from gap.envs import make_task_env
 from gap.planning.cem import make_generator
 from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.rig.checkpoint import save_checkpoint
@@ -113,8 +114,6 @@ class RigCallback(BaseCallback):
     def evaluate(self) -> dict[str, float]:
         """Success of the deterministic policy on each of the scene's tasks (30 steps, the
         task's goal image), logged to TensorBoard and ``eval.jsonl``."""
-        from gap.envs import make_task_env
-
         began = time.perf_counter()
         policy = RigPolicy(self.latent_env.coder, self.model)
         rates = {}

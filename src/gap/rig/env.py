@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnv, VecEnvWrapper, VecMonitor
 
+import gap.envs  # noqa: F401  (registers the scenes in a worker process)
 from gap.rig.latent import LatentCoder, latent_reward
 
 
@@ -43,8 +44,6 @@ class FrameEnv(gym.Wrapper):
 
 def make_frame_env(env_id: str, steps: int) -> FrameEnv:
     """The scene ``env_id`` as a frame env of ``steps``-step episodes, in this process."""
-    import gap.envs  # noqa: F401  (registers the scenes in a worker process)
-
     return FrameEnv(gym.make(env_id).unwrapped, steps)
 
 

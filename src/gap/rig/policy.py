@@ -13,7 +13,10 @@ import numpy as np
 import torch
 
 from gap.errors import GapError
+from gap.models.registry import load_model
+from gap.rig.checkpoint import latest_checkpoint
 from gap.rig.latent import LatentCoder
+from gap.rig.sac import load_actor
 from gap.runs import CONFIG, read_json
 
 RUN_MODEL = "rig"  # config.json's config.model of a RIG run
@@ -58,10 +61,6 @@ class RigPolicy:
 
 def load_rig_policy(run: str | Path, device: torch.device) -> RigPolicy:
     """The policy of a RIG run's latest checkpoint, with the VAE it was trained on."""
-    from gap.models.registry import load_model
-    from gap.rig.checkpoint import latest_checkpoint
-    from gap.rig.sac import load_actor
-
     run = Path(run)
     stored = read_json(run / CONFIG)
     checkpoint = latest_checkpoint(run)

@@ -21,9 +21,19 @@ import numpy as np
 import torch
 
 import gap.runs as ckpt
+from gap.data import load
 from gap.errors import GapError
+from gap.models.registry import load_model
+from gap.rig.callbacks import RigCallback
+from gap.rig.checkpoint import latest_checkpoint, save_checkpoint
 from gap.rig.config import RigConfig, config_differences
+from gap.rig.env import make_training_env
+from gap.rig.latent import LatentCoder
+from gap.rig.sac import build_sac, load_sac
+from gap.training.presets import PRESETS
+from gap.training.runtime import resolve_device
 from gap.training.signals import stop_signals
+from gap.training.trainer import Trainer, TrainingInterrupted, check_env, dataset_fingerprint
 
 VAE_DIR = "vae"
 TIMING = "timing.json"
@@ -64,10 +74,6 @@ class RigTrainer:
         expected_env: str | None = None,
         progress: bool = True,
     ) -> None:
-        from gap.data import load
-        from gap.training.runtime import resolve_device
-        from gap.training.trainer import check_env, dataset_fingerprint
-
         self.config = config
         self.run_dir = Path(run_dir)
         self.progress = progress
@@ -115,8 +121,6 @@ class RigTrainer:
         """The run's own VAE, trained (or resumed) with the VAE preset; a given one as is."""
         if not self.own_vae:
             return self.vae_run
-        from gap.training.presets import PRESETS
-        from gap.training.trainer import Trainer
 
         vae_config = PRESETS[self.config.vae_preset]("vae")
         vae_config = replace(
@@ -139,14 +143,6 @@ class RigTrainer:
     # ---- SAC ---------------------------------------------------------------------------------
     def run(self) -> RigResult:
         from stable_baselines3.common.logger import configure
-
-        from gap.models.registry import load_model
-        from gap.rig.callbacks import RigCallback
-        from gap.rig.checkpoint import latest_checkpoint, save_checkpoint
-        from gap.rig.env import make_training_env
-        from gap.rig.latent import LatentCoder
-        from gap.rig.sac import build_sac, load_sac
-        from gap.training.trainer import TrainingInterrupted
 
         config = self.config
         checkpoint = latest_checkpoint(self.run_dir)

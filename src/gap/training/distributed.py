@@ -26,6 +26,7 @@ import torch.multiprocessing as mp
 from torch.multiprocessing.spawn import ProcessException
 
 from gap.errors import GapError
+from gap.models.base import LossOutput
 from gap.scaleout.threads import share_threads
 from gap.training.runtime import resolve_device
 
@@ -79,8 +80,6 @@ class DistributedContext:
 
         Unused parameters are expected: at horizon 0 the dynamics takes no part."""
         from torch.nn.parallel import DistributedDataParallel
-
-        from gap.models.base import LossOutput
 
         wrapped = DistributedDataParallel(
             _Loss(model), find_unused_parameters=True, broadcast_buffers=False

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gap.data import load
 from gap.errors import GapError
 from gap.video.datasets import (
     BAIR_WINDOW,
@@ -40,8 +41,6 @@ FORMATS = tuple(FORMAT_WINDOWS)
 
 def gap_sequences(path: str | Path) -> VideoSequences:
     """Every episode of a `gap collect` dataset as one sequence; ids ``episode_{e}``."""
-    from gap.data import load
-
     dataset = load(path)
     ids = tuple(f"episode_{e}" for e in range(dataset.num_episodes))
     return VideoSequences(dataset.frames, dataset.actions, f"gap/{dataset.env_id}", ids)

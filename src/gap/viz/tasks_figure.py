@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gap.envs import make_task_env
 from gap.viz.files import save_figure
 
 RANDOM_FRAME_STEPS = (5, 10, 20, 30)
@@ -20,8 +21,6 @@ TASK_TITLES = {
 
 def task_frames(task: int, seed: int) -> list[tuple[str, np.ndarray]]:
     """(label, image) pairs: start, goal, then frames of one random-action episode."""
-    from gap.envs import make_task_env
-
     env = make_task_env(task)
     try:
         observation, _ = env.reset(seed=seed)

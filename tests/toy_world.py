@@ -1,8 +1,8 @@
-"""A tiny structured stand-in for collected data: a 2-D pusher world rendered with numpy.
+"""A tiny structured stand-in for collected video: a 2-D pusher world rendered with numpy.
 
-Used by the tests and the benchmark where the simulator would be too slow or absent: a
-grey square "hand" moves by (dx, dy) of each action (dz and the gripper are ignored) and
-pushes a coloured block it runs into; frames are 64x64 RGB uint8 like the real ones.
+The video trainer's tests use it where any structured frames will do: a grey square
+"hand" moves by (dx, dy) of each action (dz and the gripper are ignored) and pushes a
+coloured block it runs into; frames are 64x64 RGB uint8 like the real ones.
 """
 
 from __future__ import annotations
