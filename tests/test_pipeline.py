@@ -393,7 +393,8 @@ def test_compare_pairs_two_evaluations_trial_by_trial(smoke_reproduction, tmp_pa
     table = capsys.readouterr().out
     row = next(line for line in table.splitlines() if line.startswith(f"| {standard_eval} |"))
     assert row.split(" | ")[3:5] == [str(only_standard), str(only_gap)]
-    verdict = f"{only_gap} trials only GAP solved, {only_standard} only standard"
+    trials = len(gap_solved)
+    verdict = f"{trials} paired trials: {only_gap} only GAP solved, {only_standard} only Standard"
     assert verdict in report.read_text()  # the report's verdict pairs the same trials
     code, err = run_main(capsys, "compare", str(gap_eval), str(out / "eval" / "gap" / "task4"))
     assert code == 2 and "different tasks" in err
@@ -534,6 +535,33 @@ def test_reproduce_with_an_extra_model_trains_and_evaluates_only_that_one(
     success_rows = [line for line in text.splitlines() if line.startswith("| gap-no-goal |")]
     assert len(success_rows) == 1 and success_rows[0].count("%]") == 2
     assert "| gap-no-goal (blocks-gap-no-goal) |" in text  # Experiment 1 was rerun
+
+
+def test_reproduce_trains_seeds_and_gives_the_close_rivals_more(smoke_reproduction, tmp_path):
+    source, _ = smoke_reproduction
+    out = tmp_path / "seeds"
+    shutil.copytree(source, out)
+    models = ("gap", "standard", "gap-no-goal")
+    preset = replace(
+        PRESETS["smoke"], models=models, tasks=(1,), diagnose_tasks=(), seeds=2, rival_seeds=True
+    )
+    text = reproduce(preset, out, device="cpu").read_text()
+    for model in ("gap", "standard"):  # seeded: a second training with seed 1
+        config = json.loads((out / "runs" / f"blocks-{model}-seed1" / "config.json").read_text())
+        assert config["config"]["seed"] == 1
+        assert (out / "eval" / f"{model}-seed1" / "task1" / "trials.csv").is_file()
+    rates = {
+        m: json.loads((out / "eval" / m / "task1" / "summary.json").read_text())["rate"]
+        for m in ("gap", "gap-seed1", "standard", "standard-seed1", "gap-no-goal")
+    }
+    gap, standard = (
+        (rates["gap"] + rates["gap-seed1"]) / 2,
+        (rates["standard"] + rates["standard-seed1"]) / 2,
+    )
+    close = rates["gap-no-goal"] > standard or abs(rates["gap-no-goal"] - gap) <= 0.10
+    assert (out / "runs" / "blocks-gap-no-goal-seed1").is_dir() == close
+    assert "| 1 | Standard |" in text and "GAP at or above every comparison" in text
+    assert (out / "fig7.png").stat().st_size > 0
 
 
 def test_reproduce_refuses_no_video_with_video_data(tmp_path):

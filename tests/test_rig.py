@@ -19,10 +19,12 @@ from gap.errors import GapError
 from gap.models.base import images_to_tensor
 from gap.models.registry import load_model
 from gap.rig.buffer import ImaginedGoalBuffer
+from gap.rig.callbacks import read_eval_log
 from gap.rig.checkpoint import latest_checkpoint
 from gap.rig.config import smoke
 from gap.rig.env import LatentGoalVecEnv, make_frame_env
 from gap.rig.latent import LatentCoder
+from gap.rig.plateau import flattened
 from gap.rig.train import RigTrainer
 
 
@@ -223,3 +225,32 @@ def test_reproduce_trains_and_evaluates_rig_into_the_success_table(tmp_path):
     assert len(rows) == 1 and "VAE + SAC, 200 env steps" in rows[0] and "%]" in rows[0]
     summary = json.loads((tmp_path / "eval" / "rig" / "task1" / "summary.json").read_text())
     assert summary["trials"] == 2 and summary["config"]["mpc"]["replan_every"] == 1
+
+
+def test_flattened_needs_patience_evaluations_without_a_new_best():
+    def rows(*pairs):
+        return [{"success": s, "latent_distance": d} for s, d in pairs]
+
+    rising = rows((0.1, 5.0), (0.2, 4.0), (0.3, 3.0))
+    assert not flattened(rising, 1)
+    still = rows((0.1, 5.0), (0.3, 3.0), (0.3, 2.95), (0.2, 3.1))
+    assert flattened(still, 2)  # 2.95 is not 2 % below the best 3.0
+    assert not flattened(still, 3)  # 0.3 -> 3.0 was a new best three evaluations ago
+    assert not flattened(rows((0.1, 5.0), (0.1, 4.0)), 1)  # the distance still falls
+    assert not flattened(still, 0)  # 0: never stops early
+    assert not flattened(still[:2], 2)  # too few evaluations to tell
+
+
+def test_rig_stops_where_its_curve_flattens_and_a_rerun_finds_it_trained(
+    rig_run, tiny_blocks_path, tmp_path
+):
+    run = tmp_path / "copy"
+    shutil.copytree(rig_run, run)
+    config = replace(smoke(), steps=1200, plateau_patience=1)
+    result = RigTrainer(config, tiny_blocks_path, run, progress=False).run()
+    history = read_eval_log(run)
+    stops = [row["step"] for i, row in enumerate(history) if flattened(history[: i + 1], 1)]
+    assert result.steps == (stops[0] if stops else 1200)
+    assert all("success" in row and "latent_distance" in row for row in history[2:])
+    again = RigTrainer(config, tiny_blocks_path, run, progress=False).run()
+    assert again.steps == result.steps and read_eval_log(run) == history

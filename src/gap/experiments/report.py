@@ -6,10 +6,21 @@ import csv
 import json
 from pathlib import Path
 
-from gap.experiments.compare import paired, read_successes
+from gap.experiments.comparison import (
+    FIGURES,
+    cell,
+    claims_table,
+    error_claims,
+    plot_success,
+    success_claims,
+    trial_tables,
+    versus_all,
+    versus_table,
+)
 from gap.experiments.reproduce_presets import train_config
 from gap.files import write_text
 from gap.models.config import ModelConfig
+from gap.rig.callbacks import read_eval_log
 from gap.stats import wilson_interval
 
 PAPER_SUCCESS = (
@@ -33,33 +44,19 @@ def _every(steps: int) -> str:
     return "after every step" if steps == 1 else f"every {steps} steps"
 
 
-def _rate(summary: dict) -> str:
-    return f"{summary['rate']:.0%} [{summary['low']:.0%}, {summary['high']:.0%}]"
-
-
-def _loose_task1(out: Path, model: str) -> str | None:
-    """Task 1 success at the main text's 0.1 threshold, from the per-trial distances."""
-    table = out / "eval" / model / "task1" / "trials.csv"
-    if not table.is_file():
+def _pooled_rate(tables: list[Path], hit) -> str | None:
+    """The success of the trials of ``tables`` (one a training seed) under ``hit(row)``,
+    with its Wilson interval; None where a table or ``hit``'s column is missing."""
+    if not tables or not all(table.is_file() for table in tables):
         return None
-    with open(table) as file:
-        distances = [float(row["final_distance"]) for row in csv.DictReader(file)]
-    hits = sum(d < 0.1 for d in distances)
-    low, high = wilson_interval(hits, len(distances))
-    return f"{hits / len(distances):.0%} [{low:.0%}, {high:.0%}]"
-
-
-def _authors_door(out: Path, model: str, task: int) -> str | None:
-    """A door task's success under the authors' code's test (squared angle error < pi/6),
-    from the per-trial table; None where the table has no such column (Door-v1 runs)."""
-    table = out / "eval" / model / f"task{task}" / "trials.csv"
-    if not table.is_file():
+    rows = []
+    for table in tables:
+        with open(table) as file:
+            rows += list(csv.DictReader(file))
+    try:
+        hits = sum(bool(hit(row)) for row in rows)
+    except KeyError:  # a Door-v1 table has no success_authors column
         return None
-    with open(table) as file:
-        rows = list(csv.DictReader(file))
-    if not rows or "success_authors" not in rows[0]:
-        return None
-    hits = sum(int(row["success_authors"]) for row in rows)
     low, high = wilson_interval(hits, len(rows))
     return f"{hits / len(rows):.0%} [{low:.0%}, {high:.0%}]"
 
@@ -81,34 +78,6 @@ def _model_error_rows(out: Path) -> list[str]:
             if r["model"] == model and r["group"] == g
         ]
         lines.append(f"| {model} | " + " | ".join(cells) + " |")
-    return lines
-
-
-def _verdicts(out: Path, results: dict, models: list[str], tasks: list[int]) -> list[str]:
-    """GAP against the best comparison on each task, paired on the trials where both ran."""
-    if "gap" not in models or len(models) < 2:
-        return []
-    lines = []
-    for task in tasks:
-        gap_rate = results["gap", task]["rate"]
-        others = {m: results[m, task]["rate"] for m in models if m != "gap"}
-        best_other = max(others, key=others.get)
-        margin = gap_rate - others[best_other]
-        tables = [out / "eval" / m / f"task{task}" / "trials.csv" for m in ("gap", best_other)]
-        test = ""
-        verdict = "GAP best" if margin > 0 else ("tie" if margin == 0 else f"{best_other} best")
-        if all(table.is_file() for table in tables):
-            result = paired(*(read_successes(table) for table in tables))
-            test = (
-                f"; {result.only_first} trials only GAP solved, {result.only_second} only "
-                f"{best_other}: exact McNemar p = {result.p_value:.2g}"
-            )
-            if margin != 0 and result.p_value >= 0.05:
-                verdict = "no significant difference"
-        lines.append(
-            f"- Task {task}: {verdict} (GAP {gap_rate:.0%} vs {best_other} "
-            f"{others[best_other]:.0%}, {margin * 100:+.0f} points{test})"
-        )
     return lines
 
 
@@ -251,17 +220,22 @@ def write_report(
     models = [m for m in preset.models if any((m, t) in results for t in preset.tasks)]
     planners = models + (["oracle"] if preset.oracle_trials else [])
     tasks = list(preset.tasks)
+    seeds = {m: max(len(results[m, t]) for t in tasks if (m, t) in results) for m in models}
+    seeded = ", ".join(f"{m} {n}" for m, n in seeds.items() if n > 1)
     lines = [
         f"# GAP reproduction: `{preset.name}` preset",
         "",
         f"Data: {_budgets(preset)}; "
         f"models: {', '.join(preset.models)} (training preset `{preset.train}`); "
-        f"{preset.eval_trials} trials per model and task. Total time "
-        f"{sum(timings.values()) / 60:.0f} min.",
+        f"{preset.eval_trials} trials per model, task and training seed"
+        + (f" (training seeds: {seeded}; the others 1)" if seeded else "")
+        + f". Total time {sum(timings.values()) / 60:.0f} min.",
         "",
         "## Experiment 2: task success (paper §5.3, Figs. 6-7)",
         "",
-        f"Success rate with its 95 % Wilson interval. Planning cost: `{preset.cost}`"
+        "Success rate with its 95 % Wilson interval (over several training seeds: their"
+        " mean, the interval of the pooled trials and each seed's rate). Planning cost:"
+        f" `{preset.cost}`"
         f" (see `gap eval --cost`); CEM {preset.cem.samples} x {preset.cem.iterations},"
         f" replanning {_every(preset.replan_every)} (`gap eval --replan-every`;"
         " the paper's: 15).",
@@ -270,17 +244,29 @@ def write_report(
         "|---" * (len(tasks) + 2) + "|",
     ]
     for planner in planners:
-        cells = [_rate(results[planner, t]) if (planner, t) in results else "-" for t in tasks]
+        cells = [
+            cell(results[planner, t]).text() if (planner, t) in results else "-" for t in tasks
+        ]
         objective = "simulator" if planner == "oracle" else _objective(out, planner)
         lines.append(f"| {planner} | {objective} | " + " | ".join(cells) + " |")
-    loose = {m: _loose_task1(out, m) for m in planners if 1 in tasks}
-    if any(loose.values()):
+
+    def pooled(model: str, task: int, hit) -> str | None:
+        count = len(results.get((model, task), []))
+        return _pooled_rate(trial_tables(out, model, task, count), hit)
+
+    loose = {m: pooled(m, 1, lambda row: float(row["final_distance"]) < 0.1) for m in planners}
+    if 1 in tasks and any(loose.values()):
         lines += [
             "",
             "Task 1 at the main text's 0.1 threshold (the table uses the appendix's "
             "0.08): " + ", ".join(f"{m} {v}" for m, v in loose.items() if v) + ".",
         ]
-    door = {(m, t): _authors_door(out, m, t) for m in planners for t in tasks if t in (3, 4)}
+    door = {
+        (m, t): pooled(m, t, lambda row: int(row["success_authors"]))
+        for m in planners
+        for t in tasks
+        if t in (3, 4)
+    }
     if any(door.values()):
         lines += [
             "",
@@ -289,8 +275,15 @@ def write_report(
             + ", ".join(f"{m} task {t} {v}" for (m, t), v in door.items() if v)
             + ".",
         ]
+    for name, shown in FIGURES.items():
+        if plot_success(results, shown, tasks, out / f"{name}.png"):
+            lines += ["", f"![{name}]({name}.png)"]
+    rows = versus_all(out, results, models, tasks)
     lines += ["", f"**Paper's expectation:** {PAPER_SUCCESS}", "", "**Ours:**", ""]
-    lines += _verdicts(out, results, models, tasks) or ["- (needs GAP and one comparison)"]
+    lines += versus_table(rows) if rows else ["- (needs GAP and one comparison)"]
+    claims = success_claims(rows, tasks) + error_claims(out / "model-error" / "model_error.csv")
+    if claims:
+        lines += ["", "### The paper's claims", "", *claims_table(claims)]
     lines += [
         "",
         "Episodes (goal | actual | model's prediction): "
@@ -305,17 +298,39 @@ def write_report(
         rows = _diagnose_rows(out, task)
         if rows:
             lines += ["", f"## `gap diagnose`: Task {task}", "", *rows]
+    curves = sorted((out / "runs").glob("*-rig/learning_curve.png"))
+    if curves:
+        lines += ["", "## RIG's learning curves", ""]
+        for curve in curves:
+            history = read_eval_log(curve.parent)
+            lines += [
+                f"{curve.parent.name}: stopped at {history[-1]['step']:,} SAC steps, mean"
+                f" success of the periodic evaluation {history[-1]['success']:.0%} (best"
+                f" {max(row['success'] for row in history):.0%}).",
+                "",
+                f"![{curve.parent.name}]({curve.relative_to(out)})",
+                "",
+            ]
     error_rows = _model_error_rows(out)
     if error_rows:
         lines += [
             "",
             "## Experiment 1: where the model error falls (paper §5.2, Fig. 5)",
             "",
-            "Task 1, random action sequences from one start: per-step image MSE "
+            f"Task 1, random action sequences from {_starts(preset.error_starts)}: per-step"
+            " image MSE "
             "(mean ± s.e.) over all sequences and the best by true cost.",
             "",
             *error_rows,
             "",
+            *(
+                [
+                    "The inverse model (no image decoder) and RIG (no dynamics) predict no images.",
+                    "",
+                ]
+                if {"inverse", "rig"} & set(models)
+                else []
+            ),
             "![model error](model-error/model_error.png)",
             "",
             f"**Paper's expectation:** {PAPER_MODEL_ERROR}",
@@ -351,6 +366,10 @@ def write_report(
     report = out / "report.md"
     write_text(report, "\n".join(lines) + "\n")
     return report
+
+
+def _starts(count: int) -> str:
+    return "one start" if count == 1 else f"{count} starts"
 
 
 def _budgets(preset) -> str:

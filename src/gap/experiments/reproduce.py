@@ -19,6 +19,7 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from gap.data import load
@@ -41,7 +42,15 @@ from gap.experiments.model_error import (
     write_outputs,
 )
 from gap.experiments.report import FOUND_DONE_SECONDS, write_report
-from gap.experiments.reproduce_presets import PRESETS, SCENE_TASKS, ReproducePreset, train_config
+from gap.experiments.reproduce_presets import (
+    ALL_MODELS,
+    PRESETS,
+    SCENE_TASKS,
+    ReproducePreset,
+    eval_name,
+    run_name,
+    train_config,
+)
 from gap.experiments.theorem import StudyConfig, plot_study, run_study, write_csv
 from gap.models.registry import MODEL_NAMES, MODELS
 from gap.planning.cem import CEMConfig
@@ -66,6 +75,11 @@ class VideoData:
 
     path: Path
     format: str
+
+
+# A rival whose first seed's rate lies this close to GAP's gets GAP's seeds: one training
+# seed moved GAP's Task 1 by up to 33 points (docs/history.md), so one seed could flip it.
+CLOSE_POINTS = 0.10
 
 
 def _stage(name: str) -> None:
@@ -101,20 +115,47 @@ def _reproduce(
         timings[name] = time.perf_counter() - began
         return result
 
+    def run_jobs(jobs: list[Job], desc: str) -> dict:
+        """Each job here, one after another, or all of them side by side on the cluster."""
+        if ray is None:
+            return {job.name: timed(job.name, lambda j=job: j.fn(*j.args)) for job in jobs}
+        _stage(f"{len(jobs)} {desc} on the Ray cluster")
+        done = fan_out(ray, jobs, desc)
+        timings.update({name: seconds for name, (_, seconds) in done.items()})
+        return {name: result for name, (result, _) in done.items()}
+
     datasets = {
         scene: timed(f"collect {scene}", lambda s=scene: _collect(preset, out, s, ray))
         for scene in SCENE_TASKS
         if any(t in preset.tasks for t in SCENE_TASKS[scene])
     }
-    if ray is None:
-        runs, results = _train_and_evaluate(preset, out, datasets, device, timed)
-    else:
-        runs, results = _fan_out(preset, out, datasets, device, ray, timings)
+    cells = [
+        (scene, model, seed)
+        for scene in datasets
+        for model in preset.models
+        for seed in preset.seeds_of(model)
+    ]
+    runs = _train_cells(preset, out, datasets, device, ray, cells, run_jobs)
+    first = {(s, m): run for (s, m, seed), run in runs.items() if seed == 0}
+    studies = [Job("theorem study", _theorem, (preset, out))]
+    if "blocks" in datasets:
+        error_args = (preset, out, first, device)
+        studies.append(Job("experiment 1: model error", _model_error, error_args))
+    evaluations = [
+        (m, t, seed) for t in preset.tasks for s, m, seed in cells if t in SCENE_TASKS[s]
+    ]
+    results = _evaluate_cells(preset, out, runs, device, evaluations, run_jobs, studies)
+    if preset.rival_seeds:  # GAP's closest rivals get GAP's seeds too
+        extra = _rival_cells(preset, results)
+        cells = [cell for cell, _ in extra]
+        runs.update(_train_cells(preset, out, datasets, device, ray, cells, run_jobs))
+        more = [(model, task, seed) for (_, model, seed), task in extra]
+        results = _evaluate_cells(preset, out, runs, device, more, run_jobs, [], results)
     diagnoses = {}
     for task in preset.diagnose_tasks:
-        scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
+        scene = preset.scene_of_task(task)
         scene_runs = [
-            runs[scene, m] for m in preset.models if m in MODELS and MODELS[m].has_dynamics
+            first[scene, m] for m in preset.models if m in MODELS and MODELS[m].has_dynamics
         ]
         if not scene_runs:  # only RIG: no model to diagnose
             continue
@@ -134,69 +175,65 @@ def _reproduce(
     return write_report(out, preset, results, previous, diagnoses)
 
 
-def _train_and_evaluate(preset, out: Path, datasets: dict, device: str, timed):
-    """Training, the theorem study and Experiments 1 and 2, one after another here."""
-    runs = {}
-    for scene, data_path in datasets.items():
-        for model in preset.models:
-            runs[scene, model] = timed(
-                f"train {model} on {scene}",
-                lambda s=scene, m=model, d=data_path: _train(preset, out, s, m, d, device),
-            )
-    timed("theorem study", lambda: _theorem(preset, out))
-    if "blocks" in datasets:
-        timed("experiment 1: model error", lambda: _model_error(preset, out, runs, device))
-    results = {}
-    for task in preset.tasks:
-        scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
-        for model in preset.models:
-            results[model, task] = timed(
-                f"experiment 2: {model} on task {task}",
-                lambda m=model, t=task, s=scene: _evaluate(preset, out, runs[s, m], m, t, device),
-            )
-        if preset.oracle_trials:
-            results["oracle", task] = timed(
-                f"oracle on task {task}",
-                lambda t=task: _evaluate(preset, out, None, "oracle", t, device),
-            )
-    return runs, results
-
-
-def _fan_out(preset, out: Path, datasets: dict, device: str, ray: str, timings: dict):
-    """Every training as a Ray task (a GPU each where the cluster has them), then the
-    theorem study, Experiment 1 and every evaluation side by side; the runs and the results
-    as the local stages give them, and each stage's time into ``timings``."""
-    trainings = {
-        f"train {model} on {scene}": (scene, model, data_path)
-        for scene, data_path in datasets.items()
-        for model in preset.models
+def _train_cells(preset, out: Path, datasets: dict, device: str, ray, cells, run_jobs) -> dict:
+    """Train every (scene, model, seed) of ``cells``; their run folders by cell."""
+    jobs = {_cell_name("train", m, s, seed): (s, m, seed) for s, m, seed in dict.fromkeys(cells)}
+    args = {
+        n: (preset, out, s, m, datasets[s], device, ray is None, seed)
+        for n, (s, m, seed) in jobs.items()
     }
-    _stage(f"{len(trainings)} trainings on the Ray cluster")
-    jobs = [
-        Job(name, _train, (preset, out, s, m, d, device, False), gpu=True)
-        for name, (s, m, d) in trainings.items()
-    ]
-    done = fan_out(ray, jobs, "train")
-    runs = {trainings[name][:2]: run for name, (run, _) in done.items()}
-    jobs = [Job("theorem study", _theorem, (preset, out))]
-    if "blocks" in datasets:
-        jobs.append(Job("experiment 1: model error", _model_error, (preset, out, runs, device)))
-    evaluations = {}
+    done = run_jobs([Job(n, _train, a, gpu=True) for n, a in args.items()], "trainings")
+    return {jobs[name]: run for name, run in done.items()}
+
+
+def _evaluate_cells(preset, out, runs, device, cells, run_jobs, studies, results=None) -> dict:
+    """Experiment 2 on every (model, task, seed) of ``cells`` (and ``studies`` in the same
+    batch of jobs), added to ``results``: each (model, task)'s summaries in order of seed."""
+    jobs = {}
+    for model, task, seed in cells:
+        run = runs[preset.scene_of_task(task), model, seed]
+        args = (preset, out, run, model, task, device, seed)
+        jobs[_cell_name("experiment 2:", model, f"task {task}", seed)] = (model, task, seed, args)
+    if preset.oracle_trials:
+        for task in preset.tasks:
+            args = (preset, out, None, "oracle", task, device)
+            jobs[f"oracle on task {task}"] = ("oracle", task, 0, args)
+    done = run_jobs(
+        [*studies, *(Job(name, _evaluate, job[3]) for name, job in jobs.items())],
+        "studies and evaluations",
+    )
+    by_seed = {key: dict(enumerate(summaries)) for key, summaries in (results or {}).items()}
+    for name, (model, task, seed, _) in jobs.items():
+        by_seed.setdefault((model, task), {})[seed] = done[name]
+    return {key: [seeds[s] for s in sorted(seeds)] for key, seeds in by_seed.items()}
+
+
+def _cell_name(verb: str, model: str, where: str, seed: int) -> str:
+    """A stage's name: 'train gap on door', 'train gap on door, seed 1', ..."""
+    return f"{verb} {model} on {where}" + (f", seed {seed}" if seed else "")
+
+
+def _rival_cells(preset, results: dict) -> list[tuple[tuple[str, str, int], int]]:
+    """The ((scene, model, seed), task) cells GAP's rivals still need: on each task the best
+    rival by its mean rate, and each rival within CLOSE_POINTS of GAP (where one seed could
+    flip the verdict), get as many seeds as GAP has."""
+    extra = []
     for task in preset.tasks:
-        scene = next(s for s, tasks in SCENE_TASKS.items() if task in tasks)
-        for model in preset.models:
-            evaluations[f"experiment 2: {model} on task {task}"] = (model, task, runs[scene, model])
-        if preset.oracle_trials:
-            evaluations[f"oracle on task {task}"] = ("oracle", task, None)
-    jobs += [
-        Job(name, _evaluate, (preset, out, run, model, task, device))
-        for name, (model, task, run) in evaluations.items()
-    ]
-    _stage(f"{len(jobs)} studies and evaluations on the Ray cluster")
-    done.update(fan_out(ray, jobs, "evaluate"))
-    timings.update({name: seconds for name, (_, seconds) in done.items()})
-    results = {evaluations[n][:2]: done[n][0] for n in evaluations}
-    return runs, results
+        rates = {
+            model: float(np.mean([summary["rate"] for summary in results[model, task]]))
+            for model in preset.models
+            if (model, task) in results
+        }
+        if "gap" not in rates or len(rates) < 2:
+            continue
+        rivals = {model: rate for model, rate in rates.items() if model != "gap"}
+        best = max(rivals, key=rivals.get)
+        for model, rate in rivals.items():
+            if model == best or abs(rate - rates["gap"]) <= CLOSE_POINTS:
+                have = len(results[model, task])
+                cell = (preset.scene_of_task(task), model)
+                extra += [((*cell, seed), task) for seed in range(have, preset.seeds)]
+    return extra
 
 
 def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) -> None:
@@ -254,12 +291,19 @@ def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = N
 
 
 def _train(
-    preset, out: Path, scene: str, model: str, data_path: Path, device: str, progress: bool = True
+    preset,
+    out: Path,
+    scene: str,
+    model: str,
+    data_path: Path,
+    device: str,
+    progress: bool = True,
+    seed: int = 0,
 ) -> Path:
-    run_dir = out / "runs" / f"{scene}-{model}"
+    run_dir = out / "runs" / run_name(scene, model, seed)
     if model == "rig":  # the VAE, then SAC in the scene (gap.rig)
-        return _train_rig(preset, run_dir, data_path, ENV_IDS[scene], device, progress)
-    config = train_config(preset, scene, model, device)
+        return _train_rig(preset, run_dir, data_path, ENV_IDS[scene], device, progress, seed)
+    config = train_config(preset, scene, model, device, seed)
     done = run_dir / CHECKPOINT
     if done.exists() and _trained_iterations(run_dir) >= config.iterations:
         print(f"{run_dir} is trained")
@@ -277,9 +321,10 @@ def _train(
 
 
 def _train_rig(
-    preset, run_dir: Path, data_path: Path, env_id: str, device: str, progress: bool
+    preset, run_dir: Path, data_path: Path, env_id: str, device: str, progress: bool, seed: int
 ) -> Path:
-    config = RIG_PRESETS[preset.train]().with_overrides(device=device)
+    rig = RIG_PRESETS[preset.rig or preset.train]()
+    config = rig.with_overrides(device=device, seed=seed or None)
     RigTrainer(config, data_path, run_dir, expected_env=env_id, progress=progress).run()
     return run_dir
 
@@ -369,8 +414,8 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
     return diagnose([str(r) for r in runs], config, target, device)
 
 
-def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str) -> dict:
-    target = out / "eval" / name / f"task{task}"
+def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str, seed: int = 0) -> dict:
+    target = out / "eval" / eval_name(name, seed) / f"task{task}"
     summary_file = target / "summary.json"
     trials = preset.oracle_trials if name == "oracle" else preset.eval_trials
     config = EvalConfig(
@@ -431,14 +476,21 @@ def _task_env(task: int) -> str:
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="quick")
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default="quick",
+        help="quick: GAP and Standard at the CPU budget (`make demo`); compare: the paper's"
+        " comparison at that budget (all six systems, 200 trials, three training seeds of"
+        " GAP, Standard and GAP's closest rivals); paper: the paper's budget, for a GPU",
+    )
     parser.add_argument("--out", required=True, help="folder for data, runs and the report")
     parser.add_argument(
         "--models",
         type=_model_list,
-        help="comma-separated models instead of the preset's (e.g. "
-        "gap,standard,gap-no-goal,gap-no-residual,inverse,rig); rerunning with more models into "
-        "the same --out trains and evaluates only the new ones",
+        help="comma-separated models instead of the preset's (e.g. gap,standard,inverse), or"
+        " all: the six of gap,gap-no-goal,gap-no-residual,standard,inverse,rig; rerunning with"
+        " more models into the same --out trains and evaluates only the new ones",
     )
     parser.add_argument(
         "--tasks",
@@ -476,6 +528,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def _model_list(text: str) -> tuple[str, ...]:
+    if text.strip() == "all":
+        return ALL_MODELS
     models = tuple(dict.fromkeys(m.strip() for m in text.split(",") if m.strip()))
     names = (*(m for m in MODEL_NAMES if m != "vae"), "rig")
     unknown = [m for m in models if m not in names]

@@ -9,6 +9,8 @@ from gap.planning.cem import CEMConfig
 from gap.training.presets import PRESETS as TRAIN_PRESETS
 
 SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
+# The paper's six systems (Figs. 6-7), in the order its figures show them.
+ALL_MODELS = ("gap", "gap-no-goal", "gap-no-residual", "standard", "inverse", "rig")
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,19 @@ class ReproducePreset:
     # Scenes whose data and training budget differ from `episodes` and `iterations`:
     # scene -> (episodes, iterations); every model of the scene gets the same budget.
     scene_budgets: dict[str, tuple[int, int | None]] = field(default_factory=dict)
+    # Training seeds: the models in `seeded` train with seeds 0..seeds-1, the rest with 0;
+    # `rival_seeds`: GAP's best comparison on a task (by its first seed) gets `seeds` too.
+    seeds: int = 1
+    seeded: tuple[str, ...] = ("gap", "standard")
+    rival_seeds: bool = False
+    rig: str | None = None  # RIG's preset (gap.rig.config.PRESETS); None: `train`'s name
+
+    def seeds_of(self, model: str) -> tuple[int, ...]:
+        """The training seeds ``model`` starts with (a rival may get more later)."""
+        return tuple(range(self.seeds if model in self.seeded else 1))
+
+    def scene_of_task(self, task: int) -> str:
+        return next(scene for scene, tasks in SCENE_TASKS.items() if task in tasks)
 
     def budget(self, scene: str) -> tuple[int, int | None]:
         """(episodes, iterations) of ``scene``; iterations None: the training preset's own."""
@@ -74,11 +89,35 @@ PRESETS = {
         diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
         scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
     ),
+    # The paper's comparison (Figs. 5-7) at the quick budget: all six systems, its 200
+    # trials, three training seeds of GAP, Standard and GAP's best rival on each task,
+    # Experiment 1 from three starts and RIG until its success curve flattens.
+    "compare": ReproducePreset(
+        name="compare",
+        episodes=400,
+        steps=50,
+        models=ALL_MODELS,
+        train="quick",
+        iterations=None,
+        eval_trials=200,
+        oracle_trials=0,
+        error_sequences=1000,
+        error_starts=3,
+        theorem_trials=500,
+        replan_every=3,
+        cost="latent-ramp",
+        diagnose_tasks=(1, 2, 3, 4),
+        diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
+        scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
+        seeds=3,
+        rival_seeds=True,
+        rig="plateau",
+    ),
     "paper": ReproducePreset(
         name="paper",
         episodes=2000,
         steps=50,
-        models=("gap", "gap-no-goal", "gap-no-residual", "standard", "inverse", "rig"),
+        models=ALL_MODELS,
         train="paper",
         iterations=None,
         eval_trials=200,
@@ -111,9 +150,21 @@ PRESETS = {
 }
 
 
-def train_config(preset: ReproducePreset, scene: str, model: str, device: str = "auto"):
+def train_config(
+    preset: ReproducePreset, scene: str, model: str, device: str = "auto", seed: int = 0
+):
     """The TrainConfig of ``model`` in ``scene``: the training preset with the scene's budget."""
     config = TRAIN_PRESETS[preset.train](model)
     episodes, iterations = preset.budget(scene)
-    config = replace(config, device=device, episodes=episodes)
+    config = replace(config, device=device, episodes=episodes, seed=seed)
     return config if iterations is None else replace(config, iterations=iterations)
+
+
+def run_name(scene: str, model: str, seed: int) -> str:
+    """A training run's folder under ``runs/``: ``door-gap``, ``door-gap-seed1``, ..."""
+    return f"{scene}-{model}" if seed == 0 else f"{scene}-{model}-seed{seed}"
+
+
+def eval_name(model: str, seed: int) -> str:
+    """An evaluation's folder under ``eval/``: ``gap``, ``gap-seed1``, ..."""
+    return model if seed == 0 else f"{model}-seed{seed}"

@@ -23,10 +23,24 @@ from gap.planning.cem import make_generator
 from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.rig.checkpoint import save_checkpoint
 from gap.rig.env import LatentGoalVecEnv
+from gap.rig.plateau import flattened
 from gap.rig.policy import RigPolicy
 
 EVAL_SEED = 1  # periodic evaluation's trial seeds; `gap eval` reports on seed 0's
 EVAL_LOG = "eval.jsonl"
+
+
+def read_eval_log(run: Path) -> list[dict[str, float]]:
+    """The periodic evaluations of a RIG run, oldest first (``[]`` before the first)."""
+    path = run / EVAL_LOG
+    if not path.is_file():
+        return []
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    for row in rows:  # rows written before the mean success and the distance were logged
+        tasks = [value for key, value in row.items() if key.startswith("task")]
+        row.setdefault("success", float(np.mean(tasks)))
+        row.setdefault("latent_distance", float("inf"))
+    return rows
 
 
 class RigCallback(BaseCallback):
@@ -45,6 +59,7 @@ class RigCallback(BaseCallback):
         checkpoint_every: int,
         should_stop: Callable[[], bool],
         progress: bool = True,
+        plateau_patience: int = 0,
     ) -> None:
         super().__init__()
         self.run, self.latent_env, self.env_id, self.total = run, latent_env, env_id, total
@@ -53,6 +68,9 @@ class RigCallback(BaseCallback):
         self.checkpoint_every = checkpoint_every
         self.should_stop = should_stop
         self.progress = progress
+        self.plateau_patience = plateau_patience
+        self.history = read_eval_log(run)  # the periodic evaluations so far, resumed too
+        self.flattened = False
         self.distances: deque[float] = deque(maxlen=50)
         self.success: float | None = None
         self._envs: dict[int, list] = {}
@@ -79,7 +97,7 @@ class RigCallback(BaseCallback):
             if done and "latent_distance" in info:
                 self.distances.append(info["latent_distance"])
         self._update_bar(self.training_env.num_envs)
-        return not self.should_stop()
+        return not (self.flattened or self.should_stop())
 
     def _on_rollout_end(self) -> None:
         """After the step's transitions are in the buffer (SB3 stores them after
@@ -130,13 +148,17 @@ class RigCallback(BaseCallback):
             distance = float(np.mean([r.final_distance for r in records]))
             self.logger.record(f"eval/final_distance_task{task}", distance)
         self.success = float(np.mean(list(rates.values())))
+        latent_distance = float(np.mean(self.distances)) if self.distances else float("inf")
         if self.distances:
-            self.logger.record("rollout/final_latent_distance", float(np.mean(self.distances)))
+            self.logger.record("rollout/final_latent_distance", latent_distance)
         self._eval_seconds += time.perf_counter() - began
         self.log_timing()
         self.logger.dump(self.num_timesteps)
+        row = {"step": self.num_timesteps, **rates, "success": self.success}
+        self.history.append({**row, "latent_distance": latent_distance})
         with open(self.run / EVAL_LOG, "a") as file:
-            file.write(json.dumps({"step": self.num_timesteps, **rates}) + "\n")
+            file.write(json.dumps(self.history[-1]) + "\n")
+        self.flattened = flattened(self.history, self.plateau_patience)
         return rates
 
     def timing(self) -> dict[str, float]:

@@ -8,7 +8,9 @@ from typing import Any
 from gap.errors import GapError
 
 # Fields a rerun may change on an existing RIG run without refusing to resume.
-RESUMABLE_FIELDS = frozenset({"steps", "device", "eval_every", "checkpoint_every"})
+RESUMABLE_FIELDS = frozenset(
+    {"steps", "device", "eval_every", "checkpoint_every", "plateau_patience"}
+)
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,10 @@ class RigConfig:
     eval_every: int = 50_000
     eval_trials: int = 20  # per task of the scene, on seeds other than `gap eval`'s
     checkpoint_every: int = 50_000
+    # Stop before `steps` once the learning curve has flattened: `plateau_patience`
+    # evaluations in a row with neither a new best success nor a new best final latent
+    # distance of the training episodes (gap.rig.plateau; 0: always run all `steps`).
+    plateau_patience: int = 0
     seed: int = 0
     device: str = "auto"
 
@@ -46,6 +52,8 @@ class RigConfig:
         for name in ("steps", "workers", "episode_steps", "batch_size", "buffer_size"):
             if getattr(self, name) < 1:
                 raise GapError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.plateau_patience < 0:
+            raise GapError(f"plateau_patience must be at least 0, got {self.plateau_patience}")
         for name in ("eval_every", "checkpoint_every", "eval_trials"):
             if getattr(self, name) < 1:
                 raise GapError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -112,6 +120,19 @@ def quick() -> RigConfig:
     )
 
 
+def plateau() -> RigConfig:
+    """The quick RIG run until its curve flattens (5 evaluations of 20 trials a task, 50,000
+    steps, without a new best), capped at 300,000 steps: `gap reproduce --preset compare`."""
+    return replace(
+        quick(),
+        preset="plateau",
+        steps=300_000,
+        buffer_size=300_000,
+        eval_trials=20,
+        plateau_patience=5,
+    )
+
+
 def smoke() -> RigConfig:
     """A few hundred steps on the smoke VAE, so that tests train, checkpoint and resume."""
     return RigConfig(
@@ -129,4 +150,4 @@ def smoke() -> RigConfig:
     )
 
 
-PRESETS = {"paper": paper, "quick": quick, "smoke": smoke}
+PRESETS = {"paper": paper, "quick": quick, "plateau": plateau, "smoke": smoke}

@@ -24,11 +24,13 @@ import gap.runs as ckpt
 from gap.data import load
 from gap.errors import GapError
 from gap.models.registry import load_model
-from gap.rig.callbacks import RigCallback
+from gap.rig.callbacks import RigCallback, read_eval_log
 from gap.rig.checkpoint import latest_checkpoint, save_checkpoint
 from gap.rig.config import RigConfig, config_differences
+from gap.rig.curve import plot_learning_curve
 from gap.rig.env import make_training_env
 from gap.rig.latent import LatentCoder
+from gap.rig.plateau import flattened
 from gap.rig.sac import build_sac, load_sac
 from gap.training.presets import PRESETS
 from gap.training.runtime import resolve_device
@@ -146,7 +148,13 @@ class RigTrainer:
 
         config = self.config
         checkpoint = latest_checkpoint(self.run_dir)
-        if checkpoint is not None and checkpoint.step >= config.steps:
+        done = checkpoint is not None and checkpoint.step >= config.steps
+        if checkpoint is not None and not done:
+            history = read_eval_log(self.run_dir)
+            done = flattened(history, config.plateau_patience) and history[-1]["step"] <= (
+                checkpoint.step
+            )
+        if done:
             print(f"{self.run_dir} is trained (step {checkpoint.step})", file=sys.stderr)
             return RigResult(self.run_dir, checkpoint.step, {})
         coder = LatentCoder(load_model(self.train_vae(), self.device), self.device)
@@ -173,6 +181,7 @@ class RigTrainer:
                 config.checkpoint_every,
                 should_stop=lambda: self._stop_reason is not None,
                 progress=self.progress,
+                plateau_patience=config.plateau_patience,
             )
             with stop_signals(
                 lambda name: setattr(self, "_stop_reason", name),
@@ -184,6 +193,7 @@ class RigTrainer:
                 save_checkpoint(self.run_dir, sac)
             timing = callback.timing()
             self._write_timing(timing)
+            plot_learning_curve(self.run_dir)
             if self._stop_reason is not None:
                 print(
                     f"stopped ({self._stop_reason}) at step {sac.num_timesteps}; checkpoint"
@@ -191,6 +201,12 @@ class RigTrainer:
                     file=sys.stderr,
                 )
                 raise TrainingInterrupted
+            if callback.flattened:
+                print(
+                    f"{self.run_dir}: the learning curve flattened at step {sac.num_timesteps}"
+                    f" (no new best in {config.plateau_patience} evaluations)",
+                    file=sys.stderr,
+                )
             return RigResult(self.run_dir, int(sac.num_timesteps), timing)
         finally:
             env.close()
