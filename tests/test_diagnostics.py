@@ -446,18 +446,39 @@ def test_verdict_names_a_scene_or_a_cost_that_cannot_see_the_task():
             plan_copy=steps,
         )
 
-    blind = verdict(rows, {"m": probe(0.1)}, SceneCheck(0.05, 0.12))
+    weak = {**rows, "sim + m cost": {"rate": 0.2}}
+    blind = verdict(weak, {"m": probe(0.1)}, SceneCheck(0.05, 0.12))
     seeing = verdict(rows, {"m": probe(0.7)}, SceneCheck(0.81, 0.6))
-    assert any("+0.05 (+0.12 blurred): the goal image barely shows" in line for line in blind)
+    assert any(
+        "+0.05 (+0.12 blurred) over random sequences: the goal image barely" in line
+        for line in blind
+    )
     assert any("its cost cannot see the task" in line for line in blind)
     assert not any("barely shows" in line or "cannot see" in line for line in seeing)
     assert any("rank correlation +0.81" in line for line in seeing)
+    # a low correlation over random sequences is no verdict where that cost planned
+    planned = verdict(rows, {"m": probe(0.1)}, SceneCheck(0.05, 0.12))
+    assert not any("cannot see" in line for line in planned)
+    # over the door's grid of posed frames the correlation decides, whatever the rows say
+    grid = {"pixel": 0.89, "blurred pixel": 0.88, "m": 0.1}
+    posed = verdict(rows, {"m": probe(0.7)}, SceneCheck(0.05, 0.12, grid))
+    assert not any("barely shows" in line for line in posed)
+    assert any(
+        "over the grid of posed frames: +0.10): its cost cannot see" in line for line in posed
+    )
 
 
-def test_the_scene_check_finds_the_door_v2_pixel_cost_tracking_the_door_angle():
-    from gap.experiments.diagnose import DiagnoseConfig, probe_models
+@pytest.mark.parametrize(("env_id", "sees"), [("gap/Door-v2", True), ("gap/Door-v1", False)])
+def test_the_scene_grid_finds_the_pixel_cost_tracking_the_door_angle_in_door_v2_only(env_id, sees):
+    from gap.experiments.diagnose import BLIND_COST_SPEARMAN, DiagnoseConfig, scene_grid
 
-    settings = DiagnoseConfig(task=4, sequences=40, starts=1, env_id="gap/Door-v2")
-    probes, scene = probe_models({}, settings, "cpu")
-    assert probes == {}
-    assert scene.pixel_spearman > 0.3  # Door-v1's pixel cost stayed near 0 (docs/envs.md)
+    grid = scene_grid({}, DiagnoseConfig(task=3, starts=1, env_id=env_id), "cpu")
+    assert set(grid) == {"pixel", "blurred pixel"}
+    # the issue's prototype measured +0.81 for Door-v2's design and +0.09 for Door-v1
+    assert (grid["pixel"] > 0.6) == sees and (grid["pixel"] < BLIND_COST_SPEARMAN) != sees
+
+
+def test_the_scene_grid_is_none_in_the_block_scene():
+    from gap.experiments.diagnose import DiagnoseConfig, scene_grid
+
+    assert scene_grid({}, DiagnoseConfig(task=1, starts=1), "cpu") is None

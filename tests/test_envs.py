@@ -321,3 +321,22 @@ def test_simplified_visual_meshes_keep_the_physics_and_look_alike(task, monkeypa
     assert np.abs(light.data.qpos[objects] - start[objects]).max() > 0.01  # something was hit
     full._renderer.close()
     assert 0.0 < np.mean(pixel_difference) < 3.0  # of 255: the arm's shading, not its place
+
+
+def test_posed_frames_show_the_door_at_each_angle_and_leave_the_state_alone():
+    env = make_task_env(3, "gap/Door-v2")
+    env.reset(seed=0)
+    scene = env.unwrapped
+    before, angle, blocks = scene.get_sim_state(), scene.door_angle, scene.block_pos
+    hinge = np.asarray(scene.door.hinge)
+    angles = np.array([-np.pi / 2, -np.pi / 4, 0.0])
+    far = scene.pose_frames(np.array([0.25, 0.5]), angles)
+    assert all(frame is not None for frame in far)
+    assert np.abs(far[0].astype(int) - far[2].astype(int)).sum() > 0  # the door turned
+    # halfway along the closed panel the hand would sit inside it
+    inside = hinge + 0.5 * scene.door.length * scene.door.along(0.0)
+    assert scene.pose_frames(inside, angles)[2] is None
+    assert scene.door_angle == angle and np.array_equal(scene.block_pos, blocks)
+    # the warm-start accelerations that get/set_sim_state carry differ in their last bits
+    assert np.allclose(scene.get_sim_state().physics, before.physics, rtol=1e-9, atol=1e-12)
+    env.close()

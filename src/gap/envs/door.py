@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 
 from gap.envs.door_geometry import DOOR_V1, DOOR_V2, DoorGeometry
@@ -12,6 +13,7 @@ SUCCESS_ANGLE = np.pi / 6  # the paper's text: within pi/6 of the goal angle
 # The authors' code tests (angle - goal)**2 < pi/6: an angle error under 0.72 rad
 AUTHORS_SUCCESS_SQUARED = np.pi / 6
 GOAL_HAND_OFFSET = 0.06  # the hand's distance from the panel's midplane in the goal image
+PANEL_CLEARANCE = 0.05  # a posed hand nearer the panel's axis than this would be inside it
 
 
 def goal_hand_position(goal: float, start: float, door: DoorGeometry = DOOR_V1) -> np.ndarray:
@@ -89,6 +91,22 @@ class DoorEnv(SawyerGoalEnv):
         the goal image's hand position."""
         angle, blocks = float(self._goal["goal_angle"]), self.block_pos
         self._drive_hand(self._goal["goal_hand"], lambda: self._hold(angle, blocks))
+
+    def pose_frames(self, hand_xy: np.ndarray, angles: np.ndarray) -> list[np.ndarray | None]:
+        """Frames of the current scene with the hand driven (contacts off) to ``hand_xy`` and
+        the door at each of ``angles``, the blocks held where they are; None where the hand
+        would sit inside the panel. The state is restored after: a probe of what an image
+        cost sees (`gap diagnose`'s scene grid), not a step of the task."""
+        snapshot, blocks, angle = self.get_sim_state(), self.block_pos, self.door_angle
+        self._drive_hand(hand_xy, lambda: self._hold(angle, blocks))
+        frames = []
+        for target in angles:
+            inside = self.door.distance_to_panel(hand_xy, target) < PANEL_CLEARANCE
+            self._set_door_angle(float(target))
+            mujoco.mj_forward(self.model, self.data)
+            frames.append(None if inside else self.render())
+        self.set_sim_state(snapshot)
+        return frames
 
     def _scene_state(self) -> dict[str, np.ndarray]:
         return {"door_angle": np.array(self.door_angle)}

@@ -123,10 +123,63 @@ BLIND_COST_SPEARMAN = 0.3
 @dataclass(frozen=True)
 class SceneCheck:
     """How well an image cost on the true final frames ranks random sequences from the
-    task's starts by their true final task distance (Spearman, mean over the starts)."""
+    task's starts by their true final task distance (Spearman, mean over the starts), and
+    in the door scene how well each cost ranks a grid of posed frames by the angle error."""
 
     pixel_spearman: float
     blurred_pixel_spearman: float
+    # cost -> Spearman over the grid ("pixel", "blurred pixel", then each model's encoder)
+    grid: dict[str, float] | None = None
+
+
+GRID_SIDE = 7  # hand positions per axis of the hand's range, and door angles
+BLOCK_CLEARANCE = 0.09  # hand positions this near a block are left out of the grid
+
+
+def scene_grid(models: dict, config: DiagnoseConfig, device) -> dict[str, float] | None:
+    """In the door scene, each cost's rank correlation with the angle error over posed
+    frames: the hand on a 7 x 7 grid of its range and at the goal image's spot, the door at
+    7 angles from -pi/2 to 0, from each of ``config.starts`` task starts (mean over them).
+    Random sequences from a start rarely move the door, so their correlation mostly ranks
+    the hand; this one asks whether a cost sees the door at all. None in the block scene."""
+    env = make_task_env(config.task, config.env_id)
+    if not hasattr(env, "pose_frames"):
+        env.close()
+        return None
+    angles = np.linspace(-np.pi / 2, 0.0, GRID_SIDE)
+    costs = {
+        "pixel": pixel_frame_cost,
+        "blurred pixel": blurred_pixel_frame_cost,
+        **{label: _latent_frame_cost(model, device) for label, model in models.items()},
+    }
+    rhos: dict[str, list[float]] = {name: [] for name in costs}
+    try:
+        for start_index in range(config.starts):
+            observation, _ = env.reset(seed=trial_seed(config.seed, start_index))
+            scene, goal = env.unwrapped, env.unwrapped.get_sim_state().goal
+            low, high = scene.hand_low[:2], scene.hand_high[:2]
+            hands = [
+                np.array([x, y])
+                for x in np.linspace(low[0], high[0], GRID_SIDE)
+                for y in np.linspace(low[1], high[1], GRID_SIDE)
+            ] + [goal["goal_hand"]]
+            frames, errors = [], []
+            for hand in hands:
+                if np.linalg.norm(scene.block_pos - hand, axis=1).min() < BLOCK_CLEARANCE:
+                    continue
+                posed = scene.pose_frames(hand, angles)
+                for angle, frame in zip(angles, posed, strict=True):
+                    if frame is not None:
+                        frames.append(frame)
+                        errors.append(abs(angle - float(goal["goal_angle"])))
+            images = np.stack(frames)[None]
+            goal_image = observation["desired_goal"][None]
+            start = observation["observation"][None]
+            for name, cost in costs.items():
+                rhos[name].append(_spearman(cost(images, goal_image, start)[0], np.array(errors)))
+    finally:
+        env.close()
+    return {name: float(np.mean(values)) for name, values in rhos.items()}
 
 
 # ---- planning rows ------------------------------------------------------------------------
@@ -372,13 +425,28 @@ def verdict(
         f"oracle {oracle:.0%}, true simulator with the pixel cost {pixel:.0%}"
         f" ({blurred:.0%} blurred)"
     ]
+    grid = scene.grid if scene is not None else None
     if scene is not None:
+        # over random sequences the pixel cost is called blind only where no image cost
+        # planned either: those sequences may barely move what the task is about
+        blind = max(scene.pixel_spearman, scene.blurred_pixel_spearman) < BLIND_COST_SPEARMAN
+        if grid is not None:
+            blind = max(grid["pixel"], grid["blurred pixel"]) < BLIND_COST_SPEARMAN
+        elif max(pixel, blurred) >= 0.5:
+            blind = False
         lines.append(
             f"  pixel cost of the true final frames vs the task distance: rank correlation"
             f" {scene.pixel_spearman:+.2f} ({scene.blurred_pixel_spearman:+.2f} blurred)"
+            " over random sequences"
+            + (
+                f", {grid['pixel']:+.2f} ({grid['blurred pixel']:+.2f} blurred) over a grid"
+                " of hand positions and door angles"
+                if grid is not None
+                else ""
+            )
             + (
                 ": the goal image barely shows the task, no image cost can plan it here"
-                if max(scene.pixel_spearman, scene.blurred_pixel_spearman) < BLIND_COST_SPEARMAN
+                if blind
                 else ""
             )
         )
@@ -439,14 +507,14 @@ def verdict(
             f"  shuffled actions raise its {probe.action_space} error by {gap:+.1%}"
             + (" (action-blind)" if gap < 0.02 else "")
         )
+        seen = probe.encoder_spearman if grid is None else grid[label]
+        blind = seen < BLIND_COST_SPEARMAN and (grid is not None or simulated < 0.5)
         lines.append(
             f"  predicted cost vs true task distance: rank correlation {probe.cost_spearman:+.2f}"
-            f" (its encoder on the true final frames: {probe.encoder_spearman:+.2f})"
-            + (
-                ": its cost cannot see the task"
-                if probe.encoder_spearman < BLIND_COST_SPEARMAN
-                else ""
-            )
+            f" (its encoder on the true final frames: {probe.encoder_spearman:+.2f}"
+            + (f"; over the grid of posed frames: {grid[label]:+.2f}" if grid is not None else "")
+            + ")"
+            + (": its cost cannot see the task" if blind else "")
         )
     return lines
 
@@ -467,6 +535,8 @@ def write_outputs(
             ("blurred pixel", scene.blurred_pixel_spearman),
         ):
             writer.writerow(["scene", name, "cost_spearman", "", f"{value:.4f}"])
+        for name, value in (scene.grid or {}).items():
+            writer.writerow(["scene", name, "grid_spearman", "", f"{value:.4f}"])
         for label, probe in probes.items():
             for metric, values in (
                 ("latent_rollout_mse", probe.latent_rollout),
@@ -574,6 +644,7 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
         heldout[label] = heldout_closeness(Path(run), model)
     rows = planning_rows(models, config, out / "planning", torch_device)
     probes, scene = probe_models(models, config, torch_device)
+    scene = replace(scene, grid=scene_grid(models, config, torch_device))
     probes = {label: replace(probe, **heldout[label]) for label, probe in probes.items()}
     write_outputs(rows, probes, scene, config, out)
     return verdict(rows, probes, scene, config.cost)

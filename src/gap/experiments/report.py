@@ -117,7 +117,15 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
             "",
             "Rank correlation of the pixel cost of the true final frames with the true task"
             f" distance, over the probes' random sequences: {scene['pixel_spearman']:+.2f}"
-            f" ({scene['blurred_pixel_spearman']:+.2f} blurred).",
+            f" ({scene['blurred_pixel_spearman']:+.2f} blurred)."
+            + (
+                " Over a grid of posed frames (the hand on a 7 x 7 grid, the door at 7"
+                " angles): "
+                + ", ".join(f"{name} {rho:+.2f}" for name, rho in scene["grid"].items())
+                + "."
+                if scene.get("grid")
+                else ""
+            ),
         ]
     config = summary["config"]
     return [
