@@ -599,6 +599,20 @@ def test_reproduce_refuses_an_unknown_model(tmp_path):
     assert result.returncode == 2 and "unknown model 'vae'" in result.stderr
 
 
+def test_reproduce_models_all_are_the_paper_s_six_systems():
+    from gap.experiments.reproduce import _model_list
+
+    assert _model_list("all") == PRESETS["compare"].models == PRESETS["paper"].models
+    assert set(_model_list("all")) == {
+        "gap",
+        "gap-no-goal",
+        "gap-no-residual",
+        "standard",
+        "inverse",
+        "rig",
+    }
+
+
 @pytest.mark.parametrize("residual", [False, True])
 def test_fast_rollout_cost_equals_stepping_the_dynamics(residual):
     from gap.models.blocks import Dynamics
