@@ -35,6 +35,7 @@ LABELS = {
     "rig": "RIG",
     "oracle": "Oracle",
 }
+TITLES = {"fig6": "GAP and the comparisons (Fig. 6)", "fig7": "GAP and its ablations (Fig. 7)"}
 FIGURES = {  # the paper's two bar charts: the comparisons, then the ablations
     "fig6": ("gap", "standard", "inverse", "rig"),
     "fig7": ("gap", "gap-no-goal", "gap-no-residual"),
@@ -324,6 +325,7 @@ def plot_success(
     axes.set_xticks(range(len(tasks)), [f"Task {t}" for t in tasks])
     axes.set_ylabel("success rate (%)")
     axes.set_ylim(0, 100)
-    axes.legend(fontsize=7, ncols=len(shown), loc="upper center", bbox_to_anchor=(0.5, 1.18))
+    axes.set_title(TITLES.get(path.stem, ""), fontsize=9)
+    axes.legend(fontsize=7, ncols=2, loc="upper left")
     figure.tight_layout()
     return save_figure(figure, path, dpi=120)
