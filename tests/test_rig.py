@@ -252,5 +252,6 @@ def test_rig_stops_where_its_curve_flattens_and_a_rerun_finds_it_trained(
     stops = [row["step"] for i, row in enumerate(history) if flattened(history[: i + 1], 1)]
     assert result.steps == (stops[0] if stops else 1200)
     assert all("success" in row and "latent_distance" in row for row in history[2:])
+    assert (run / "learning_curve.png").stat().st_size > 0
     again = RigTrainer(config, tiny_blocks_path, run, progress=False).run()
     assert again.steps == result.steps and read_eval_log(run) == history

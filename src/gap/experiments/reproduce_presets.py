@@ -68,47 +68,38 @@ class ReproducePreset:
         return self.budget(scene)[0]
 
 
+# Every setting beyond the paper is measured: docs/models.md, "Why the quick preset is what
+# it is" (the table), and docs/history.md (the measurements and every demo).
+QUICK = ReproducePreset(
+    name="quick",
+    episodes=400,
+    steps=50,
+    models=("gap", "standard"),
+    train="quick",
+    iterations=None,
+    eval_trials=100,
+    oracle_trials=0,
+    error_sequences=1000,
+    error_starts=1,
+    theorem_trials=500,
+    replan_every=3,
+    cost="latent-ramp",
+    diagnose_tasks=(1, 2, 3, 4),
+    diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
+    scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
+)
+
 PRESETS = {
-    # Every setting beyond the paper is measured: docs/models.md, "Why the quick preset is
-    # what it is" (the table), and docs/history.md (the measurements and every demo).
-    "quick": ReproducePreset(
-        name="quick",
-        episodes=400,
-        steps=50,
-        models=("gap", "standard"),
-        train="quick",
-        iterations=None,
-        eval_trials=100,
-        oracle_trials=0,
-        error_sequences=1000,
-        error_starts=1,
-        theorem_trials=500,
-        replan_every=3,
-        cost="latent-ramp",
-        diagnose_tasks=(1, 2, 3, 4),
-        diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
-        scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
-    ),
+    "quick": QUICK,
     # The paper's comparison (Figs. 5-7) at the quick budget: all six systems, its 200
-    # trials, three training seeds of GAP, Standard and GAP's best rival on each task,
-    # Experiment 1 from three starts and RIG until its success curve flattens.
-    "compare": ReproducePreset(
+    # trials, three training seeds of GAP, Standard and GAP's closest rivals on each task,
+    # Experiment 1 from three starts and RIG until its learning curve flattens.
+    "compare": replace(
+        QUICK,
         name="compare",
-        episodes=400,
-        steps=50,
         models=ALL_MODELS,
-        train="quick",
-        iterations=None,
         eval_trials=200,
-        oracle_trials=0,
-        error_sequences=1000,
         error_starts=3,
-        theorem_trials=500,
-        replan_every=3,
-        cost="latent-ramp",
-        diagnose_tasks=(1, 2, 3, 4),
-        diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
-        scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
         seeds=3,
         rival_seeds=True,
         rig="plateau",
