@@ -324,7 +324,8 @@ def plot_success(
         axes.bar(xs, means, width, yerr=errors, capsize=2, label=LABELS.get(model, model))
     axes.set_xticks(range(len(tasks)), [f"Task {t}" for t in tasks])
     axes.set_ylabel("success rate (%)")
-    axes.set_ylim(0, 100)
+    axes.set_ylim(0, 118)  # room for the legend above a full bar
+    axes.set_yticks(range(0, 101, 20))
     axes.set_title(TITLES.get(path.stem, ""), fontsize=9)
     axes.legend(fontsize=7, ncols=2, loc="upper left")
     figure.tight_layout()
