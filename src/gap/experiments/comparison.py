@@ -14,16 +14,13 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
 import numpy as np
+from matplotlib.figure import Figure  # draws without a backend, so none is set here
 
 from gap.experiments.compare import paired, read_successes
 from gap.experiments.reproduce_presets import eval_name
 from gap.stats import RunsComparison, compare_runs, mcnemar_exact, wilson_interval
 from gap.viz.files import save_figure
-
-matplotlib.use("Agg")
-from matplotlib.figure import Figure  # noqa: E402  (after the headless backend)
 
 SIGNIFICANCE = 0.05
 LABELS = {

@@ -143,7 +143,7 @@ def scene_grid(models: dict, config: DiagnoseConfig, device) -> dict[str, float]
     Random sequences from a start rarely move the door, so their correlation mostly ranks
     the hand; this one asks whether a cost sees the door at all. None in the block scene."""
     env = make_task_env(config.task, config.env_id)
-    if not hasattr(env, "pose_frames"):
+    if not hasattr(env.unwrapped, "pose_frames"):
         env.close()
         return None
     angles = np.linspace(-np.pi / 2, 0.0, GRID_SIDE)

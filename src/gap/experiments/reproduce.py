@@ -188,13 +188,14 @@ def _train_cells(preset, out: Path, datasets: dict, device: str, ray, cells, run
 
 def _evaluate_cells(preset, out, runs, device, cells, run_jobs, studies, results=None) -> dict:
     """Experiment 2 on every (model, task, seed) of ``cells`` (and ``studies`` in the same
-    batch of jobs), added to ``results``: each (model, task)'s summaries in order of seed."""
+    batch of jobs), added to ``results``: each (model, task)'s summaries in order of seed.
+    The oracle rows (`oracle_trials`) go with the first batch, where ``results`` is None."""
     jobs = {}
     for model, task, seed in cells:
         run = runs[preset.scene_of_task(task), model, seed]
         args = (preset, out, run, model, task, device, seed)
         jobs[_cell_name("experiment 2:", model, f"task {task}", seed)] = (model, task, seed, args)
-    if preset.oracle_trials:
+    if preset.oracle_trials and results is None:
         for task in preset.tasks:
             args = (preset, out, None, "oracle", task, device)
             jobs[f"oracle on task {task}"] = ("oracle", task, 0, args)

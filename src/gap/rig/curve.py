@@ -4,13 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+from matplotlib.figure import Figure  # draws without a backend, so none is set here
 
 from gap.rig.callbacks import read_eval_log
 from gap.viz.files import save_figure
-
-matplotlib.use("Agg")
-from matplotlib.figure import Figure  # noqa: E402  (after the headless backend)
 
 CURVE = "learning_curve.png"
 
