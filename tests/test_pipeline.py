@@ -247,6 +247,29 @@ def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     assert "| 0.0 |" not in table
 
 
+def test_a_killed_reproduction_keeps_the_times_of_the_stages_it_finished(
+    smoke_reproduction, tmp_path, monkeypatch
+):
+    from gap.experiments import reproduce as module
+
+    source, _ = smoke_reproduction
+    out = tmp_path / "killed"
+    shutil.copytree(source, out)
+    (out / "timings.json").unlink()
+    shutil.rmtree(out / "runs" / "blocks-standard")
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(module, "_evaluate", killed)  # killed at the first evaluation
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(PRESETS["smoke"], out, device="cpu")
+    times = json.loads((out / "timings.json").read_text())
+    assert "train standard on blocks" in times and "collect door" in times
+    assert (out / "runs" / "blocks-standard" / "checkpoint.pt").is_file()
+    assert not any(name.startswith("experiment 2") for name in times)
+
+
 def test_rerun_with_other_replanning_evaluates_again(smoke_reproduction, tmp_path):
     import shutil
     from dataclasses import replace
@@ -590,6 +613,27 @@ def test_reproduce_cost_flag_sets_every_evaluation_s_cost(tmp_path, monkeypatch,
     assert code == 0 and planned["preset"].cost == PRESETS["smoke"].cost == "latent"
     code, err = run_main(capsys, "reproduce", *args, "--cost", "pixels")
     assert code == 2 and "invalid choice: 'pixels'" in err
+
+
+def test_reproduce_seeds_flag_sets_the_seed_count(tmp_path, monkeypatch, capsys):
+    from gap.experiments import reproduce as module
+
+    planned = {}
+
+    def record(preset, out, device, video, ray):
+        planned["preset"] = preset
+        return out / "report.md"
+
+    monkeypatch.setattr(module, "reproduce", record)
+    args = ["--preset", "compare", "--no-video", "--out", str(tmp_path)]
+    code, _ = run_main(capsys, "reproduce", *args, "--seeds", "1")
+    assert code == 0 and planned["preset"] == replace(PRESETS["compare"], seeds=1)
+    assert planned["preset"].seeds_of("gap") == (0,)
+    code, _ = run_main(capsys, "reproduce", *args)
+    assert code == 0 and planned["preset"].seeds_of("gap") == (0, 1, 2)
+    for bad in ("0", "two"):
+        code, err = run_main(capsys, "reproduce", *args, "--seeds", bad)
+        assert code == 2 and f"--seeds {bad!r}: give a whole number" in err
 
 
 def test_reproduce_refuses_an_unknown_model(tmp_path):

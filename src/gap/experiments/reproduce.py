@@ -52,6 +52,7 @@ from gap.experiments.reproduce_presets import (
     train_config,
 )
 from gap.experiments.theorem import StudyConfig, plot_study, run_study, write_csv
+from gap.files import write_text
 from gap.models.registry import MODEL_NAMES, MODELS
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
@@ -105,14 +106,23 @@ def _reproduce(
     preset: ReproducePreset, out: Path, device: str, video: VideoData | None, ray: str | None
 ) -> Path:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "preset.json").write_text(json.dumps(asdict(preset), indent=2))
-    timings: dict[str, float] = {}
+    write_text(out / "preset.json", json.dumps(asdict(preset), indent=2))
+    log = out / "timings.json"
+    timings: dict[str, float] = json.loads(log.read_text()) if log.exists() else {}
+
+    def record(times: dict[str, float]) -> None:
+        """Keep each finished stage's minutes on disk at once, so that a run killed later
+        keeps them; a stage found done keeps the time of the run that did it."""
+        for name, seconds in times.items():
+            if seconds > FOUND_DONE_SECONDS or name not in timings:
+                timings[name] = seconds
+        write_text(log, json.dumps(timings, indent=2))
 
     def timed(name, fn):
         began = time.perf_counter()
         _stage(name)
         result = fn()
-        timings[name] = time.perf_counter() - began
+        record({name: time.perf_counter() - began})
         return result
 
     def run_jobs(jobs: list[Job], desc: str) -> dict:
@@ -121,7 +131,7 @@ def _reproduce(
             return {job.name: timed(job.name, lambda j=job: j.fn(*j.args)) for job in jobs}
         _stage(f"{len(jobs)} {desc} on the Ray cluster")
         done = fan_out(ray, jobs, desc)
-        timings.update({name: seconds for name, (_, seconds) in done.items()})
+        record({name: seconds for name, (_, seconds) in done.items()})
         return {name: result for name, (result, _) in done.items()}
 
     datasets = {
@@ -166,13 +176,7 @@ def _reproduce(
     if video is not None:
         timed("experiment 3: video models", lambda: _video(preset, out, video, device))
     _stage("report")
-    log = out / "timings.json"
-    previous = json.loads(log.read_text()) if log.exists() else {}
-    previous.update(
-        {k: v for k, v in timings.items() if v > FOUND_DONE_SECONDS or k not in previous}
-    )
-    log.write_text(json.dumps(previous, indent=2))
-    return write_report(out, preset, results, previous, diagnoses)
+    return write_report(out, preset, results, timings, diagnoses)
 
 
 def _train_cells(preset, out: Path, datasets: dict, device: str, ray, cells, run_jobs) -> dict:
@@ -500,6 +504,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " a later run into the same --out with more tasks adds the rest",
     )
     parser.add_argument(
+        "--seeds",
+        type=_seed_count,
+        help="training seeds of GAP, Standard and GAP's closest rivals instead of the"
+        " preset's (compare: 3); a first pass with --seeds 1 fills every cell, and a later"
+        " run into the same --out with more seeds adds the rest",
+    )
+    parser.add_argument(
         "--cost",
         choices=COSTS,
         help="planning cost of every model's evaluations and diagnoses instead of the"
@@ -542,6 +553,12 @@ def _model_list(text: str) -> tuple[str, ...]:
     return models
 
 
+def _seed_count(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"--seeds {text!r}: give a whole number of at least 1")
+    return int(text)
+
+
 def _task_list(text: str) -> tuple[int, ...]:
     try:
         tasks = tuple(sorted({int(t) for t in text.split(",") if t.strip()}))
@@ -564,6 +581,8 @@ def run(args: argparse.Namespace) -> int:
         preset = replace(preset, models=args.models)
     if args.cost:
         preset = replace(preset, cost=args.cost)
+    if args.seeds:
+        preset = replace(preset, seeds=args.seeds)
     if args.tasks:
         diagnosed = tuple(t for t in preset.diagnose_tasks if t in args.tasks)
         preset = replace(preset, tasks=args.tasks, diagnose_tasks=diagnosed)
