@@ -596,26 +596,10 @@ def test_reproduce_refuses_no_video_with_video_data(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
-def test_reproduce_cost_flag_sets_every_evaluation_s_cost(tmp_path, monkeypatch, capsys):
-    from gap.experiments import reproduce as module
-
-    planned = {}
-
-    def record(preset, out, device, video, ray):  # the stages themselves are tested above
-        planned["preset"] = preset
-        return out / "report.md"
-
-    monkeypatch.setattr(module, "reproduce", record)
-    args = ["--preset", "smoke", "--no-video", "--out", str(tmp_path)]
-    code, _ = run_main(capsys, "reproduce", *args, "--cost", "latent-ramp")
-    assert code == 0 and planned["preset"] == replace(PRESETS["smoke"], cost="latent-ramp")
-    code, _ = run_main(capsys, "reproduce", *args)
-    assert code == 0 and planned["preset"].cost == PRESETS["smoke"].cost == "latent"
-    code, err = run_main(capsys, "reproduce", *args, "--cost", "pixels")
-    assert code == 2 and "invalid choice: 'pixels'" in err
-
-
-def test_reproduce_seeds_flag_sets_the_seed_count(tmp_path, monkeypatch, capsys):
+@pytest.fixture
+def planned_preset(monkeypatch):
+    """The preset `gap reproduce` would run with, recorded instead of running it (the
+    stages themselves are tested above): a dict whose "preset" each call sets."""
     from gap.experiments import reproduce as module
 
     planned = {}
@@ -625,12 +609,26 @@ def test_reproduce_seeds_flag_sets_the_seed_count(tmp_path, monkeypatch, capsys)
         return out / "report.md"
 
     monkeypatch.setattr(module, "reproduce", record)
+    return planned
+
+
+def test_reproduce_cost_flag_sets_every_evaluation_s_cost(tmp_path, planned_preset, capsys):
+    args = ["--preset", "smoke", "--no-video", "--out", str(tmp_path)]
+    code, _ = run_main(capsys, "reproduce", *args, "--cost", "latent-ramp")
+    assert code == 0 and planned_preset["preset"] == replace(PRESETS["smoke"], cost="latent-ramp")
+    code, _ = run_main(capsys, "reproduce", *args)
+    assert code == 0 and planned_preset["preset"].cost == PRESETS["smoke"].cost == "latent"
+    code, err = run_main(capsys, "reproduce", *args, "--cost", "pixels")
+    assert code == 2 and "invalid choice: 'pixels'" in err
+
+
+def test_reproduce_seeds_flag_sets_the_seed_count(tmp_path, planned_preset, capsys):
     args = ["--preset", "compare", "--no-video", "--out", str(tmp_path)]
     code, _ = run_main(capsys, "reproduce", *args, "--seeds", "1")
-    assert code == 0 and planned["preset"] == replace(PRESETS["compare"], seeds=1)
-    assert planned["preset"].seeds_of("gap") == (0,)
+    assert code == 0 and planned_preset["preset"] == replace(PRESETS["compare"], seeds=1)
+    assert planned_preset["preset"].seeds_of("gap") == (0,)
     code, _ = run_main(capsys, "reproduce", *args)
-    assert code == 0 and planned["preset"].seeds_of("gap") == (0, 1, 2)
+    assert code == 0 and planned_preset["preset"].seeds_of("gap") == (0, 1, 2)
     for bad in ("0", "two"):
         code, err = run_main(capsys, "reproduce", *args, "--seeds", bad)
         assert code == 2 and f"--seeds {bad!r}: give a whole number" in err
