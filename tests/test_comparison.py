@@ -113,6 +113,10 @@ def test_the_best_rival_and_the_close_ones_get_gap_s_seeds():
         ("gap", 3): [summary(0.5)] * 3,
         ("standard", 3): [summary(0.2)] * 3,  # the best rival, with its seeds
         ("rig", 3): [summary(0.1)],
+        ("gap", 4): [summary(0.0)] * 3,
+        ("standard", 4): [summary(0.6)] * 3,
+        ("inverse", 4): [summary(0.08)],  # close, and it plans
+        ("rig", 4): [summary(0.01)],  # close, but both fail: no seeds
     }
     cells = _rival_cells(preset, results)
     assert cells == [
@@ -120,4 +124,6 @@ def test_the_best_rival_and_the_close_ones_get_gap_s_seeds():
         (("blocks", "gap-no-goal", 2), 1),
         (("blocks", "inverse", 1), 1),
         (("blocks", "inverse", 2), 1),
+        (("door", "inverse", 1), 4),
+        (("door", "inverse", 2), 4),
     ]

@@ -16,6 +16,8 @@ import torch
 from test_equivalence import skip_on_another_kind_of_host
 
 from gap.envs import make_task_env
+from gap.experiments.comparison import Versus
+from gap.experiments.report import shortfall_rows
 from gap.experiments.reproduce import PRESETS, VideoData, reproduce, train_config
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
@@ -581,10 +583,28 @@ def test_reproduce_trains_seeds_and_gives_the_close_rivals_more(smoke_reproducti
         (rates["gap"] + rates["gap-seed1"]) / 2,
         (rates["standard"] + rates["standard-seed1"]) / 2,
     )
-    close = rates["gap-no-goal"] > standard or abs(rates["gap-no-goal"] - gap) <= 0.10
-    assert (out / "runs" / "blocks-gap-no-goal-seed1").is_dir() == close
+    rival = rates["gap-no-goal"]
+    close = abs(rival - gap) <= 0.10 and max(rival, gap) >= 0.05  # not both failing
+    assert (out / "runs" / "blocks-gap-no-goal-seed1").is_dir() == (rival > standard or close)
     assert "| 1 | Standard |" in text and "GAP at or above every comparison" in text
     assert (out / "fig7.png").stat().st_size > 0
+
+
+def test_the_report_says_why_where_gap_is_significantly_below_a_rival(smoke_reproduction):
+    out, _ = smoke_reproduction  # the smoke preset diagnoses Task 1
+    summary = json.loads((out / "diagnose" / "task1" / "summary.json").read_text())
+    below = Versus("standard", 1, -0.5, 0, 20, 20, 1e-6, None)
+    even = Versus("standard", 2, 0.0, 3, 3, 20, 1.0, None)  # not significant: no row
+    lines = shortfall_rows(out, [below, even])
+    planning = summary["planning"]
+    dynamics, cost = planning["blocks-gap"], planning["sim + blocks-gap cost"]
+    rows = [line for line in lines if line.startswith(("| 1 |", "| 2 |"))]
+    assert len(rows) == 1
+    oracle = planning["oracle"]
+    assert rows[0].startswith(f"| 1 | Standard | {dynamics:.0%} | {cost:.0%} | {oracle:.0%} |")
+    reading = rows[0].rsplit(" | ", 1)[1]
+    assert reading.startswith("weak") or reading.startswith("neither")
+    assert shortfall_rows(out, [even]) == []
 
 
 def test_reproduce_refuses_no_video_with_video_data(tmp_path):

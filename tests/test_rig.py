@@ -223,8 +223,12 @@ def test_reproduce_trains_and_evaluates_rig_into_the_success_table(tmp_path):
     assert latest_checkpoint(tmp_path / "runs" / "blocks-rig").step == 200
     rows = [line for line in text.splitlines() if line.startswith("| rig |")]
     assert len(rows) == 1 and "VAE + SAC, 200 env steps" in rows[0] and "%]" in rows[0]
-    summary = json.loads((tmp_path / "eval" / "rig" / "task1" / "summary.json").read_text())
+    summary_file = tmp_path / "eval" / "rig" / "task1" / "summary.json"
+    summary = json.loads(summary_file.read_text())
     assert summary["trials"] == 2 and summary["config"]["mpc"]["replan_every"] == 1
+    evaluated_at = summary_file.stat().st_mtime_ns
+    reproduce(preset, tmp_path, device="cpu")
+    assert summary_file.stat().st_mtime_ns == evaluated_at  # a rerun finds it evaluated
 
 
 def test_flattened_needs_patience_evaluations_without_a_new_best():

@@ -8,6 +8,8 @@ from pathlib import Path
 
 from gap.experiments.comparison import (
     FIGURES,
+    LABELS,
+    Versus,
     cell,
     claims_table,
     error_claims,
@@ -143,6 +145,60 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
     ]
 
 
+def shortfall_rows(out: Path, rows: list[Versus]) -> list[str]:
+    """Each task where GAP is significantly below a rival, with `gap diagnose`'s reading of
+    GAP there (diagnose/taskN/summary.json): its cost, its dynamics, or neither alone."""
+    below: dict[int, list[str]] = {}
+    for row in rows:
+        if row.verdict == "does not hold":
+            below.setdefault(row.task, []).append(LABELS.get(row.rival, row.rival))
+    lines = []
+    for task, rivals in below.items():
+        summary_file = out / "diagnose" / f"task{task}" / "summary.json"
+        if not summary_file.is_file():
+            continue
+        summary = json.loads(summary_file.read_text())
+        label = next((name for name in summary["probes"] if name.endswith("-gap")), None)
+        if label is None:
+            continue
+        planning = summary["planning"]
+        reading = _weak_parts(summary["verdict"], label) or ["neither its cost nor its dynamics"]
+        lines.append(
+            f"| {task} | {', '.join(rivals)} | {planning[label]:.0%} |"
+            f" {planning[f'sim + {label} cost']:.0%} | {planning['oracle']:.0%} |"
+            f" {'; '.join(reading)} |"
+        )
+    if not lines:
+        return []
+    return [
+        "### Where GAP is below a rival, and why",
+        "",
+        "`gap diagnose` plans each task with GAP's dynamics and cost, with GAP's cost on the"
+        " true simulator, and with the oracle (its own trials and CEM; its sections below)."
+        " A cost that fails even on the true simulator is the cost's fault; a cost that works"
+        " there but not through the model is the dynamics'.",
+        "",
+        "| task | GAP significantly below | GAP's dynamics + cost | true simulator + GAP's"
+        " cost | oracle | `gap diagnose` |",
+        "|---|---|---|---|---|---|",
+        *lines,
+    ]
+
+
+def _weak_parts(verdict: list[str], label: str) -> list[str]:
+    """The 'weak cost' / 'weak dynamics' lines under ``label``'s entry of a verdict."""
+    start = next((i for i, line in enumerate(verdict) if line.startswith(f"{label}:")), None)
+    if start is None:
+        return []
+    parts = []
+    for line in verdict[start + 1 :]:
+        if not line.startswith(" "):  # the next model's entry
+            break
+        if line.strip().startswith("weak"):
+            parts.append(line.strip())
+    return parts
+
+
 def _objective(out: Path, model: str) -> str:
     """What a model's training objective was, from the config of its first run."""
     configs = sorted((out / "runs").glob(f"*-{model}/config.json"))
@@ -150,6 +206,8 @@ def _objective(out: Path, model: str) -> str:
         return "-"
     config = json.loads(configs[0].read_text())["config"]
     if model == "rig":
+        if config.get("plateau_patience", 0):  # stops early where its curve flattens
+            return f"VAE + SAC, at most {config['steps']:,} env steps (RIG's learning curves)"
         return f"VAE + SAC, {config['steps']:,} env steps"
     model_config = ModelConfig.from_dict(config["model_config"])  # maps older fields too
     parts = []
@@ -292,6 +350,9 @@ def write_report(
     claims = success_claims(rows, tasks) + error_claims(out / "model-error" / "model_error.csv")
     if claims:
         lines += ["", "### The paper's claims", "", *claims_table(claims)]
+    shortfalls = shortfall_rows(out, rows)
+    if shortfalls:
+        lines += ["", *shortfalls]
     lines += [
         "",
         "Episodes (goal | actual | model's prediction): "

@@ -59,6 +59,7 @@ from gap.planning.episodes import MPCConfig
 from gap.planning.latent_mpc import COSTS
 from gap.rig.checkpoint import LATEST, POLICY
 from gap.rig.config import PRESETS as RIG_PRESETS
+from gap.rig.policy import is_rig_run
 from gap.rig.train import RigTrainer
 from gap.runs import CHECKPOINT
 from gap.scaleout.ray_cluster import Job, cluster, fan_out
@@ -81,6 +82,9 @@ class VideoData:
 # A rival whose first seed's rate lies this close to GAP's gets GAP's seeds: one training
 # seed moved GAP's Task 1 by up to 33 points (docs/history.md), so one seed could flip it.
 CLOSE_POINTS = 0.10
+# ... unless both stay below this rate: two systems that both fail (random actions solve
+# 1-3 % of Tasks 2-4, docs/history.md) are a tie that another seed would not break.
+FAILING_RATE = 0.05
 
 
 def _stage(name: str) -> None:
@@ -221,7 +225,7 @@ def _cell_name(verb: str, model: str, where: str, seed: int) -> str:
 def _rival_cells(preset, results: dict) -> list[tuple[tuple[str, str, int], int]]:
     """The ((scene, model, seed), task) cells GAP's rivals still need: on each task the best
     rival by its mean rate, and each rival within CLOSE_POINTS of GAP (where one seed could
-    flip the verdict), get as many seeds as GAP has."""
+    flip the verdict) unless both are below FAILING_RATE, get as many seeds as GAP has."""
     extra = []
     for task in preset.tasks:
         rates = {
@@ -234,7 +238,8 @@ def _rival_cells(preset, results: dict) -> list[tuple[tuple[str, str, int], int]
         rivals = {model: rate for model, rate in rates.items() if model != "gap"}
         best = max(rivals, key=rivals.get)
         for model, rate in rivals.items():
-            if model == best or abs(rate - rates["gap"]) <= CLOSE_POINTS:
+            close = abs(rate - rates["gap"]) <= CLOSE_POINTS
+            if model == best or (close and max(rate, rates["gap"]) >= FAILING_RATE):
                 have = len(results[model, task])
                 cell = (preset.scene_of_task(task), model)
                 extra += [((*cell, seed), task) for seed in range(have, preset.seeds)]
@@ -423,6 +428,7 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str, see
     target = out / "eval" / eval_name(name, seed) / f"task{task}"
     summary_file = target / "summary.json"
     trials = preset.oracle_trials if name == "oracle" else preset.eval_trials
+    policy = run_dir is not None and is_rig_run(run_dir)  # acts, and so replans, every step
     config = EvalConfig(
         task=task,
         trials=trials,
@@ -430,7 +436,7 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str, see
         cost=preset.cost,
         env_id=_task_env(task),
         cem=preset.cem,
-        mpc=MPCConfig(replan_every=preset.replan_every),
+        mpc=MPCConfig(replan_every=1 if policy else preset.replan_every),
         batch=10 if name == "oracle" else 50,
     )
     if summary_file.is_file():
