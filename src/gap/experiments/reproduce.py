@@ -159,8 +159,8 @@ def _reproduce(
         (m, t, seed) for t in preset.tasks for s, m, seed in cells if t in SCENE_TASKS[s]
     ]
     results = _evaluate_cells(preset, out, runs, device, evaluations, run_jobs, studies)
-    if preset.rival_seeds:  # GAP's closest rivals get GAP's seeds too
-        extra = _rival_cells(preset, results)
+    # GAP's closest rivals get GAP's seeds too, again while the seeds change who they are
+    while preset.rival_seeds and (extra := _rival_cells(preset, results)):
         cells = [cell for cell, _ in extra]
         runs.update(_train_cells(preset, out, datasets, device, ray, cells, run_jobs))
         more = [(model, task, seed) for (_, model, seed), task in extra]
