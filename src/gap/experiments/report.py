@@ -295,7 +295,7 @@ def write_report(
         f"models: {', '.join(preset.models)} (training preset `{preset.train}`); "
         f"{preset.eval_trials} trials per model, task and training seed"
         + (f" (training seeds: {seeded}; the others 1)" if seeded else "")
-        + f". Total time {sum(timings.values()) / 60:.0f} min.",
+        + f". Time of the stages timed (see the end): {sum(timings.values()) / 60:.0f} min.",
         "",
         "## Experiment 2: task success (paper §5.3, Figs. 6-7)",
         "",
