@@ -602,8 +602,10 @@ def test_the_report_says_why_where_gap_is_significantly_below_a_rival(smoke_repr
     assert len(rows) == 1
     oracle = planning["oracle"]
     assert rows[0].startswith(f"| 1 | Standard | {dynamics:.0%} | {cost:.0%} | {oracle:.0%} |")
-    reading = rows[0].rsplit(" | ", 1)[1]
-    assert reading.startswith("weak") or reading.startswith("neither")
+    reading = rows[0].rsplit(" | ", 1)[1].rstrip(" |")
+    assert ("its cost" in reading) == (oracle - cost > 0.2)
+    assert ("its dynamics" in reading) == (cost - dynamics > 0.2)
+    assert reading == "neither link alone" or reading.startswith("its ")
     assert shortfall_rows(out, [even]) == []
 
 

@@ -403,6 +403,26 @@ SIMULATED_IMAGE_COST_ROWS = {
     "image-final": "sim + pixel",
     "image-blur": "sim + blurred pixel",
 }
+# a link is weak where planning with it loses more than this share of the trials
+WEAK_LINK_LOSS = 0.2
+
+
+def simulated_row(label: str, cost: str) -> str:
+    """The planning row that plans with ``label``'s ``cost`` on the true simulator."""
+    return SIMULATED_IMAGE_COST_ROWS.get(cost, f"sim + {label} cost")
+
+
+def weak_links(rates: dict[str, float], label: str, cost: str) -> list[str]:
+    """Which of ``label``'s links are weak, from the planning rows' success ``rates``:
+    "cost" (its cost on the true simulator loses to the oracle), "dynamics" (planning
+    through the model loses to the true simulator with the same cost)."""
+    simulated = rates[simulated_row(label, cost)]
+    links = []
+    if rates["oracle"] - simulated > WEAK_LINK_LOSS:
+        links.append("cost")
+    if simulated - rates[label] > WEAK_LINK_LOSS:
+        links.append("dynamics")
+    return links
 
 
 # random sequences change the true frames' latents this many times more than the model's CEM
@@ -450,9 +470,10 @@ def verdict(
                 else ""
             )
         )
+    rates = {name: row["rate"] for name, row in rows.items()}
     for label, probe in probes.items():
-        simulated = rows[SIMULATED_IMAGE_COST_ROWS.get(cost, f"sim + {label} cost")]["rate"]
-        learned = rows[label]["rate"]
+        simulated, learned = rates[simulated_row(label, cost)], rates[label]
+        weak = weak_links(rates, label, cost)
         on_manifold = probe.latent_rollout < probe.latent_copy
         gap = (probe.shuffled_actions.mean() - probe.true_actions.mean()) / max(
             probe.true_actions.mean(), 1e-12
@@ -461,7 +482,7 @@ def verdict(
             f"{label}: {learned:.0%} with its dynamics, {simulated:.0%} with its cost on the"
             f" true simulator"
         )
-        if oracle - simulated > 0.2:
+        if "cost" in weak:
             lines.append(
                 f"  weak cost: its cost on true frames loses {oracle - simulated:.0%}"
                 " against the oracle"
@@ -471,7 +492,7 @@ def verdict(
                     else f" (rank correlation with the task distance {probe.encoder_spearman:+.2f})"
                 )
             )
-        if simulated - learned > 0.2:
+        if "dynamics" in weak:
             lines.append(
                 f"  weak dynamics: planning through it loses {simulated - learned:.0%} against"
                 " the true simulator with the same cost"

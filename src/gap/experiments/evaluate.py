@@ -102,8 +102,7 @@ def evaluate(
     """Run ``config.trials`` episodes of ``config.task``; write CSV, JSON and GIF into ``out``
     (the JSON records ``source``, the model's run and iteration, when given)."""
     validate(config)
-    if getattr(planner, "acts_per_step", False):  # a policy (RIG) acts after every step
-        config = replace(config, mpc=replace(config.mpc, replan_every=1))
+    config = as_played(config, getattr(planner, "acts_per_step", False))
     out.mkdir(parents=True, exist_ok=True)
     generator = make_generator(config.seed)
     batch = min(config.batch, config.trials)
@@ -248,6 +247,11 @@ def task_env_id(run: str | None, task: int, asked: str | None) -> str:
             raise GapError(f"--env {asked}, but {run} was trained on {trained} data")
         return asked
     return trained or ENV_IDS[TASK_ENV[task]]
+
+
+def as_played(config: EvalConfig, acts_per_step: bool) -> EvalConfig:
+    """The protocol a planner plays: a policy (RIG) acts, and so replans, after every step."""
+    return replace(config, mpc=replace(config.mpc, replan_every=1)) if acts_per_step else config
 
 
 def check_replan_every(value: int, horizon: int = CEMConfig.horizon) -> None:

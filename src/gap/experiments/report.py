@@ -19,6 +19,7 @@ from gap.experiments.comparison import (
     versus_all,
     versus_table,
 )
+from gap.experiments.diagnose import DiagnoseConfig, simulated_row, weak_links
 from gap.experiments.reproduce_presets import train_config
 from gap.files import write_text
 from gap.models.config import ModelConfig
@@ -162,11 +163,13 @@ def shortfall_rows(out: Path, rows: list[Versus]) -> list[str]:
         if label is None:
             continue
         planning = summary["planning"]
-        reading = _weak_parts(summary["verdict"], label) or ["neither its cost nor its dynamics"]
+        cost = summary["config"].get("cost", DiagnoseConfig.cost)  # absent from older ones
+        weak = weak_links(planning, label, cost)
+        reading = " and ".join(f"its {link}" for link in weak) or "neither link alone"
         lines.append(
             f"| {task} | {', '.join(rivals)} | {planning[label]:.0%} |"
-            f" {planning[f'sim + {label} cost']:.0%} | {planning['oracle']:.0%} |"
-            f" {'; '.join(reading)} |"
+            f" {planning[simulated_row(label, cost)]:.0%} | {planning['oracle']:.0%} |"
+            f" {reading} |"
         )
     if not lines:
         return []
@@ -179,24 +182,10 @@ def shortfall_rows(out: Path, rows: list[Versus]) -> list[str]:
         " there but not through the model is the dynamics'.",
         "",
         "| task | GAP significantly below | GAP's dynamics + cost | true simulator + GAP's"
-        " cost | oracle | `gap diagnose` |",
+        " cost | oracle | weak link of GAP |",
         "|---|---|---|---|---|---|",
         *lines,
     ]
-
-
-def _weak_parts(verdict: list[str], label: str) -> list[str]:
-    """The 'weak cost' / 'weak dynamics' lines under ``label``'s entry of a verdict."""
-    start = next((i for i, line in enumerate(verdict) if line.startswith(f"{label}:")), None)
-    if start is None:
-        return []
-    parts = []
-    for line in verdict[start + 1 :]:
-        if not line.startswith(" "):  # the next model's entry
-            break
-        if line.strip().startswith("weak"):
-            parts.append(line.strip())
-    return parts
 
 
 def _objective(out: Path, model: str) -> str:

@@ -30,6 +30,7 @@ from gap.experiments.diagnose import REMOVED_DIAGNOSE_FIELDS, DiagnoseConfig, di
 from gap.experiments.evaluate import (
     REMOVED_EVAL_FIELDS,
     EvalConfig,
+    as_played,
     build_planner,
     drop_off_fields,
     evaluate,
@@ -428,7 +429,6 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str, see
     target = out / "eval" / eval_name(name, seed) / f"task{task}"
     summary_file = target / "summary.json"
     trials = preset.oracle_trials if name == "oracle" else preset.eval_trials
-    policy = run_dir is not None and is_rig_run(run_dir)  # acts, and so replans, every step
     config = EvalConfig(
         task=task,
         trials=trials,
@@ -436,9 +436,10 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str, see
         cost=preset.cost,
         env_id=_task_env(task),
         cem=preset.cem,
-        mpc=MPCConfig(replan_every=1 if policy else preset.replan_every),
+        mpc=MPCConfig(replan_every=preset.replan_every),
         batch=10 if name == "oracle" else 50,
     )
+    config = as_played(config, run_dir is not None and is_rig_run(run_dir))
     if summary_file.is_file():
         stored = json.loads(summary_file.read_text())
         if _trained_since(summary_file, [run_dir]):
