@@ -13,10 +13,12 @@ hardware has it: emulated, one product takes minutes), the trainer's speed-up ov
 and the share of an iteration spent sampling the batch (the target is under 10 %).
 
     .venv/bin/python bench/train_throughput.py [--model gap] [--horizons 0 5 15] [--device cpu]
-        [--preset paper|quick]
+        [--preset paper|quick|authors] [--start-offsets random|every]
 
 ``--preset quick`` times the quick objective (latent consistency on 3 steps, decoded h = 0
-only, residual dynamics, 8 past actions) instead of the paper's. ``--compile`` adds a row
+only, residual dynamics, 8 past actions) instead of the paper's; ``--preset authors`` the
+authors' objective with one random start offset per chunk, and ``--start-offsets every``
+every offset of each chunk (the paper preset's: 30 - H rollouts per chunk). ``--compile`` adds a row
 ``compiled``: the trainer's step with its loss (forward and backward) under
 ``torch.compile``, one graph per horizon, its compile time printed beside it.
 """
@@ -67,26 +69,36 @@ def matmul_peak(dtype: torch.dtype, device: torch.device, size: int) -> float:
     return 2 * size**3 / seconds / 1e9
 
 
+def sample_window(trainer: Trainer, horizon: int) -> int:
+    """The actions a sample holds: a whole chunk's with every start offset, as the trainer."""
+    if trainer.config.start_offsets == "every":
+        return trainer.config.chunk_length - 1
+    return trainer.model.actions_needed(horizon)
+
+
 def step_flops(trainer: Trainer, horizon: int) -> int:
     """FLOPs of one forward + backward of the real model at this horizon and batch size."""
     model, config = trainer.model, trainer.config
-    window = model.actions_needed(horizon)
+    window = sample_window(trainer, horizon)
     batch = to_device(
         trainer.sampler.sample(config.batch_size, window, np.random.default_rng(0)),
         trainer.runtime.device,
     )
+    every = config.start_offsets == "every"
     with FlopCounterMode(display=False) as counter:
-        out = model.loss(batch.frames, batch.actions, batch.goal, batch.start, horizon)
+        out = model.loss(
+            batch.frames, batch.actions, batch.goal, batch.start, horizon, every_offset=every
+        )
         out.total.backward()
     model.zero_grad(set_to_none=True)
     return counter.get_total_flops()
 
 
-def plain_fp32_step(model, optimizer, batch, horizon):
+def plain_fp32_step(model, optimizer, batch, horizon, every_offset=False):
     """One iteration of the naive path: contiguous fp32 tensors, no autocast."""
 
     def step():
-        out = model.loss(batch[0], batch[1], batch[2], batch[3], horizon)
+        out = model.loss(batch[0], batch[1], batch[2], batch[3], horizon, every_offset=every_offset)
         optimizer.zero_grad(set_to_none=True)
         out.total.backward()
         optimizer.step()
@@ -119,7 +131,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
     parser.add_argument("--matmul-size", type=int, default=4096)
-    parser.add_argument("--preset", default="paper", choices=("paper", "quick"))
+    parser.add_argument("--preset", default="paper", choices=("paper", "quick", "authors"))
+    parser.add_argument(
+        "--start-offsets",
+        choices=("random", "every"),
+        help="one random start offset per chunk, or every one (default: the preset's)",
+    )
     parser.add_argument("--skip-plain", action="store_true", help="skip the fp32 eager bar")
     parser.add_argument("--compile", action="store_true", help="also time a compiled loss")
     args = parser.parse_args()
@@ -146,11 +163,12 @@ def main() -> None:
         batch_size=args.batch_size,
         device=args.device,
         eval_samples=8,
-    )
+    ).with_overrides(start_offsets=args.start_offsets)
     with tempfile.TemporaryDirectory() as run_dir:
         trainer = Trainer(config, dataset, run_dir, progress=False)
         print(
             f"model {args.model}, {args.preset} objective, batch {args.batch_size},"
+            f" {config.start_offsets} start offsets,"
             f" trainer precision"
             f" {trainer.runtime.precision}, channels-last, fused Adam"
         )
@@ -164,7 +182,7 @@ def main() -> None:
         plain_optimizer = torch.optim.Adam(plain.parameters(), lr=config.lr, eps=config.adam_eps)
         for horizon in args.horizons:
             horizon = min(horizon, trainer.max_horizon)
-            window = trainer.model.actions_needed(horizon)
+            window = sample_window(trainer, horizon)
             flops = step_flops(trainer, horizon)
             rows = []
             bar_seconds = None
@@ -174,7 +192,8 @@ def main() -> None:
                 tensors = [
                     t.contiguous() for t in (b.frames, b.actions, b.goal, b.start)
                 ]  # plain NCHW
-                step = plain_fp32_step(plain, plain_optimizer, tensors, horizon)
+                every = config.start_offsets == "every"
+                step = plain_fp32_step(plain, plain_optimizer, tensors, horizon, every)
                 bar_seconds = timed(step, device, args.iterations, args.warmup)
                 rows.append(("fp32 eager", bar_seconds, None))
             seconds = timed(

@@ -180,10 +180,10 @@ def scripted_door_push(env, info, steps: int = 40):
     return info
 
 
+@pytest.mark.parametrize("env_id", ["gap/Door-v2", "gap/Door-v3"])
 @pytest.mark.parametrize("task", [3, 4])
-def test_a_scripted_push_solves_the_door_v2_tasks_from_the_state(task):
-    env = make_task_env(task)
-    assert env.env_id == "gap/Door-v2"
+def test_a_scripted_push_solves_the_door_tasks_from_the_state(env_id, task):
+    env = make_task_env(task, env_id)
     for seed in range(3):
         _, info = env.reset(seed=seed)
         assert not info["is_success"]
@@ -270,6 +270,97 @@ def test_door_goal_image_shows_the_hand_against_the_door_at_the_goal_angle(env_i
     again, _ = env.reset(seed=1)
     assert np.array_equal(again["desired_goal"], observation["desired_goal"])
     assert np.array_equal(again["observation"], observation["observation"])
+    env.close()
+
+
+def test_the_current_scenes_are_blocks_v1_and_door_v3_with_action_repeat_2():
+    assert make_task_env(1).env_id == "gap/Blocks-v1"
+    assert make_task_env(4).env_id == "gap/Door-v3"
+    assert make_task_env(1, "gap/Blocks-v0").action_repeat == 1
+    with pytest.raises(ValueError, match="action_repeat"):
+        gym.make("gap/Door-v3", action_repeat=0)
+
+
+def test_a_blocks_v1_step_is_two_blocks_v0_steps():
+    once, twice = gym.make("gap/Blocks-v0").unwrapped, gym.make("gap/Blocks-v1").unwrapped
+    once.reset(seed=3)
+    twice.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        action = rng.uniform(-1, 1, 4)
+        once.step(action)
+        once.step(action)
+        _, _, _, _, info = twice.step(action)
+        assert np.allclose(info["state"]["hand_pos"], once.hand_pos, atol=1e-9)
+        assert np.allclose(twice.block_pos, once.block_pos, atol=1e-9)
+    assert twice._steps == 6 and once._steps == 12
+
+
+def test_door_v3_steps_as_door_v2_with_each_action_applied_twice():
+    old = gym.make("gap/Door-v2", task=4, action_repeat=2).unwrapped
+    new = gym.make("gap/Door-v3", task=4).unwrapped
+    old.reset(seed=2)
+    new.reset(seed=2)
+    for action in np.random.default_rng(1).uniform(-1, 1, (8, 4)):
+        old.step(action)
+        new.step(action)
+    assert np.allclose(new.hand_pos, old.hand_pos, atol=1e-9)
+    assert new.door_angle == pytest.approx(old.door_angle, abs=1e-9)
+
+
+def _door_pixels(env) -> np.ndarray:
+    """Where the door is drawn in the current state: the pixels that change when its panel
+    and plate turn black (a renderer of the env's own model, whose colours change)."""
+    geoms = [env.model.geom(name).id for name in ("door_panel", "door_plate")]
+    colours = env.model.geom_rgba[geoms].copy()
+    renderer = FrameRenderer(env.model)
+    white = renderer.render(env.data).astype(int)
+    env.model.geom_rgba[geoms, :3] = 0.0
+    black = renderer.render(env.data).astype(int)
+    env.model.geom_rgba[geoms] = colours
+    renderer.close()
+    return np.abs(white - black).sum(-1) > 0
+
+
+@pytest.mark.parametrize("task", [3, 4])
+def test_door_v3_goal_image_is_the_start_frame_with_only_the_door_turned(task):
+    env = make_task_env(task, "gap/Door-v3")
+    for seed in range(3):
+        observation, info = env.reset(seed=seed)
+        start, goal = observation["observation"], observation["desired_goal"]
+        door = _door_pixels(env)
+        env._set_door_angle(float(info["state"]["goal_angle"]))
+        mujoco.mj_forward(env.model, env.data)
+        door |= _door_pixels(env)
+        door = np.pad(door, 1)  # one pixel of slack for the rasteriser's edges
+        door = (
+            door[:-2, 1:-1] | door[2:, 1:-1] | door[1:-1, :-2] | door[1:-1, 2:] | door[1:-1, 1:-1]
+        )
+        changed = np.abs(start.astype(int) - goal.astype(int)).sum(-1) > 0
+        assert changed.sum() > 50  # the door turned
+        assert not (changed & ~door).any(), seed  # nothing else moved: hand, blocks alike
+        assert np.allclose(info["state"]["goal_hand"], info["state"]["hand_pos"][:2], atol=1e-3)
+    env.close()
+
+
+@pytest.mark.parametrize(("task", "hands"), [(1, {0: (-0.2, 0.75), 2: (0.2, 0.75)}), (2, None)])
+def test_blocks_v1_goal_images_pose_the_hand_where_the_authors_do(task, hands):
+    env, old = make_task_env(task, "gap/Blocks-v1"), make_task_env(task, "gap/Blocks-v0")
+    seen = set()
+    for seed in range(16):
+        observation, info = env.reset(seed=seed)
+        target = int(info["state"]["target_blocks"][0])
+        expected = (0.1, 0.9) if task == 2 else (hands or {}).get(target, (0.0, 0.75))
+        goal_blocks = env._goal_blocks()
+        env._pose_goal()
+        assert np.allclose(env.hand_pos[:2], expected, atol=0.02), (seed, env.hand_pos)
+        assert np.allclose(env.block_pos, goal_blocks)
+        seen.add(target)
+        env.reset(seed=seed)
+        old_observation, _ = old.reset(seed=seed)
+        assert np.array_equal(old_observation["observation"], observation["observation"])
+        assert not np.array_equal(old_observation["desired_goal"], observation["desired_goal"])
+    assert task == 2 or seen == {0, 1, 2}
     env.close()
 
 

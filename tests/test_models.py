@@ -196,3 +196,61 @@ def test_uint8_frames_give_the_loss_and_gradients_of_float_frames(name):
     assert torch.equal(results[0][0], results[1][0])
     assert results[0][1] and len(results[0][1]) == len(results[1][1])
     assert all(torch.equal(a, b) for a, b in zip(results[0][1], results[1][1], strict=True))
+
+
+@pytest.mark.parametrize("name", ["gap", "gap-no-goal", "standard"])
+@pytest.mark.parametrize("horizon", [0, 3])
+def test_every_offset_loss_is_the_mean_of_the_one_window_losses(name, horizon):
+    """The batched authors' objective scores the chunk's windows exactly as one loss call
+    per start offset would, with the noise-free latent."""
+    torch.manual_seed(0)
+    model = build_model(name, ModelConfig(dynamics_init="default")).eval()
+    g = torch.Generator().manual_seed(2)
+    chunk, goal, start = torch.rand(2, 7, 3, 64, 64, generator=g), *torch.rand(2, 2, 3, 64, 64)
+    actions = torch.rand(2, 6, 4, generator=g) * 2 - 1
+    every = model.loss(chunk, actions, goal, start, horizon, sample=False, every_offset=True)
+    windows = [
+        model.loss(
+            chunk[:, t : t + horizon + 1],
+            actions[:, t : t + horizon],
+            goal,
+            start,
+            horizon,
+            sample=False,
+        )
+        for t in range(7 - horizon)
+    ]
+    for term in ("recon", "pred") if horizon else ("recon",):
+        mean = torch.stack([w.terms[term] for w in windows]).mean()
+        assert torch.allclose(every.terms[term], mean, rtol=1e-5), term
+    # the KL is averaged over every frame of the chunk, not only the start offsets
+    all_frames = model.encode(
+        chunk.flatten(0, 1), goal.repeat_interleave(7, 0), start.repeat_interleave(7, 0)
+    )
+    assert torch.allclose(every.terms["kl"], all_frames.kl_to_standard_normal().mean())
+
+
+def test_every_offset_loss_trains_the_dynamics_and_is_refused_where_it_does_not_apply():
+    torch.manual_seed(0)
+    model = build_model("gap")
+    chunk, goal = torch.rand(2, 6, 3, 64, 64), torch.rand(2, 3, 64, 64)
+    out = model.loss(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True)
+    out.total.backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.dynamics.parameters())
+    with pytest.raises(GapError, match="one start offset"):
+        build_model("inverse").loss(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True)
+    history = build_model("gap", ModelConfig(action_history=2))
+    with pytest.raises(GapError, match="authors' objective alone"):
+        history.loss(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True)
+
+
+def test_default_dynamics_init_is_pytorchs_and_he_init_is_wider():
+    torch.manual_seed(0)
+    default = build_model("gap", ModelConfig(dynamics_init="default")).dynamics.net[0]
+    torch.manual_seed(0)
+    reference = torch.nn.Linear(default.in_features, default.out_features)
+    assert torch.equal(default.weight, reference.weight)  # PyTorch's own init, untouched
+    he = build_model("gap", ModelConfig(dynamics_init="he")).dynamics.net[0]
+    assert he.weight.std() > 2 * default.weight.std() and torch.all(he.bias == 0)
+    with pytest.raises(GapError, match="dynamics_init"):
+        ModelConfig(dynamics_init="xavier")

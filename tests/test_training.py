@@ -22,7 +22,7 @@ from gap.models.config import REMOVED_FIELDS as MODEL_REMOVED
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
 from gap.training.config import REMOVED_FIELDS as TRAIN_REMOVED
 from gap.training.config import TrainConfig
-from gap.training.presets import PRESETS, paper, quick, smoke
+from gap.training.presets import PRESETS, at_budget, authors, paper, quick, smoke
 from gap.training.runtime import resolve_runtime
 from gap.training.trainer import Trainer, TrainingInterrupted, make_adam
 
@@ -114,7 +114,11 @@ def test_presets():
         50_000,
         30,
     )
-    assert set(PRESETS) == {"paper", "quick", "smoke"}
+    assert set(PRESETS) == {"paper", "quick", "authors", "smoke"}
+    # where the paper is silent, the authors' code: every start offset, a plain MLP
+    # dynamics with PyTorch's init, chunk-end goals
+    assert p.start_offsets == "every" and p.episode_goal_fraction == 0.0
+    assert p.model_config.dynamics_init == "default" and not p.model_config.residual_dynamics
     assert quick("gap").iterations < p.iterations
     # episode goals only where a goal image is seen; the others keep the paper's batches
     assert quick("gap").episode_goal_fraction == quick("gap-no-residual").episode_goal_fraction
@@ -124,6 +128,30 @@ def test_presets():
     for preset in PRESETS.values():
         config = preset("gap")
         assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+@pytest.mark.parametrize("name", ["gap", "gap-no-goal", "standard"])
+def test_the_authors_preset_is_their_objective_with_their_curriculum_scaled(name):
+    config = authors(name)
+    model = config.model_config
+    assert (model.consistency_weight, model.prediction_weight, model.action_history) == (0, 1, 0)
+    assert not model.residual_dynamics and model.dynamics_init == "default"
+    assert model.dynamics_init_scale == 1.0 and config.episode_goal_fraction == 0.0
+    for budget in (5_000, 10_000):
+        scaled = at_budget(config, budget)
+        horizons = [scaled.horizon(i, 29) for i in range(budget)]
+        assert horizons[: budget // 6] == [0] * (budget // 6)  # the first sixth at H = 0
+        assert max(horizons) == 5 and horizons[-1] == 5
+        assert horizons.count(0) == budget // 6
+    # another preset keeps its curriculum at another budget
+    assert at_budget(quick(name), 10_000).horizon_every == quick(name).horizon_every
+
+
+def test_every_start_offset_needs_the_authors_objective():
+    with pytest.raises(GapError, match="authors' objective"):
+        replace(quick("gap"), start_offsets="every")
+    with pytest.raises(GapError, match="start_offsets"):
+        replace(authors("gap"), start_offsets="all")
 
 
 # ---- refusing bad data ------------------------------------------------------------------------
@@ -300,7 +328,7 @@ def test_cli_train_writes_a_complete_run_dir_and_resumes(tmp_path, tiny_blocks_p
     info = json.loads((run_dir / "config.json").read_text())
     assert info["config"]["iterations"] == 4 and info["config"]["seed"] == 3
     assert info["config"]["model_config"]["latent_dim"] == 256
-    assert info["git_commit"] and info["data"]["env_id"] == "gap/Blocks-v0"
+    assert info["git_commit"] and info["data"]["env_id"] == "gap/Blocks-v1"
     capability = torch.backends.cpu.get_cpu_capability()
     assert info["runtime"]["cpu"] and info["runtime"]["cpu_capability"] == capability
     assert (run_dir / "checkpoint.pt").exists() and list((run_dir / "tb").glob("events.*"))
@@ -343,6 +371,36 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     assert stored["residual_dynamics"] is True and stored["action_history"] == 2
     assert stored["consistency_steps"] == 1 and stored["dynamics_init_scale"] == 0.0
     assert load_model(run_dir).config.consistency_weight == 2.5
+
+
+def test_cli_trains_every_start_offset_with_the_default_dynamics_init(tmp_path, tiny_blocks_path):
+    run_dir = tmp_path / "run"
+    args = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
+    args += ["--out", str(run_dir), "--no-progress", "--iterations", "4"]
+    args += ["--start-offsets", "every", "--dynamics-init", "default", "--horizon-every", "2"]
+    assert main(args) == 0
+    config = json.loads((run_dir / "config.json").read_text())["config"]
+    assert config["start_offsets"] == "every"
+    assert config["model_config"]["dynamics_init"] == "default"
+    assert json.loads((run_dir / "metrics.json").read_text())["iteration"] == 4
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    scalars = EventAccumulator(str(run_dir / "tb")).Reload().Scalars("loss/pred")
+    assert scalars and all(np.isfinite(event.value) for event in scalars)  # H > 0 was trained
+
+
+@pytest.mark.parametrize(
+    ("model", "preset", "message"),
+    [("rig", "authors", "rig has no preset 'authors'"), ("gap", "plateau", "is rig's")],
+)
+def test_cli_refuses_a_preset_of_the_other_trainer(
+    tmp_path, tiny_blocks_path, capsys, model, preset, message
+):
+    args = ["train", "--data", str(tiny_blocks_path), "--model", model, "--preset", preset]
+    assert main([*args, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_run_with_removed_options_off_resumes_and_one_with_them_on_is_refused(

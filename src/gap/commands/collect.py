@@ -11,8 +11,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     defaults = CollectConfig()
     parser.add_argument(
         "env",
-        help="scene to collect in: blocks or door (gap/Door-v2), or a registered env id such"
-        " as gap/Door-v1 (the first door scene)",
+        help="scene to collect in: blocks (gap/Blocks-v1) or door (gap/Door-v3), or a"
+        " registered env id such as gap/Door-v2 (an older version)",
     )
     parser.add_argument("--episodes", type=int, default=defaults.episodes)
     parser.add_argument("--steps", type=int, default=defaults.steps, help="actions per episode")

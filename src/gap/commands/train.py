@@ -8,11 +8,12 @@ import sys
 from gap.data import load
 from gap.env_ids import ENV_IDS
 from gap.errors import GapError
+from gap.models.config import DYNAMICS_INITS
 from gap.models.registry import MODEL_NAMES
 from gap.rig.config import PRESETS as RIG_PRESETS
-from gap.training.config import DEVICES, PRECISIONS
+from gap.training.config import DEVICES, PRECISIONS, START_OFFSETS
 from gap.training.distributed import check_nproc, spawn
-from gap.training.presets import PRESETS
+from gap.training.presets import PRESETS, at_budget
 from gap.training.trainer import Trainer
 
 
@@ -27,8 +28,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--preset",
         default="quick",
-        choices=tuple(PRESETS),
-        help="schedule: paper (300k iterations), quick (the CPU budget), smoke (seconds)",
+        choices=tuple(dict.fromkeys([*PRESETS, *RIG_PRESETS])),
+        help="schedule: paper (300k iterations), quick (the CPU budget), authors (the authors'"
+        " objective at the quick budget; docs/departures.md), smoke (seconds)",
     )
     parser.add_argument("--out", required=True, help="run directory; re-running on it resumes")
     parser.add_argument("--iterations", type=int, help="total training iterations")
@@ -92,6 +94,17 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " start as copies of z_t)",
     )
     parser.add_argument(
+        "--dynamics-init",
+        choices=DYNAMICS_INITS,
+        help="the dynamics' init: he (every layer's) or default (PyTorch's, the authors')",
+    )
+    parser.add_argument(
+        "--start-offsets",
+        choices=START_OFFSETS,
+        help="rollouts of a chunk: random (one start offset per sample, quick's) or every"
+        " (all 30 - H offsets, the authors' and the paper preset's; 26-30x the compute)",
+    )
+    parser.add_argument(
         "--env",
         help="refuse data from any other env (blocks, door, or a full id like gap/Blocks-v0)",
     )
@@ -118,9 +131,14 @@ def build_config(args: argparse.Namespace):
     """The preset for ``args.model`` with the command-line overrides applied."""
     from dataclasses import replace
 
+    if args.preset not in PRESETS:
+        raise GapError(
+            f"preset {args.preset!r} is rig's; {args.model} trains with {', '.join(PRESETS)}"
+        )
     config = PRESETS[args.preset](args.model)
+    if args.iterations is not None:
+        config = at_budget(config, args.iterations)
     config = config.with_overrides(
-        iterations=args.iterations,
         batch_size=args.batch_size,
         lr=args.lr,
         seed=args.seed,
@@ -131,6 +149,7 @@ def build_config(args: argparse.Namespace):
         episodes=args.episodes,
         snapshot_every=args.snapshot_every,
         episode_goal_fraction=args.episode_goals,
+        start_offsets=args.start_offsets,
     )
     model_overrides = {
         "beta": args.beta,
@@ -140,6 +159,7 @@ def build_config(args: argparse.Namespace):
         "action_history": args.action_history,
         "residual_dynamics": switch(args.residual_dynamics),
         "dynamics_init_scale": args.dynamics_init_scale,
+        "dynamics_init": args.dynamics_init,
     }
     model_overrides = {k: v for k, v in model_overrides.items() if v is not None}
     if model_overrides:
@@ -186,6 +206,8 @@ def _run_rig(args: argparse.Namespace) -> int:
     # latent model must run where MuJoCo cannot (tests/test_scaleout.py)
     from gap.rig.train import RigTrainer
 
+    if args.preset not in RIG_PRESETS:
+        raise GapError(f"rig has no preset {args.preset!r}; choose one of {', '.join(RIG_PRESETS)}")
     config = RIG_PRESETS[args.preset]().with_overrides(
         steps=args.steps, seed=args.seed, device=args.device, vae_iterations=args.iterations
     )

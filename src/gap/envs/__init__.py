@@ -1,7 +1,9 @@
 """Gymnasium environments of the four Sawyer tabletop tasks; registered on import.
 
-``gap/Blocks-v0`` (``task`` None, 1 or 2), ``gap/Door-v2`` (``task`` None, 3 or 4; the
-current door) and ``gap/Door-v1`` (the first door, kept for its datasets and runs).
+``gap/Blocks-v1`` (``task`` None, 1 or 2) and ``gap/Door-v3`` (``task`` None, 3 or 4) are
+the current scenes, with the authors' action repeat 2 and goal images; ``gap/Blocks-v0``,
+``gap/Door-v2`` and ``gap/Door-v1`` (one physics step per action) are kept for their
+datasets and runs.
 """
 
 from __future__ import annotations
@@ -9,12 +11,12 @@ from __future__ import annotations
 import gymnasium as gym
 
 from gap.env_ids import ENV_IDS, KNOWN_ENV_IDS, SCENE_VERSIONS, TASK_ENV
-from gap.envs.blocks import BlocksEnv
-from gap.envs.door import DoorEnv, DoorV2Env
+from gap.envs.blocks import BlocksEnv, BlocksV1Env
+from gap.envs.door import DoorEnv, DoorV2Env, DoorV3Env
 from gap.envs.sawyer_env import SawyerGoalEnv, SimState
 
 ENV_CLASSES: dict[str, type[SawyerGoalEnv]] = {
-    env.env_id: env for env in (BlocksEnv, DoorEnv, DoorV2Env)
+    env.env_id: env for env in (BlocksEnv, BlocksV1Env, DoorEnv, DoorV2Env, DoorV3Env)
 }
 for _env_id, _env_class in ENV_CLASSES.items():
     if _env_id not in gym.registry:
@@ -40,8 +42,10 @@ __all__ = [
     "ENV_IDS",
     "KNOWN_ENV_IDS",
     "BlocksEnv",
+    "BlocksV1Env",
     "DoorEnv",
     "DoorV2Env",
+    "DoorV3Env",
     "SCENE_VERSIONS",
     "TASK_ENV",
     "SawyerGoalEnv",

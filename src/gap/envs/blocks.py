@@ -14,6 +14,11 @@ TASK2_TARGETS = np.array([0, 2])
 TASK2_MOVES = np.array([[0.15, 0.0], [0.0, 0.15]])
 PUSH_DISTANCE = 0.15
 SUCCESS_THRESHOLD = {None: 0.1, 1: 0.08, 2: 0.1}  # Task 1: the appendix's 0.08
+# Where the authors' task goal images pose the hand (block_env.py `_reset_hand(goal=True)`):
+# Task 1 at y 0.75 and x -0.2, 0 or 0.2 by the target block, Task 2 at (0.1, 0.9).
+AUTHORS_TASK1_GOAL_HAND_X = (-0.2, 0.0, 0.2)
+AUTHORS_TASK1_GOAL_HAND_Y = 0.75
+AUTHORS_TASK2_GOAL_HAND = (0.1, 0.9)
 
 
 class BlocksEnv(SawyerGoalEnv):
@@ -57,9 +62,12 @@ class BlocksEnv(SawyerGoalEnv):
         self._goal = {"target_blocks": targets, "goal_pos": goals}
 
     def _pose_goal(self) -> None:
+        self.set_block_pos(self._goal_blocks())
+
+    def _goal_blocks(self) -> np.ndarray:
         blocks = self.block_pos
         blocks[self._goal["target_blocks"]] = self._goal["goal_pos"]
-        self.set_block_pos(blocks)
+        return blocks
 
     def _target_distances(self) -> np.ndarray:
         gaps = self.block_pos[self._goal["target_blocks"]] - self._goal["goal_pos"]
@@ -79,3 +87,29 @@ class BlocksEnv(SawyerGoalEnv):
 
     def _success(self, distances: dict[str, float]) -> bool:
         return distances["block_distance"] < SUCCESS_THRESHOLD[self.task]
+
+
+class BlocksV1Env(BlocksEnv):
+    """``gap/Blocks-v1``: the block tasks of `BlocksEnv` with the authors' action repeat and
+    task goal images. Each action is applied twice, and the goal images of Tasks 1 and 2
+    show the hand where the authors' do (`AUTHORS_TASK1_GOAL_HAND_X`, ...), driven there
+    with contacts off; the data reset's goal image keeps the hand at its start (docs/envs.md).
+    """
+
+    env_id = "gap/Blocks-v1"
+    action_repeat = 2
+
+    def _reset_layout(self) -> None:
+        super()._reset_layout()
+        if self.task == 1:
+            target = int(self._goal["target_blocks"][0])
+            hand = (AUTHORS_TASK1_GOAL_HAND_X[target], AUTHORS_TASK1_GOAL_HAND_Y)
+            self._goal["goal_hand"] = np.array(hand)
+        elif self.task == 2:
+            self._goal["goal_hand"] = np.array(AUTHORS_TASK2_GOAL_HAND)
+
+    def _pose_goal(self) -> None:
+        blocks = self._goal_blocks()
+        self.set_block_pos(blocks)
+        if "goal_hand" in self._goal:
+            self._drive_hand(self._goal["goal_hand"], lambda: self.set_block_pos(blocks))

@@ -139,3 +139,23 @@ class DoorV2Env(DoorEnv):
 
     env_id = "gap/Door-v2"
     door = DOOR_V2
+
+
+class DoorV3Env(DoorV2Env):
+    """``gap/Door-v3``: Door-v2's door with the authors' action repeat and goal image.
+
+    Each action is applied twice, and the goal image is the start frame with only the door
+    turned to the goal angle: the hand at its start pose and the blocks where they are (the
+    authors' door_env.py renders it after resetting the hand), so that only moving the door
+    lowers an image cost. Geometry, camera, tasks and thresholds are Door-v2's.
+    """
+
+    env_id = "gap/Door-v3"
+    action_repeat = 2
+
+    def _reset_layout(self) -> None:
+        super()._reset_layout()
+        self._goal["goal_hand"] = self.hand_pos[:2]
+
+    def _pose_goal(self) -> None:
+        self._set_door_angle(float(self._goal["goal_angle"]))

@@ -49,12 +49,24 @@ class SawyerGoalEnv(gym.Env):
     hand_high: np.ndarray
     hand_start: np.ndarray
     tasks: tuple[int | None, ...]
+    # physics steps (of FRAME_SKIP substeps, each moving the mocap by action * action_scale)
+    # per agent action: 1 up to Blocks-v0 and Door-v2, the authors' 2 from Blocks-v1 and Door-v3
+    action_repeat: int = 1
 
-    def __init__(self, task: int | None = None, render_mode: str | None = "rgb_array"):
+    def __init__(
+        self,
+        task: int | None = None,
+        render_mode: str | None = "rgb_array",
+        action_repeat: int | None = None,
+    ):
         if task not in self.tasks:
             raise ValueError(
                 f"{type(self).__name__} has no task {task!r}; choose one of {list(self.tasks)}"
             )
+        if action_repeat is not None:
+            if action_repeat < 1:
+                raise ValueError(f"action_repeat must be at least 1, got {action_repeat}")
+            self.action_repeat = action_repeat
         self.task = task
         self.render_mode = render_mode
         self.model, self.indices = scene_model(self.scene, self.door)
@@ -169,12 +181,15 @@ class SawyerGoalEnv(gym.Env):
         return observation, reward, bool(info["is_success"]), False, info
 
     def _apply_action(self, action: np.ndarray) -> None:
+        """One agent step: the action applied ``action_repeat`` times (as the authors'
+        env.py), each a mocap move of action * action_scale and FRAME_SKIP substeps."""
         action = np.clip(action, -1.0, 1.0)
-        target = self.data.mocap_pos[0] + action[:3] * self.action_scale
-        self.data.mocap_pos[0] = np.clip(target, self.hand_low, self.hand_high)
-        self.data.mocap_quat[0] = HAND_QUAT
-        self.data.ctrl[:] = (action[3], -action[3])
-        mujoco.mj_step(self.model, self.data, FRAME_SKIP)
+        for _ in range(self.action_repeat):
+            target = self.data.mocap_pos[0] + action[:3] * self.action_scale
+            self.data.mocap_pos[0] = np.clip(target, self.hand_low, self.hand_high)
+            self.data.mocap_quat[0] = HAND_QUAT
+            self.data.ctrl[:] = (action[3], -action[3])
+            mujoco.mj_step(self.model, self.data, FRAME_SKIP)
         self._steps += 1
 
     def simulate(self, actions: np.ndarray) -> float:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, replace
 from gap.experiments.diagnose import DiagnoseConfig
 from gap.planning.cem import CEMConfig
 from gap.training.presets import PRESETS as TRAIN_PRESETS
+from gap.training.presets import at_budget
 
 SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
 # The paper's six systems (Figs. 6-7), in the order its figures show them.
@@ -148,7 +149,7 @@ def train_config(
     config = TRAIN_PRESETS[preset.train](model)
     episodes, iterations = preset.budget(scene)
     config = replace(config, device=device, episodes=episodes, seed=seed)
-    return config if iterations is None else replace(config, iterations=iterations)
+    return config if iterations is None else at_budget(config, iterations)
 
 
 def run_name(scene: str, model: str, seed: int) -> str:

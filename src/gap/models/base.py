@@ -96,6 +96,7 @@ class LatentModel(nn.Module):
                 config.residual_dynamics,
                 config.action_history,
                 config.dynamics_init_scale,
+                config.dynamics_init,
             )
 
     # ---- the interface --------------------------------------------------------------------
@@ -214,6 +215,7 @@ class LatentModel(nn.Module):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
+        every_offset: bool = False,
     ) -> LossOutput:
         """Training loss on a batch of sub-trajectories.
 
@@ -224,6 +226,10 @@ class LatentModel(nn.Module):
         ``generator`` (``sample=False``: the posterior mean, for noise-free comparisons);
         ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up); ``history``
         (B, K, A) holds the K actions before a_t (see `rollout`).
+
+        ``every_offset`` (the authors' objective): frames and actions are whole chunks, and
+        every start offset whose H steps fit in the chunk is a rollout (models with an image
+        decoder only).
         """
         raise NotImplementedError
 

@@ -164,13 +164,15 @@ class Dynamics(nn.Module):
         residual: bool = False,
         history: int = 0,
         output_init_scale: float = 1.0,
+        init: str = "he",
     ) -> None:
         super().__init__()
         self.residual = residual
         self.history = history
         self.action_dim = action_dim
         self.net = mlp((latent_dim + action_dim * (history + 1), *DYNAMICS_FC, latent_dim))
-        he_init(self)
+        if init == "he":  # else PyTorch's default, the authors'
+            he_init(self)
         with torch.no_grad():  # mlp ends in its output Linear, with no activation after it
             self.net[-1].weight.mul_(output_init_scale)
             self.net[-1].bias.mul_(output_init_scale)

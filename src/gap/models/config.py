@@ -10,6 +10,7 @@ from gap.removed_options import drop_removed_fields
 
 IMAGE_SIZE = 64  # the encoder and decoder shapes below are exact for 64x64 frames
 IMAGE_CHANNELS = 3
+DYNAMICS_INITS = ("he", "default")
 # Fields of removed options (docs/history.md), with the value that meant the option was off
 REMOVED_FIELDS = {
     "dynamics_width": 128,
@@ -50,6 +51,9 @@ class ModelConfig:
     # copies of z_t instead of growing 2e4- to 5e5-fold in scale over 15 steps (docs/history.md,
     # "Zero-initialised dynamics over training seeds").
     dynamics_init_scale: float = 1.0
+    # The dynamics' initialisation: "he" (He normal, as every other layer) or "default"
+    # (PyTorch's own, the authors' model.py); the scale above applies to either.
+    dynamics_init: str = "he"
     # Actions before a_t that the dynamics also sees (not in the paper; 0 = the paper's):
     # z_{t+1} = f(z_t, a_{t-K..t}). The hand lags its commands, so one frame and one action
     # leave most of the next motion unexplained (docs/models.md).
@@ -74,6 +78,11 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if not 0.0 <= self.dynamics_init_scale <= 1.0:
             raise GapError(f"dynamics_init_scale must be in [0, 1], got {self.dynamics_init_scale}")
+        if self.dynamics_init not in DYNAMICS_INITS:
+            raise GapError(
+                f"dynamics_init must be one of {', '.join(DYNAMICS_INITS)},"
+                f" got {self.dynamics_init!r}"
+            )
         if self.action_history < 0:
             raise GapError(f"action_history must be non-negative, got {self.action_history}")
         if self.consistency_steps < 0:

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import torch
 
-from gap.models.base import LatentModel, LossOutput, float_images
+from gap.errors import GapError
+from gap.models.base import LatentModel, LossOutput, float_images, repeat_rows
 from gap.models.blocks import Decoder, Encoder
 from gap.models.config import ModelConfig
 
@@ -80,10 +81,15 @@ class ImageModel(LatentModel):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
+        every_offset: bool = False,
     ) -> LossOutput:
         batch = frames.shape[0]
         if not self.has_dynamics:
             horizon = 0
+        if every_offset:
+            return self.every_offset_loss(
+                frames, actions, goal, start, horizon, generator, sample, kl_scale
+            )
         steps = horizon + 1
         posterior = self.encode(float_images(frames[:, 0]), goal, start)
         z = posterior.rsample(generator) if sample else posterior.mean
@@ -116,6 +122,54 @@ class ImageModel(LatentModel):
             consistency = self.consistency(rolled, float_images(future), goal, start)
             total = total + self.config.consistency_weight * consistency
             terms["consistency"] = consistency.detach()
+        return LossOutput(total, terms)
+
+    def every_offset_loss(
+        self,
+        frames: torch.Tensor,
+        actions: torch.Tensor,
+        goal: torch.Tensor,
+        start: torch.Tensor,
+        horizon: int,
+        generator: torch.Generator | None = None,
+        sample: bool = True,
+        kl_scale: float = 1.0,
+    ) -> LossOutput:
+        """The authors' objective (train_gap.py L135-159), batched: frames (B, C, 3, 64, 64)
+        and actions (B, C - 1, A) are whole chunks. Every frame is encoded with its sample's
+        conditioning image; from each of the C - H start offsets a reparameterised sample is
+        rolled H steps by the dynamics alone, and every rolled latent is decoded against its
+        frame's target. Loss: the mean SSE over samples, offsets and h = 0..H, plus beta
+        times the KL averaged over all C frames.
+        """
+        if self.config.action_history or self.config.consistency_weight:
+            raise GapError(
+                "every start offset trains the authors' objective alone: no action"
+                " history and no consistency term"
+            )
+        batch, length = frames.shape[:2]
+        offsets = length - horizon
+        images = float_images(frames)
+        posterior = self.encode(
+            images.flatten(0, 1), repeat_rows(goal, length), repeat_rows(start, length)
+        )
+        z = posterior.rsample(generator) if sample else posterior.mean
+        starts = z.reshape(batch, length, -1)[:, :offsets].flatten(0, 1)
+        latents = starts.unsqueeze(1)
+        if horizon > 0:
+            windows = actions.unfold(1, horizon, 1)[:, :offsets]  # (B, offsets, A, H)
+            windows = windows.transpose(2, 3).flatten(0, 1)  # (B offsets, H, A)
+            latents = torch.cat([latents, self.rollout(starts, windows)], dim=1)
+        decoded = self.decode(latents.flatten(0, 1)).float()
+        decoded = decoded.reshape(batch, offsets * (horizon + 1), *decoded.shape[1:])
+        index = (torch.arange(offsets)[:, None] + torch.arange(horizon + 1)).flatten()
+        targets = self.target(images[:, index.to(images.device)], goal, start)
+        sse = (decoded - targets).square().sum(dim=(2, 3, 4)).reshape(batch, offsets, -1)
+        kl = posterior.kl_to_standard_normal().mean()
+        total = sse.mean() + kl_scale * self.config.beta * kl
+        terms = {"recon": sse[..., 0].mean().detach(), "kl": kl.detach()}
+        if horizon > 0:
+            terms["pred"] = sse[..., 1:].mean().detach()
         return LossOutput(total, terms)
 
     def consistency(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from gap.errors import GapError
 from gap.models.base import LatentModel, LossOutput, float_images
 from gap.models.blocks import INVERSE_FC, Encoder, he_init, mlp
 from gap.models.config import ModelConfig
@@ -60,7 +61,10 @@ class Inverse(LatentModel):
         sample: bool = True,
         kl_scale: float = 1.0,
         history: torch.Tensor | None = None,
+        every_offset: bool = False,
     ) -> LossOutput:
+        if every_offset:
+            raise GapError("the inverse model trains on one start offset per sample")
         batch = frames.shape[0]
         transitions = horizon + 1
         posterior = self.encode(float_images(frames[:, : transitions + 1]).flatten(0, 1))

@@ -10,6 +10,9 @@ from gap.models.config import ModelConfig
 from gap.removed_options import drop_removed_fields
 
 DEVICES = ("auto", "cpu", "cuda")
+# Which windows of a chunk are rollouts: "random", one uniform start offset per sample (the
+# quick presets'), or "every" start offset whose H steps fit (the authors' train_gap.py L138)
+START_OFFSETS = ("random", "every")
 PRECISIONS = ("auto", "fp32", "bf16")
 # Fields a re-run may change on an existing run directory without refusing to resume.
 RESUMABLE_FIELDS = frozenset(
@@ -46,6 +49,9 @@ class TrainConfig:
     # Beyond the paper (0): the fraction of samples whose goal is a frame drawn uniformly from
     # the whole episode instead of the chunk's last (training/batches.py; docs/models.md)
     episode_goal_fraction: float = 0.0
+    # "every": each sample is a whole chunk and every start offset a rollout, 30 - H per
+    # chunk (the authors'); "random": one offset per sample (training/batches.py)
+    start_offsets: str = "random"
     horizon_every: int = 50_000  # K: the horizon grows by one every K iterations ...
     horizon_cap: int = 10  # ... up to this cap: H = min(iteration // K, cap)
     kl_warmup: int = 1_000  # the KL weight ramps linearly from 0 over this many iterations
@@ -93,6 +99,19 @@ class TrainConfig:
             raise GapError("held_out_fraction must be between 0 and 1")
         if self.episodes is not None and self.episodes < 2:
             raise GapError("episodes must be at least 2 (one is held out)")
+        if self.start_offsets not in START_OFFSETS:
+            raise GapError(
+                f"start_offsets must be one of {', '.join(START_OFFSETS)},"
+                f" got {self.start_offsets!r}"
+            )
+        model = self.model_config
+        if self.start_offsets == "every" and (
+            model.action_history or model.consistency_weight or model.prediction_weight != 1
+        ):
+            raise GapError(
+                "start_offsets 'every' is the authors' objective: it needs action_history 0,"
+                " consistency 0 and prediction_weight 1"
+            )
         if self.device not in DEVICES:
             raise GapError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         if self.precision not in PRECISIONS:

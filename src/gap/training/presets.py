@@ -3,21 +3,30 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 from gap.models.config import ModelConfig
 from gap.models.registry import MODELS
 from gap.training.config import TrainConfig
 
+# The authors' objective (train_gap.py, model.py): every rolled latent decoded against its
+# frame's target, no consistency term; a plain MLP z' = f(z, a) with PyTorch's default init.
+AUTHORS_MODEL = ModelConfig(dynamics_init="default")
+
 
 def paper(model: str) -> TrainConfig:
-    """The paper's schedule (section 4, appendix A; the authors' code for eps and the cap).
+    """The paper's schedule (section 4, appendix A), and the authors' code where the paper
+    is silent (docs/departures.md).
 
-    300,000 iterations of Adam (lr 1e-4, eps 1e-4) at batch 32 on all 2,000 episodes; the
-    horizon starts at 0 and grows by one every K = 50,000 iterations (so it reaches 5;
-    the cap of 10 is the authors' code's). Beyond the paper, as in every preset: He init,
-    a posterior starting at std 0.05, beta = 1e-3 reached by a 1,000-iteration KL warm-up
-    (docs/models.md: without them training stalls on the mean target), and bf16 autocast
-    where the hardware has it.
+    300,000 iterations of Adam (lr 1e-4, eps 1e-4) at batch 32 chunks on all 2,000
+    episodes; every start offset of each chunk is a rollout, every rolled latent decoded
+    (32 x (30 - H) rollouts an iteration); the horizon starts at 0 and grows by one every
+    K = 50,000 iterations (so it reaches 5; the cap of 10 is the authors' code's); a plain
+    MLP dynamics with PyTorch's default init; goals the chunk's last frame. Beyond the
+    authors', as in every preset: He init of the encoder and decoder, a posterior starting
+    at std 0.05, beta = 1e-3 reached by a 1,000-iteration KL warm-up (docs/models.md:
+    without them training stalls on the mean target), and bf16 autocast where the hardware
+    has it.
     """
     return TrainConfig(
         model=model,
@@ -26,6 +35,7 @@ def paper(model: str) -> TrainConfig:
         batch_size=32,
         lr=1e-4,
         adam_eps=1e-4,
+        start_offsets="every",
         horizon_every=50_000,
         horizon_cap=10,
         eval_every=5_000,
@@ -33,7 +43,7 @@ def paper(model: str) -> TrainConfig:
         checkpoint_every=10_000,
         log_every=100,
         image_every=10_000,
-        model_config=ModelConfig(),
+        model_config=AUTHORS_MODEL,
     )
 
 
@@ -81,6 +91,45 @@ def quick(model: str) -> TrainConfig:
     )
 
 
+AUTHORS_ITERATIONS = 5_000
+AUTHORS_HORIZON_CAP = 5  # the authors' 300,000 iterations end at H = 5
+
+
+def authors(model: str) -> TrainConfig:
+    """The authors' objective at the quick budget: `AUTHORS_MODEL`, chunk-end goals only,
+    and their curriculum scaled to the budget (H = 0 for the first sixth of the iterations,
+    then one more step each sixth, to 5; `at_budget` keeps the scaling for other budgets).
+    The quick budget's schedule otherwise: lr 3e-4, 400 episodes, batch 32 with one random
+    start offset per chunk (every offset would be 26-30 x the compute: docs/departures.md).
+    """
+    return TrainConfig(
+        model=model,
+        preset="authors",
+        iterations=AUTHORS_ITERATIONS,
+        batch_size=32,
+        lr=3e-4,
+        adam_eps=1e-4,
+        horizon_every=AUTHORS_ITERATIONS // (AUTHORS_HORIZON_CAP + 1),
+        horizon_cap=AUTHORS_HORIZON_CAP,
+        episodes=400,
+        eval_every=500,
+        eval_samples=128,
+        checkpoint_every=500,
+        log_every=25,
+        image_every=1_000,
+        model_config=AUTHORS_MODEL,
+    )
+
+
+def at_budget(config: TrainConfig, iterations: int) -> TrainConfig:
+    """``config`` trained for ``iterations``: the `authors` preset's curriculum scales with
+    the budget (the horizon grows every iterations / 6); every other preset keeps its own."""
+    if config.preset == "authors":
+        horizon_every = max(1, iterations // (AUTHORS_HORIZON_CAP + 1))
+        return replace(config, iterations=iterations, horizon_every=horizon_every)
+    return replace(config, iterations=iterations)
+
+
 def smoke(model: str) -> TrainConfig:
     """A few iterations on tiny data so that tests run the whole pipeline in seconds."""
     return TrainConfig(
@@ -104,4 +153,9 @@ def smoke(model: str) -> TrainConfig:
     )
 
 
-PRESETS: dict[str, Callable[[str], TrainConfig]] = {"paper": paper, "quick": quick, "smoke": smoke}
+PRESETS: dict[str, Callable[[str], TrainConfig]] = {
+    "paper": paper,
+    "quick": quick,
+    "authors": authors,
+    "smoke": smoke,
+}

@@ -254,7 +254,9 @@ class Trainer:
     def train_step(self, horizon: int) -> dict[str, torch.Tensor]:
         """One optimiser step at the given horizon; returns the detached loss terms."""
         config = self.config
-        window = self.model.actions_needed(horizon)
+        every_offset = config.start_offsets == "every"
+        # every start offset: whole chunks (a window of chunk_length - 1 actions starts at 0)
+        window = config.chunk_length - 1 if every_offset else self.model.actions_needed(horizon)
         batch = self.sampler.sample(config.batch_size, window, self.rng)
         if self.distributed is not None:  # every rank drew the global batch: take a share
             batch = self.distributed.shard(batch)
@@ -270,6 +272,7 @@ class Trainer:
                 self.noise,
                 kl_scale=config.kl_scale(self.iteration),
                 history=batch.history,
+                every_offset=every_offset,
             )
         total = out.total.detach()
         if not bool(torch.isfinite(total)):
