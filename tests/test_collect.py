@@ -12,8 +12,9 @@ import time
 import numpy as np
 import pytest
 
-from gap.data import load
+from gap.data import Dataset, load
 from gap.data.collect import CollectConfig, collect, episode_seed
+from gap.data.statistics import data_statistics, statistics_table
 from gap.envs import ENV_IDS
 from gap.errors import GapError
 
@@ -172,3 +173,37 @@ def test_relative_output_path(tmp_path, monkeypatch):
     path = collect(CollectConfig("blocks", episodes=1, steps=2, workers=1), "data/rel")
     assert load(path).frames.shape == (1, 3, 64, 64, 3)
     assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["rel"]
+
+
+def _moving_dataset(door: bool) -> Dataset:
+    """Three episodes of 40 steps whose hand moves exactly by its x, y action (R^2 = 1) and
+    whose door (if any) turns linearly from 0 by 0, 0.3 and 1.2 rad in all."""
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (3, 40, 4)).astype(np.float32)
+    hand = np.zeros((3, 41, 3), np.float32)
+    hand[:, 1:, :2] = np.cumsum(actions[..., :2] * 0.05, axis=1)
+    states = {"hand_pos": hand}
+    if door:
+        states["door_angle"] = np.linspace(0, 1, 41)[None] * np.array([[0.0], [0.3], [1.2]])
+    frames = np.zeros((3, 41, 64, 64, 3), np.uint8)
+    return Dataset("gap/Door-v3" if door else "gap/Blocks-v1", frames, actions, states)
+
+
+def test_data_statistics_read_the_stored_states():
+    stats = data_statistics(_moving_dataset(door=True))
+    assert stats.hand_step_cm == pytest.approx(100 * 0.05 * 0.5, rel=0.1)  # E|U[-1,1]| = 0.5
+    assert stats.own_action_r2 == pytest.approx((1.0, 1.0))
+    assert stats.history_r2 == pytest.approx((1.0, 1.0))
+    assert stats.door_episodes == {0.2: pytest.approx(2 / 3), 0.5: pytest.approx(1 / 3)}
+    # pairs (frame, chunk end) of 12 chunks of 30 frames: a pair k frames before its end
+    # differs by k * total / 40; over 0.5 rad only in the 1.2 rad episode, k > 16.7 (13 of 30)
+    assert stats.door_pairs[0.5] == pytest.approx(13 / 30 / 3)
+    assert stats.door_pairs[1.0] == 0.0  # at most 29 / 40 * 1.2 = 0.87 rad
+    table = statistics_table([stats, data_statistics(_moving_dataset(door=False))])
+    assert "| gap/Door-v3 | 3 |" in table and table.count("\n") == 4
+
+
+def test_data_statistics_refuse_data_without_states():
+    dataset = _moving_dataset(door=False)
+    with pytest.raises(GapError, match="no hand positions"):
+        data_statistics(Dataset(dataset.env_id, dataset.frames, dataset.actions))
