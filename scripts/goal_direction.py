@@ -3,9 +3,8 @@ drawn by `gap train`'s own sampler (an episode, a 30-frame chunk, a window of W 
 it), the share of block moves in the window that take the block farther from its position
 in the goal frame, and the share of blocks away from their goal position at the window's
 start that end it closer (the arrival a model can predict without reading the actions):
-with the chunk-end goal (the paper's), with goal frames drawn from the whole episode or
-from the window's past (`gap train --episode-goals P --episode-goals-from S`) for all or
-half of the samples (docs/models.md).
+with the chunk-end goal (the paper's), and with goal frames drawn from the whole episode
+for half or all of the samples (`gap train --episode-goals P`; docs/models.md).
 
     .venv/bin/python scripts/goal_direction.py --data reproduce/quick/data/blocks
 """
@@ -18,7 +17,6 @@ import numpy as np
 
 from gap.data.storage import load
 from gap.training.batches import SubTrajectorySampler
-from gap.training.config import GOAL_SOURCES
 
 
 def main() -> None:
@@ -32,14 +30,11 @@ def main() -> None:
     args = parser.parse_args()
     dataset = load(args.data)
     blocks = dataset.states["block_pos"]  # (episodes, frames, blocks, 2)
-    variants = [(0.0, "episode")] + [(p, s) for s in GOAL_SOURCES for p in (0.5, 1.0)]
-    for fraction, source in variants:
-        sampler = SubTrajectorySampler(dataset, args.chunk_length, 0, fraction, source)
+    for fraction in (0.0, 0.5, 1.0):
+        sampler = SubTrajectorySampler(dataset, args.chunk_length, 0, fraction)
         # the same seed for every fraction: the same windows, only the goals differ
         rng = np.random.default_rng(args.seed)
-        episode, chunk_start, offset, goal_frame, _ = sampler.indices(
-            args.samples, args.window, rng
-        )
+        episode, chunk_start, offset, goal_frame = sampler.indices(args.samples, args.window, rng)
         first = chunk_start + offset
         before, after = blocks[episode, first], blocks[episode, first + args.window]
         goal = blocks[episode, goal_frame]
@@ -55,7 +50,7 @@ def main() -> None:
         arrives = end_gap[away] < start_gap[away] - args.min_move
         name = "chunk-end goal (the paper's)"
         if fraction > 0:
-            name = f"--episode-goals {fraction:g} --episode-goals-from {source}"
+            name = f"--episode-goals {fraction:g}"
         print(
             f"{name}: the move takes the block away from its goal position in"
             f" {(end_gap[moved] > start_gap[moved]).mean():.1%} of moves"

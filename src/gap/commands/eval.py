@@ -57,7 +57,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--env",
         choices=KNOWN_ENV_IDS,
         help="the scene version to play the task in (default: the run's, else the current"
-        " one: gap/Door-v2 for Tasks 3 and 4)",
+        " one: gap/Blocks-v1 for Tasks 1 and 2, gap/Door-v3 for Tasks 3 and 4)",
     )
     parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
     parser.add_argument("--samples", type=int, default=CEMConfig.samples, help="CEM samples")
