@@ -23,6 +23,16 @@ def tiny_blocks_path(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def tiny_blocks_v0_dataset(tmp_path_factory):
+    """The same in gap/Blocks-v0, one physics step an action (the equivalence values')."""
+    from gap.data import load
+
+    out = tmp_path_factory.mktemp("data") / "blocks-v0"
+    config = CollectConfig(env="gap/Blocks-v0", episodes=6, steps=35, workers=2, seed=0)
+    return load(collect(config, out))
+
+
+@pytest.fixture(scope="session")
 def tiny_blocks_dataset(tiny_blocks_path):
     from gap.data import load
 

@@ -62,7 +62,7 @@ def test_door_dataset_and_worker_count_independence(tmp_path):
             tmp_path / "two",
         )
     )
-    assert one.env_id == "gap/Door-v2"  # `gap collect door`: the current door
+    assert one.env_id == "gap/Door-v3"  # `gap collect door`: the current door
     assert one.states["door_angle"].shape == (3, 5)
     assert np.array_equal(one.frames, two.frames)
     assert np.array_equal(one.actions, two.actions)
@@ -128,7 +128,7 @@ def test_cli_refuses_unknown_env(tmp_path):
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
         "gap collect: error: unknown env 'kitchen'; choose one of blocks, door,"
-        " gap/Blocks-v0, gap/Door-v1, gap/Door-v2"
+        " gap/Blocks-v0, gap/Blocks-v1, gap/Door-v1, gap/Door-v2, gap/Door-v3"
     ]
     assert not (tmp_path / "x").exists()
 

@@ -163,7 +163,7 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
 
     for name in ("gap", "standard", "gap-no-goal", "gap-no-residual"):
         config = paper(name)
-        assert config.model_config == ModelConfig()
+        assert config.model_config == ModelConfig(dynamics_init="default")
         assert config.model_config.consistency_weight == 0.0
         assert config.model_config.prediction_weight == 1.0
         assert not config.model_config.residual_dynamics

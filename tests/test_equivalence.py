@@ -2,8 +2,8 @@
 as the code before it did: values recorded at the git tag ``options-archive``.
 
 tests/data/equivalence/ holds what that code gave, on one thread as each pytest-xdist
-worker has here: a short quick-preset GAP training's held-out metrics on the session's tiny
-block dataset, and (tests/test_pipeline.py) the smoke reproduction's trials and success
+worker has here: a short quick-preset GAP training's held-out metrics on a tiny
+`gap/Blocks-v0` dataset, and (tests/test_pipeline.py) the smoke reproduction's trials and success
 table. Float32 kernels differ between kinds of CPU (on another one the same training's
 metrics moved by up to 4 %, and CEM then plans other trials), so the values hold on the kind
 of host named in ``host.json`` and the tests skip elsewhere.
@@ -34,7 +34,7 @@ def skip_on_another_kind_of_host() -> None:
 
 
 def test_a_short_quick_training_gives_the_held_out_metrics_recorded_before_the_cleanup(
-    tiny_blocks_dataset, tmp_path
+    tiny_blocks_v0_dataset, tmp_path
 ):
     skip_on_another_kind_of_host()
     # 12 iterations with the horizon growing every iteration: the quick objective's
@@ -51,7 +51,7 @@ def test_a_short_quick_training_gives_the_held_out_metrics_recorded_before_the_c
         device="cpu",
         precision="fp32",
     )
-    result = Trainer(config, tiny_blocks_dataset, tmp_path / "run", progress=False).run()
+    result = Trainer(config, tiny_blocks_v0_dataset, tmp_path / "run", progress=False).run()
     recorded = json.loads((RECORDED / "quick_training_metrics.json").read_text())
     assert set(result.metrics) == set(recorded)
     for name, value in recorded.items():

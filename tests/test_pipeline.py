@@ -15,7 +15,7 @@ import pytest
 import torch
 from test_equivalence import skip_on_another_kind_of_host
 
-from gap.envs import make_task_env
+from gap.envs import ENV_IDS, make_task_env
 from gap.experiments.comparison import Versus
 from gap.experiments.report import shortfall_rows
 from gap.experiments.reproduce import PRESETS, VideoData, reproduce, train_config
@@ -23,12 +23,23 @@ from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.planning.oracle import OraclePlanner
 
+# The smoke reproduction here plays the scenes before the authors' action repeat, where the
+# equivalence values were recorded (tests/test_equivalence.py); test_rig.py and
+# test_scaleout.py run the smoke preset in the current scenes.
+OLD_SCENES = {"blocks": "gap/Blocks-v0", "door": "gap/Door-v2"}
+SMOKE = replace(PRESETS["smoke"], env_ids=OLD_SCENES)
+
+
+def test_the_smoke_preset_plays_the_current_scenes_by_default():
+    assert PRESETS["smoke"].env_ids == ENV_IDS == {"blocks": "gap/Blocks-v1", "door": "gap/Door-v3"}
+    assert SMOKE.task_env(2) == "gap/Blocks-v0" and SMOKE.task_env(3) == "gap/Door-v2"
+
 
 @pytest.fixture(scope="module")
 def smoke_reproduction(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
     video = VideoData(out / "data" / "blocks", "gap")
-    return out, reproduce(PRESETS["smoke"], out, device="cpu", video=video)
+    return out, reproduce(SMOKE, out, device="cpu", video=video)
 
 
 def test_smoke_reproduction_writes_every_stage(smoke_reproduction):
@@ -86,7 +97,7 @@ def test_smoke_reproduction_plans_the_trials_the_code_before_the_cleanup_planned
 
 def test_smoke_reproduction_gives_each_scene_its_budget(smoke_reproduction):
     out, report = smoke_reproduction
-    preset = PRESETS["smoke"]
+    preset = SMOKE
     for scene, episodes, iterations in (("blocks", 5, 4), ("door", 4, 6)):
         assert preset.episodes_for(scene) == episodes
         metadata = json.loads((out / "data" / scene / "metadata.json").read_text())
@@ -184,7 +195,7 @@ def test_diagnose_refuses_a_run_of_the_other_scene(smoke_reproduction, capsys):
     out, _ = smoke_reproduction
     code = main(["diagnose", "--run", str(out / "runs" / "door-gap"), "--task", "1"])
     assert code == 2
-    assert "task 1 needs gap/Blocks-v0" in capsys.readouterr().err
+    assert "task 1 needs gap/Blocks-v1" in capsys.readouterr().err
 
 
 def test_diagnose_replans_every_row_as_asked(smoke_reproduction, tmp_path):
@@ -232,18 +243,45 @@ def test_eval_plans_with_a_shorter_horizon_and_refuses_a_longer_interval(
     assert not (tmp_path / "refused").exists()
 
 
+def test_damaged_files_of_a_reproduction_are_named_and_their_stages_run_again(
+    smoke_reproduction, tmp_path, capsys
+):
+    out = tmp_path / "copy"
+    shutil.copytree(smoke_reproduction[0], out)  # copy2 keeps the checkpoints' times
+    evaluation = out / "eval" / "gap" / "task1" / "summary.json"
+
+    def trials() -> list[dict]:  # what each trial did, without its planning time
+        with open(evaluation.parent / "trials.csv") as file:
+            return [{**row, "planning_seconds": None} for row in csv.DictReader(file)]
+
+    before = trials()
+    for damaged in (evaluation, out / "timings.json", out / "diagnose" / "task1" / "summary.json"):
+        damaged.write_text(damaged.read_text()[:40])  # truncated mid-file
+    capsys.readouterr()
+    reproduce(SMOKE, out, device="cpu", video=VideoData(out / "data" / "blocks", "gap"))
+    err = capsys.readouterr().err
+    assert f"cannot read {evaluation}" in err and "Traceback" not in err
+    assert json.loads(evaluation.read_text())["trials"] == 2  # evaluated again, whole
+    assert trials() == before  # the same trials
+    assert json.loads((out / "timings.json").read_text())
+    (out / "preset.json").write_text("{")
+    code, err = run_main(capsys, "reproduce", "--preset", "smoke", "--out", str(out))
+    assert code == 2 and f"cannot read {out / 'preset.json'}" in err
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     out, report = smoke_reproduction
     checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"
     stamp = checkpoint.stat().st_mtime_ns
     summary = (out / "eval" / "gap" / "task3" / "summary.json").read_text()
     video = VideoData(out / "data" / "blocks", "gap")
-    again = reproduce(PRESETS["smoke"], out, device="cpu", video=video)
+    again = reproduce(SMOKE, out, device="cpu", video=video)
     assert again == report
     assert checkpoint.stat().st_mtime_ns == stamp
     assert (out / "eval" / "gap" / "task3" / "summary.json").read_text() == summary
     (out / "timings.json").unlink()  # outputs there, but no times: the stages are not timed
-    reproduce(PRESETS["smoke"], out, device="cpu", video=video)
+    reproduce(SMOKE, out, device="cpu", video=video)
     table = (out / "report.md").read_text().split("## Time per stage")[1]
     assert "| train gap on blocks | found done, not timed |" in table
     assert "| 0.0 |" not in table
@@ -265,7 +303,7 @@ def test_a_killed_reproduction_keeps_the_times_of_the_stages_it_finished(
 
     monkeypatch.setattr(module, "_evaluate", killed)  # killed at the first evaluation
     with pytest.raises(KeyboardInterrupt):
-        reproduce(PRESETS["smoke"], out, device="cpu")
+        reproduce(SMOKE, out, device="cpu")
     times = json.loads((out / "timings.json").read_text())
     assert "train standard on blocks" in times and "collect door" in times
     assert (out / "runs" / "blocks-standard" / "checkpoint.pt").is_file()
@@ -283,7 +321,7 @@ def test_rerun_with_other_replanning_evaluates_again(smoke_reproduction, tmp_pat
     assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 15
     diagnosis = out / "diagnose" / "task1" / "summary.json"
     diagnosed_at = diagnosis.stat().st_mtime_ns
-    preset = replace(PRESETS["smoke"], replan_every=5, tasks=(1,))  # Task 1 is enough here
+    preset = replace(SMOKE, replan_every=5, tasks=(1,))  # Task 1 is enough here
     text = reproduce(preset, out, device="cpu").read_text()
     assert json.loads(summary_file.read_text())["config"]["mpc"]["replan_every"] == 5
     assert "replanning every 5 steps" in text
@@ -553,7 +591,7 @@ def test_reproduce_with_an_extra_model_trains_and_evaluates_only_that_one(
     checkpoint = out / "runs" / "blocks-gap" / "checkpoint.pt"
     trained_at = checkpoint.stat().st_mtime_ns
     models = ("gap", "standard", "gap-no-goal")
-    preset = replace(PRESETS["smoke"], models=models, tasks=(1, 4))  # one task per scene
+    preset = replace(SMOKE, models=models, tasks=(1, 4))  # one task per scene
     text = reproduce(preset, out, device="cpu").read_text()
     assert checkpoint.stat().st_mtime_ns == trained_at
     assert (out / "runs" / "door-gap-no-goal" / "checkpoint.pt").is_file()
@@ -567,9 +605,7 @@ def test_reproduce_trains_seeds_and_gives_the_close_rivals_more(smoke_reproducti
     out = tmp_path / "seeds"
     shutil.copytree(source, out)
     models = ("gap", "standard", "gap-no-goal")
-    preset = replace(
-        PRESETS["smoke"], models=models, tasks=(1,), diagnose_tasks=(), seeds=2, rival_seeds=True
-    )
+    preset = replace(SMOKE, models=models, tasks=(1,), diagnose_tasks=(), seeds=2, rival_seeds=True)
     text = reproduce(preset, out, device="cpu").read_text()
     for model in ("gap", "standard"):  # seeded: a second training with seed 1
         config = json.loads((out / "runs" / f"blocks-{model}-seed1" / "config.json").read_text())
@@ -637,7 +673,8 @@ def planned_preset(monkeypatch):
 def test_reproduce_cost_flag_sets_every_evaluation_s_cost(tmp_path, planned_preset, capsys):
     args = ["--preset", "smoke", "--no-video", "--out", str(tmp_path)]
     code, _ = run_main(capsys, "reproduce", *args, "--cost", "latent-ramp")
-    assert code == 0 and planned_preset["preset"] == replace(PRESETS["smoke"], cost="latent-ramp")
+    expected = replace(PRESETS["smoke"], cost="latent-ramp")
+    assert code == 0 and planned_preset["preset"] == expected
     code, _ = run_main(capsys, "reproduce", *args)
     assert code == 0 and planned_preset["preset"].cost == PRESETS["smoke"].cost == "latent"
     code, err = run_main(capsys, "reproduce", *args, "--cost", "pixels")
@@ -736,8 +773,8 @@ def test_rerun_with_a_larger_budget_resumes_training_and_redoes_what_used_the_mo
     before = [path.stat().st_mtime_ns for path in outputs]
     door_eval = out / "eval" / "gap" / "task4" / "summary.json"
     door_before = door_eval.stat().st_mtime_ns
-    budgets = {**PRESETS["smoke"].scene_budgets, "blocks": (5, 6)}  # 4 -> 6 iterations
-    preset = replace(PRESETS["smoke"], tasks=(1, 4), scene_budgets=budgets)
+    budgets = {**SMOKE.scene_budgets, "blocks": (5, 6)}  # 4 -> 6 iterations
+    preset = replace(SMOKE, tasks=(1, 4), scene_budgets=budgets)
     reproduce(preset, out, device="cpu")
     metrics = json.loads((out / "runs" / "blocks-gap" / "metrics.json").read_text())
     assert metrics["iteration"] == 6  # resumed, not trained again from the start

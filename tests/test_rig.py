@@ -185,7 +185,7 @@ def test_gap_eval_on_a_rig_run_gives_a_success_rate(rig_run, tmp_path, capsys):
     assert (out / "episodes.gif").stat().st_size > 0
     assert "task 1 rig: success" in capsys.readouterr().out
     code = main(["eval", "--run", str(rig_run), "--task", "3", "--trials", "1"])
-    assert code == 2 and "task 3 needs gap/Door-v2" in capsys.readouterr().err
+    assert code == 2 and "task 3 needs gap/Door-v3" in capsys.readouterr().err
 
 
 def test_bad_inputs_are_refused_with_one_line(rig_run, tiny_blocks_path, tmp_path, capsys):
@@ -205,7 +205,7 @@ def test_bad_inputs_are_refused_with_one_line(rig_run, tiny_blocks_path, tmp_pat
     stored["data"]["env_id"] = ENV_IDS["door"]
     (door_vae / "config.json").write_text(json.dumps(stored))
     wrong = train(*data, "--vae", str(door_vae), "--out", str(tmp_path / "b"))
-    assert "trained on gap/Door-v2 data, not gap/Blocks-v0" in wrong
+    assert "trained on gap/Door-v3 data, not gap/Blocks-v1" in wrong
     unknown = tmp_path / "unknown-data"
     shutil.copytree(tiny_blocks_path, unknown)
     metadata = json.loads((unknown / "metadata.json").read_text())

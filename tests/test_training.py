@@ -469,7 +469,7 @@ def test_cli_refuses_wrong_env_with_exit_code_2(tmp_path, tiny_blocks_path, caps
     args = ["train", "--data", str(tiny_blocks_path), "--model", "gap", "--preset", "smoke"]
     args += ["--out", str(tmp_path / "run"), "--env", "door", "--no-progress"]
     assert main(args) == 2
-    assert "gap/Door-v2" in capsys.readouterr().err
+    assert "but 'gap/Door-v3' was asked for" in capsys.readouterr().err
 
 
 # ---- devices ----------------------------------------------------------------------------------

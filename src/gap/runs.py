@@ -90,6 +90,18 @@ def read_json(path: Path) -> dict[str, Any]:
         raise GapError(f"cannot read {path}: {error}") from error
 
 
+def stored_json(path: Path) -> dict[str, Any] | None:
+    """What a stage stored in ``path``: None where the file is missing or damaged (said in
+    one line), so that the stage that wrote it runs again."""
+    if not path.is_file():
+        return None
+    try:
+        return read_json(path)
+    except GapError as error:
+        print(f"{error}; running the stage that writes it again", file=sys.stderr)
+        return None
+
+
 def prepare_run_dir(
     run_dir: Path,
     differences: Callable[[dict[str, Any]], list[str]],

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 from gap.errors import GapError
+from gap.runs import read_json
 from gap.stats import compare_runs, mcnemar_exact, wilson_interval
 
 
@@ -59,7 +59,7 @@ def load_evaluation(folder: Path) -> Evaluation:
     summary_path, table = folder / "summary.json", folder / "trials.csv"
     if not (summary_path.is_file() and table.is_file()):
         raise GapError(f"{folder} is not a `gap eval` output (needs summary.json and trials.csv)")
-    summary = json.loads(summary_path.read_text())
+    summary = read_json(summary_path)
     successes = read_successes(table)
     if not successes:
         raise GapError(f"{table} has no trials")

@@ -56,7 +56,7 @@ from gap.planning.cem import CEMConfig, cem, make_generator
 from gap.planning.episodes import MPCConfig, trial_seed
 from gap.planning.latent_mpc import COSTS, PRECISIONS, LatentPlanner
 from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
-from gap.runs import CONFIG, METRICS, read_json
+from gap.runs import CONFIG, METRICS, read_json, stored_json
 from gap.training.runtime import resolve_device
 from gap.viz.files import save_figure
 
@@ -221,8 +221,8 @@ def _run_row(
         mpc=MPCConfig(replan_every=config.replan_every),
     )
     summary_file = out / "summary.json"
-    if summary_file.is_file():
-        stored = json.loads(summary_file.read_text())
+    stored = stored_json(summary_file)
+    if stored is not None:
         # a row stored before a field existed has that field's default; one stored before a
         # planner option was removed, that option's field where it was off
         defaults = json.loads(json.dumps(asdict(EvalConfig(task=config.task))))
@@ -230,7 +230,7 @@ def _run_row(
         if values == json.loads(json.dumps(asdict(eval_config))):
             return stored
     evaluate(planner, name, eval_config, out)
-    return json.loads(summary_file.read_text())
+    return read_json(summary_file)
 
 
 def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> dict[str, dict]:

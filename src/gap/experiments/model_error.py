@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from gap.envs import make_task_env
 from gap.errors import GapError
+from gap.experiments.evaluate import task_env_id
 from gap.files import atomic_open
 from gap.models.base import images_to_tensor
 from gap.models.registry import load_model
@@ -99,7 +100,10 @@ def run_experiment(runs: list[str], config: ModelErrorConfig, device: str = "aut
         models[model_label(model.name, run)] = model
     if not models:
         raise GapError("none of the given runs has a model with an image decoder")
-    env = make_task_env(config.task)
+    env_ids = {task_env_id(str(run), config.task, None) for run in runs}
+    if len(env_ids) > 1:
+        raise GapError(f"the runs were trained in different scenes: {', '.join(sorted(env_ids))}")
+    env = make_task_env(config.task, env_ids.pop())  # the scene version the runs know
     rng = np.random.default_rng(config.seed)
     errors: dict[str, dict[int, list[np.ndarray]]] = {
         m: {g: [] for g in config.groups} for m in models

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 from gap.experiments.comparison import (
@@ -24,6 +23,7 @@ from gap.experiments.reproduce_presets import train_config
 from gap.files import write_text
 from gap.models.config import ModelConfig
 from gap.rig.callbacks import read_eval_log
+from gap.runs import read_json
 from gap.stats import wilson_interval
 
 PAPER_SUCCESS = (
@@ -89,7 +89,7 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
     summary_file = out / "diagnose" / f"task{task}" / "summary.json"
     if not summary_file.is_file():
         return []
-    summary = json.loads(summary_file.read_text())
+    summary = read_json(summary_file)
     lines = ["| planner: dynamics + cost | success |", "|---|---|"]
     lines += [f"| {name} | {rate:.0%} |" for name, rate in summary["planning"].items()]
     lines += [
@@ -158,7 +158,7 @@ def shortfall_rows(out: Path, rows: list[Versus]) -> list[str]:
         summary_file = out / "diagnose" / f"task{task}" / "summary.json"
         if not summary_file.is_file():
             continue
-        summary = json.loads(summary_file.read_text())
+        summary = read_json(summary_file)
         label = next((name for name in summary["probes"] if name.endswith("-gap")), None)
         if label is None:
             continue
@@ -193,7 +193,7 @@ def _objective(out: Path, model: str) -> str:
     configs = sorted((out / "runs").glob(f"*-{model}/config.json"))
     if not configs:
         return "-"
-    config = json.loads(configs[0].read_text())["config"]
+    config = read_json(configs[0])["config"]
     if model == "rig":
         if config.get("plateau_patience", 0):  # stops early where its curve flattens
             return f"VAE + SAC, at most {config['steps']:,} env steps (RIG's learning curves)"

@@ -24,7 +24,7 @@ import torch
 
 from gap.data import load
 from gap.data.collect import CollectConfig, collect
-from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
+from gap.env_ids import SCENE_VERSIONS, TASK_ENV
 from gap.errors import GapError
 from gap.experiments.diagnose import REMOVED_DIAGNOSE_FIELDS, DiagnoseConfig, diagnose
 from gap.experiments.evaluate import (
@@ -62,7 +62,7 @@ from gap.rig.checkpoint import LATEST, POLICY
 from gap.rig.config import PRESETS as RIG_PRESETS
 from gap.rig.policy import is_rig_run
 from gap.rig.train import RigTrainer
-from gap.runs import CHECKPOINT
+from gap.runs import CHECKPOINT, read_json, stored_json
 from gap.scaleout.ray_cluster import Job, cluster, fan_out
 from gap.training.trainer import Trainer
 from gap.video.error import CSV_NAME, GRID_NAME, PLOT_NAME, per_step_errors
@@ -113,7 +113,7 @@ def _reproduce(
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "preset.json", json.dumps(asdict(preset), indent=2))
     log = out / "timings.json"
-    timings: dict[str, float] = json.loads(log.read_text()) if log.exists() else {}
+    timings: dict[str, float] = stored_json(log) or {}
 
     def record(times: dict[str, float]) -> None:
         """Keep each finished stage's minutes on disk at once, so that a run killed later
@@ -275,13 +275,13 @@ def _video(preset: ReproducePreset, out: Path, video: VideoData, device: str) ->
 def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = None) -> Path:
     path = out / "data" / scene
     if (path / "metadata.json").is_file():
-        stored = json.loads((path / "metadata.json").read_text())
+        stored = read_json(path / "metadata.json")
         episodes = preset.episodes_for(scene)
         expected = episodes * preset.steps
-        if stored.get("env_id") != ENV_IDS[scene]:
+        if stored.get("env_id") != preset.env_ids[scene]:
             raise GapError(
                 f"{path} holds {stored.get('env_id')} data, the reproduction collects in"
-                f" {ENV_IDS[scene]}; use another --out"
+                f" {preset.env_ids[scene]}; use another --out"
             )
         if (stored.get("total_episodes"), stored.get("total_steps")) != (episodes, expected):
             raise GapError(
@@ -292,7 +292,7 @@ def _collect(preset: ReproducePreset, out: Path, scene: str, ray: str | None = N
         print(f"{path} exists")
         return path
     config = CollectConfig(
-        env=scene,
+        env=preset.env_ids[scene],
         episodes=preset.episodes_for(scene),
         steps=preset.steps,
         workers=preset.workers,
@@ -313,7 +313,7 @@ def _train(
 ) -> Path:
     run_dir = out / "runs" / run_name(scene, model, seed)
     if model == "rig":  # the VAE, then SAC in the scene (gap.rig)
-        return _train_rig(preset, run_dir, data_path, ENV_IDS[scene], device, progress, seed)
+        return _train_rig(preset, run_dir, data_path, preset.env_ids[scene], device, progress, seed)
     config = train_config(preset, scene, model, device, seed)
     done = run_dir / CHECKPOINT
     if done.exists() and _trained_iterations(run_dir) >= config.iterations:
@@ -324,7 +324,7 @@ def _train(
         load(data_path),
         run_dir,
         data_path=str(data_path),
-        expected_env=ENV_IDS[scene],
+        expected_env=preset.env_ids[scene],
         progress=progress,
     )
     trainer.run()
@@ -412,9 +412,9 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
     target = out / "diagnose" / f"task{task}"
     summary = target / "summary.json"
     names = sorted(run.name for run in runs)
-    config = replace(preset.diagnose, task=task, cost=preset.cost, env_id=_task_env(task))
-    if summary.is_file():
-        stored = json.loads(summary.read_text())
+    config = replace(preset.diagnose, task=task, cost=preset.cost, env_id=preset.task_env(task))
+    stored = stored_json(summary)
+    if stored is not None:
         stored_values = drop_off_fields(stored.get("config", {}), REMOVED_DIAGNOSE_FIELDS)
         stored_config = {**asdict(DiagnoseConfig()), **stored_values}
         same = sorted(stored["probes"]) == names and stored_config == asdict(config)
@@ -434,14 +434,14 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str, see
         trials=trials,
         seed=0,
         cost=preset.cost,
-        env_id=_task_env(task),
+        env_id=preset.task_env(task),
         cem=preset.cem,
         mpc=MPCConfig(replan_every=preset.replan_every),
         batch=10 if name == "oracle" else 50,
     )
     config = as_played(config, run_dir is not None and is_rig_run(run_dir))
-    if summary_file.is_file():
-        stored = json.loads(summary_file.read_text())
+    stored = stored_json(summary_file)
+    if stored is not None:
         if _trained_since(summary_file, [run_dir]):
             print(f"{target}: its model trained further since, evaluating again")
         elif _same_protocol(stored.get("config", {}), config):
@@ -457,7 +457,7 @@ def _evaluate(preset, out: Path, run_dir, name: str, task: int, device: str, see
         cost=preset.cost,
     )
     evaluate(planner, name, config, target)
-    return json.loads(summary_file.read_text())
+    return read_json(summary_file)
 
 
 def _same_protocol(stored: dict, config) -> bool:
@@ -480,11 +480,6 @@ def _same_protocol(stored: dict, config) -> bool:
         and same_scene == expected["env_id"]
         and all(stored.get(k) == expected[k] for k in keys)
     )
-
-
-def _task_env(task: int) -> str:
-    """The scene version a reproduction plays ``task`` in: the current one."""
-    return ENV_IDS[TASK_ENV[task]]
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -581,7 +576,7 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise GapError(f"{out} is a file, not a folder")
     saved = out / "preset.json"
-    if saved.is_file() and json.loads(saved.read_text())["name"] != args.preset:
+    if saved.is_file() and read_json(saved).get("name") != args.preset:
         raise GapError(f"{out} holds a reproduction with another preset; use another --out")
     preset = PRESETS[args.preset]
     if args.models:

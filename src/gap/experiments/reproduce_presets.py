@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from gap.env_ids import ENV_IDS
 from gap.experiments.diagnose import DiagnoseConfig
 from gap.planning.cem import CEMConfig
 from gap.training.presets import PRESETS as TRAIN_PRESETS
@@ -52,6 +53,8 @@ class ReproducePreset:
     seeded: tuple[str, ...] = ("gap", "standard")
     rival_seeds: bool = False
     rig: str | None = None  # RIG's preset (gap.rig.config.PRESETS); None: `train`'s name
+    # the scene version collected, trained and played in, per scene (default: the current)
+    env_ids: dict[str, str] = field(default_factory=lambda: dict(ENV_IDS))
 
     def seeds_of(self, model: str) -> tuple[int, ...]:
         """The training seeds ``model`` starts with (a rival may get more later)."""
@@ -59,6 +62,10 @@ class ReproducePreset:
 
     def scene_of_task(self, task: int) -> str:
         return next(scene for scene, tasks in SCENE_TASKS.items() if task in tasks)
+
+    def task_env(self, task: int) -> str:
+        """The scene version ``task`` is played in."""
+        return self.env_ids[self.scene_of_task(task)]
 
     def budget(self, scene: str) -> tuple[int, int | None]:
         """(episodes, iterations) of ``scene``; iterations None: the training preset's own."""
