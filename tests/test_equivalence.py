@@ -1,5 +1,5 @@
 """The code after the removal of the options that measured no gain (docs/history.md) trains
-as the code before it did: values recorded at the git tag ``options-archive``.
+as the code before it did: values recorded at commit 92fc029, the parent of the removal.
 
 tests/data/equivalence/ holds what that code gave, on one thread as each pytest-xdist
 worker has here: a short quick-preset GAP training's held-out metrics on a tiny

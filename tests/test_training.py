@@ -431,11 +431,11 @@ def test_a_run_with_removed_options_off_resumes_and_one_with_them_on_is_refused(
     config_file.write_text(json.dumps(stored))
     assert main([*args, "--iterations", "5"]) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
-    assert "push_window_fraction = 0.3" in line and "options-archive" in line
+    assert "push_window_fraction = 0.3" in line and "commit 92fc029" in line
     payload = torch.load(checkpoint_file, weights_only=False)
     payload["model_config"]["rollout_noise"] = 0.2
     torch.save(payload, checkpoint_file)
-    with pytest.raises(GapError, match="rollout_noise = 0.2 .* options-archive"):
+    with pytest.raises(GapError, match="rollout_noise = 0.2 .* commit 92fc029"):
         load_model(run_dir)
 
 

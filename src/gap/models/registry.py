@@ -15,7 +15,7 @@ from gap.models.gap_no_residual import GAPNoResidual
 from gap.models.inverse import Inverse
 from gap.models.standard import Standard
 from gap.models.vae import VAE
-from gap.removed_options import ARCHIVE_TAG
+from gap.removed_options import ARCHIVE_COMMIT
 from gap.runs import CHECKPOINT
 
 MODELS: dict[str, type[LatentModel]] = {
@@ -46,7 +46,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> LatentMo
         if "planning_model" in payload:
             raise GapError(
                 f"{file} plans with a weight average (training config field ema_decay), an"
-                f" option removed from gap; the code that used it is at the git tag {ARCHIVE_TAG}"
+                f" option removed from gap; the code that used it is at commit {ARCHIVE_COMMIT}"
             )
         model = build_model(payload["model_name"], ModelConfig.from_dict(payload["model_config"]))
         model.load_state_dict(payload["model"])
