@@ -157,7 +157,7 @@ def test_prediction_weight_zero_decodes_only_the_first_frame(batch):
 
 
 def test_paper_preset_keeps_the_papers_objective_and_planner():
-    from gap.experiments.reproduce import PRESETS as REPRODUCE
+    from gap.experiments.reproduce_presets import PRESETS as REPRODUCE
     from gap.planning.cem import CEMConfig
     from gap.training.presets import paper
 

@@ -18,7 +18,8 @@ from test_equivalence import skip_on_another_kind_of_host
 from gap.envs import ENV_IDS, make_task_env
 from gap.experiments.comparison import Versus
 from gap.experiments.report import shortfall_rows
-from gap.experiments.reproduce import PRESETS, VideoData, reproduce, train_config
+from gap.experiments.reproduce import VideoData, reproduce
+from gap.experiments.reproduce_presets import PRESETS, train_config
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.planning.oracle import OraclePlanner
@@ -658,7 +659,7 @@ def test_reproduce_refuses_no_video_with_video_data(tmp_path):
 def planned_preset(monkeypatch):
     """The preset `gap reproduce` would run with, recorded instead of running it (the
     stages themselves are tested above): a dict whose "preset" each call sets."""
-    from gap.experiments import reproduce as module
+    from gap.commands import reproduce as module
 
     planned = {}
 
@@ -701,7 +702,7 @@ def test_reproduce_refuses_an_unknown_model(tmp_path):
 
 
 def test_reproduce_models_all_are_the_paper_s_six_systems():
-    from gap.experiments.reproduce import _model_list
+    from gap.commands.reproduce import _model_list
 
     assert _model_list("all") == PRESETS["compare"].models == PRESETS["paper"].models
     assert set(_model_list("all")) == {

@@ -11,6 +11,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gap.commands import theorem as theorem_command
 from gap.errors import GapError
 from gap.experiments import theorem
 from gap.experiments.theorem import (
@@ -243,13 +244,13 @@ def test_study_config_rejects_nonsense():
 
 def parse(*argv: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
-    theorem.configure_parser(parser)
+    theorem_command.configure_parser(parser)
     return parser.parse_args(list(argv))
 
 
 def test_command_writes_csv_and_png(tmp_path, capsys):
     out = tmp_path / "nested" / "theorem"
-    code = theorem.run(parse("--trials", "40", "--out", str(out), "--eps", "0.1", "0.3"))
+    code = theorem_command.run(parse("--trials", "40", "--out", str(out), "--eps", "0.1", "0.3"))
     assert code == 0
     assert sorted(p.name for p in out.iterdir()) == ["theorem.csv", "theorem.png"]  # no temp left
     with open(out / "theorem.csv", newline="") as handle:
@@ -280,7 +281,7 @@ def test_command_writes_csv_and_png(tmp_path, capsys):
 )
 def test_command_reports_bad_options_as_one_line(tmp_path, argv, message):
     with pytest.raises(GapError, match=message) as raised:
-        theorem.run(parse("--out", str(tmp_path / "out"), *argv))
+        theorem_command.run(parse("--out", str(tmp_path / "out"), *argv))
     assert "\n" not in str(raised.value)
     assert not (tmp_path / "out").exists()
 
@@ -289,5 +290,5 @@ def test_command_refuses_an_out_that_is_a_file(tmp_path):
     target = tmp_path / "taken"
     target.write_text("keep me")
     with pytest.raises(GapError, match="not a folder"):
-        theorem.run(parse("--trials", "5", "--out", str(target)))
+        theorem_command.run(parse("--trials", "5", "--out", str(target)))
     assert target.read_text() == "keep me"

@@ -1,4 +1,4 @@
-"""The `gap` command line: one subcommand per job, each defined next to the code it runs."""
+"""The `gap` command line: one subcommand per job, each parsed by its module in `gap.commands`."""
 
 from __future__ import annotations
 
@@ -11,22 +11,22 @@ from gap.errors import GapError
 # subcommand -> module exposing `configure_parser(parser)` and `run(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("gap.commands.collect", "collect random-policy episodes in a scene"),
-    "show": ("gap.viz.tasks_figure", "write a picture of Tasks 1-4 (start, goal, random frames)"),
-    "theorem": ("gap.experiments.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
+    "show": ("gap.commands.show", "write a picture of Tasks 1-4 (start, goal, random frames)"),
+    "theorem": ("gap.commands.theorem", "the Theorem 1 study on 2-D navigation (Fig. 2)"),
     "train": ("gap.commands.train", "train a latent dynamics model (GAP or a baseline)"),
     "eval": ("gap.commands.eval", "success rate of latent MPC or the oracle on a task"),
     "compare": (
-        "gap.experiments.compare",
+        "gap.commands.compare",
         "success of `gap eval` runs: paired on the same trials (McNemar), or over training runs",
     ),
-    "model-error": ("gap.experiments.model_error", "Experiment 1: model error by true-cost group"),
+    "model-error": ("gap.commands.model_error", "Experiment 1: model error by true-cost group"),
     "diagnose": (
-        "gap.experiments.diagnose",
+        "gap.commands.diagnose",
         "which link of a model's planning loop is weakest: its cost or its dynamics",
     ),
     "video": ("gap.commands.video", "Experiment 3: train SVG-LP / GAP video models and score them"),
     "reproduce": (
-        "gap.experiments.reproduce",
+        "gap.commands.reproduce",
         "the whole pipeline, resumable, ending in report.md",
     ),
 }

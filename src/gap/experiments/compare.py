@@ -14,7 +14,6 @@ one checkpoint's success rate moves by up to 20 points from the next one's.
 
 from __future__ import annotations
 
-import argparse
 import csv
 from dataclasses import dataclass
 from pathlib import Path
@@ -181,35 +180,3 @@ def _run_cell(group: list[Evaluation]) -> str:
     return (
         f"{sum(rates) / len(rates):.0%} ({len(rates)} snapshots, {min(rates):.0%}-{max(rates):.0%})"
     )
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "evaluations",
-        nargs="+",
-        type=Path,
-        metavar="EVAL",
-        help="`gap eval --out` folders of one task, run with the same --trials and --seed; "
-        "each is compared with the first",
-    )
-    parser.add_argument(
-        "--against",
-        nargs="+",
-        type=Path,
-        metavar="EVAL",
-        help="evaluations of a second configuration's training runs (other seeds); EVAL "
-        "are then the first configuration's runs, and the two are compared over the runs (the "
-        "evaluations of one run's snapshots, `gap eval --iteration`, averaged into one)",
-    )
-
-
-def run(args: argparse.Namespace) -> int:
-    if args.against is not None:
-        first, second = ([load_evaluation(f) for f in g] for g in (args.evaluations, args.against))
-        print("\n".join(runs_table(first, second)))
-        return 0
-    if len(args.evaluations) < 2:
-        raise GapError("give at least two `gap eval` output folders to compare")
-    evaluations = [load_evaluation(folder) for folder in args.evaluations]
-    print("\n".join(comparison_table(evaluations)))
-    return 0

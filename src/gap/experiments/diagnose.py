@@ -26,7 +26,6 @@ check run. Writes ``diagnose.csv``,
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from dataclasses import asdict, dataclass, replace
@@ -36,7 +35,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from gap.env_ids import KNOWN_ENV_IDS
 from gap.envs import make_task_env
 from gap.errors import GapError
 from gap.experiments.evaluate import (
@@ -54,7 +52,7 @@ from gap.models.registry import load_model
 from gap.planning.blur import blurred_pixel_frame_cost
 from gap.planning.cem import CEMConfig, cem, make_generator
 from gap.planning.episodes import MPCConfig, trial_seed
-from gap.planning.latent_mpc import COSTS, PRECISIONS, LatentPlanner
+from gap.planning.latent_mpc import LatentPlanner
 from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
 from gap.runs import CONFIG, METRICS, read_json, stored_json
 from gap.training.runtime import resolve_device
@@ -669,57 +667,3 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
     probes = {label: replace(probe, **heldout[label]) for label, probe in probes.items()}
     write_outputs(rows, probes, scene, config, out)
     return verdict(rows, probes, scene, config.cost)
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    defaults = DiagnoseConfig()
-    parser.add_argument(
-        "--run",
-        nargs="+",
-        default=[],
-        help="run directories of models (none: the simulator rows and the scene check only)",
-    )
-    parser.add_argument(
-        "--env",
-        choices=KNOWN_ENV_IDS,
-        help="the scene version (default: the runs', else the current one)",
-    )
-    parser.add_argument("--task", type=int, required=True, choices=(1, 2, 3, 4))
-    parser.add_argument("--trials", type=int, default=defaults.trials)
-    parser.add_argument("--samples", type=int, default=defaults.samples, help="CEM samples")
-    parser.add_argument("--sequences", type=int, default=defaults.sequences)
-    parser.add_argument("--starts", type=int, default=defaults.starts)
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--cost", default=defaults.cost, choices=COSTS)
-    parser.add_argument("--precision", default=defaults.precision, choices=PRECISIONS)
-    parser.add_argument("--workers", type=int, default=defaults.workers, help="simulator processes")
-    parser.add_argument(
-        "--replan-every",
-        type=int,
-        default=defaults.replan_every,
-        help="actions executed of each plan before replanning, in every row (see gap eval)",
-    )
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    parser.add_argument("--out", help="output folder (default: RUN/diagnose/taskN)")
-
-
-def run(args: argparse.Namespace) -> int:
-    config = DiagnoseConfig(
-        task=args.task,
-        trials=args.trials,
-        samples=args.samples,
-        seed=args.seed,
-        sequences=args.sequences,
-        starts=args.starts,
-        cost=args.cost,
-        precision=args.precision,
-        workers=args.workers,
-        replan_every=args.replan_every,
-        env_id=args.env,
-    )
-    default = Path(args.run[0]) if args.run else Path("out")
-    out = Path(args.out) if args.out else default / "diagnose" / f"task{args.task}"
-    for line in diagnose(args.run, config, out, args.device):
-        print(line)
-    print(f"wrote {out}/diagnose.csv, diagnose.png and verdict.txt")
-    return 0

@@ -10,7 +10,6 @@ decoder (the inverse model) have no image prediction and are skipped.
 
 from __future__ import annotations
 
-import argparse
 import csv
 from dataclasses import dataclass
 from pathlib import Path
@@ -188,32 +187,3 @@ def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
     figure.tight_layout()
     save_figure(figure, out / "model_error.png", dpi=120)
     plt.close(figure)
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    defaults = ModelErrorConfig()
-    parser.add_argument("--runs", nargs="+", required=True, help="run directories of models")
-    parser.add_argument("--task", type=int, default=defaults.task, choices=(1, 2, 3, 4))
-    parser.add_argument("--sequences", type=int, default=defaults.sequences)
-    parser.add_argument("--horizon", type=int, default=defaults.horizon)
-    parser.add_argument("--starts", type=int, default=defaults.starts, help="start states K")
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    parser.add_argument("--out", default="out/model-error", help="output folder")
-
-
-def run(args: argparse.Namespace) -> int:
-    config = ModelErrorConfig(
-        task=args.task,
-        sequences=args.sequences,
-        horizon=args.horizon,
-        starts=args.starts,
-        seed=args.seed,
-    )
-    results = run_experiment(args.runs, config, args.device)
-    write_outputs(results, config, Path(args.out))
-    for name, groups in results.items():
-        summary = ", ".join(f"{group_label(g)} {v.mean():.5f}" for g, v in groups.items())
-        print(f"{name}: mean image MSE {summary}")
-    print(f"wrote {args.out}/model_error.csv and model_error.png")
-    return 0

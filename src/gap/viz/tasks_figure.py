@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -60,13 +59,3 @@ def draw_tasks(out: str | Path, seed: int = 0, scale: int = 4) -> Path:
     path = save_figure(figure, out, dpi=100)
     plt.close(figure)
     return path
-
-
-def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="tasks.png", help="PNG file to write")
-    parser.add_argument("--seed", type=int, default=0, help="reset seed of every task")
-
-
-def run(args: argparse.Namespace) -> int:
-    print(f"wrote {draw_tasks(args.out, args.seed)}")
-    return 0
