@@ -18,9 +18,9 @@ from gap.cli import main
 from gap.data.dataset import Dataset
 from gap.errors import GapError
 from gap.models import MODEL_NAMES, build_model, load_model
-from gap.models.config import REMOVED_FIELDS as MODEL_REMOVED
+from gap.removed_options import MODEL_FIELDS as MODEL_REMOVED
+from gap.removed_options import TRAIN_FIELDS as TRAIN_REMOVED
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
-from gap.training.config import REMOVED_FIELDS as TRAIN_REMOVED
 from gap.training.config import TrainConfig
 from gap.training.presets import PRESETS, at_budget, authors, paper, quick, smoke
 from gap.training.runtime import resolve_runtime

@@ -84,11 +84,6 @@ class DiagnoseConfig:
         check_replan_every(self.replan_every)
 
 
-# The field of a planner option removed from gap (docs/history.md) that a summary.json
-# written before the removal stores, with the value that meant the option was off.
-REMOVED_DIAGNOSE_FIELDS = {"disagreement": 0.0}
-
-
 @dataclass(frozen=True)
 class Probes:
     """The dynamics probes of one model, over steps 1..H (per-step arrays of shape (H,))."""

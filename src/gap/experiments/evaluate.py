@@ -23,6 +23,7 @@ from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import EpisodeRecord, MPCConfig, run_episodes, trial_seed
 from gap.planning.latent_mpc import LatentPlanner
 from gap.planning.oracle import OraclePlanner
+from gap.removed_options import CEM_FIELDS, EVAL_FIELDS, drop_fields_left_off
 from gap.rig.policy import is_rig_run, load_rig_policy
 from gap.runs import CONFIG, model_file, read_json
 from gap.stats import wilson_interval
@@ -45,26 +46,12 @@ class EvalConfig:
     mpc: MPCConfig = MPCConfig()
 
 
-# The fields of the planner options removed from gap after they measured no gain
-# (docs/history.md) that a summary.json written before the removal stores, each with the
-# value that meant its option was off: EvalConfig's own, and its CEMConfig's.
-REMOVED_EVAL_FIELDS = {"disagreement": 0.0, "dynamics": "model", "warm_start": False}
-REMOVED_CEM_FIELDS = {"noise_beta": 0.0}
-
-
-def drop_off_fields(values: dict, removed: dict) -> dict:
-    """``values`` without those of the ``removed`` fields (name -> the value that meant off)
-    that hold their off value; one set to anything else stays, so that a stored config with
-    it matches no config gap writes now."""
-    return {k: v for k, v in values.items() if k not in removed or v != removed[k]}
-
-
 def stored_eval_config(stored: dict) -> dict:
     """A summary.json's ``config`` as if written now: the removed options' fields dropped
-    where their option was off (`drop_off_fields`), in it and in its ``cem``."""
-    config = drop_off_fields(stored, REMOVED_EVAL_FIELDS)
+    where their option was off (`gap.removed_options`), in it and in its ``cem``."""
+    config = drop_fields_left_off(stored, EVAL_FIELDS)
     if isinstance(config.get("cem"), dict):
-        config["cem"] = drop_off_fields(config["cem"], REMOVED_CEM_FIELDS)
+        config["cem"] = drop_fields_left_off(config["cem"], CEM_FIELDS)
     return config
 
 

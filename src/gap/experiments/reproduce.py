@@ -25,13 +25,11 @@ from gap.data import load
 from gap.data.collect import CollectConfig, collect
 from gap.env_ids import SCENE_VERSIONS, TASK_ENV
 from gap.errors import GapError
-from gap.experiments.diagnose import REMOVED_DIAGNOSE_FIELDS, DiagnoseConfig, diagnose
+from gap.experiments.diagnose import DiagnoseConfig, diagnose
 from gap.experiments.evaluate import (
-    REMOVED_EVAL_FIELDS,
     EvalConfig,
     as_played,
     build_planner,
-    drop_off_fields,
     evaluate,
     stored_eval_config,
 )
@@ -54,6 +52,7 @@ from gap.files import write_text
 from gap.models.registry import MODELS
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
+from gap.removed_options import DIAGNOSE_FIELDS, EVAL_FIELDS, drop_fields_left_off
 from gap.rig.checkpoint import LATEST, POLICY
 from gap.rig.config import PRESETS as RIG_PRESETS
 from gap.rig.policy import is_rig_run
@@ -411,7 +410,7 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
     config = replace(preset.diagnose, task=task, cost=preset.cost, env_id=preset.task_env(task))
     stored = stored_json(summary)
     if stored is not None:
-        stored_values = drop_off_fields(stored.get("config", {}), REMOVED_DIAGNOSE_FIELDS)
+        stored_values = drop_fields_left_off(stored.get("config", {}), DIAGNOSE_FIELDS)
         stored_config = {**asdict(DiagnoseConfig()), **stored_values}
         same = sorted(stored["probes"]) == names and stored_config == asdict(config)
         if same and not _trained_since(summary, runs):
@@ -461,7 +460,7 @@ def _same_protocol(stored: dict, config) -> bool:
     CEM and replanning; a summary from before a field existed has that field's default, and
     one from before a planner option was removed plans as now only where it was off)."""
     stored = stored_eval_config(stored)
-    if any(name in stored for name in REMOVED_EVAL_FIELDS):  # a removed option was on
+    if any(name in stored for name in EVAL_FIELDS):  # a removed option was on
         return False
     expected = asdict(config)
     stored_mpc = {**asdict(MPCConfig()), **stored.get("mpc", {})}

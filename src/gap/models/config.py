@@ -6,22 +6,11 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 from gap.errors import GapError
-from gap.removed_options import drop_removed_fields
+from gap.removed_options import MODEL_FIELDS, refuse_removed_fields
 
 IMAGE_SIZE = 64  # the encoder and decoder shapes below are exact for 64x64 frames
 IMAGE_CHANNELS = 3
 DYNAMICS_INITS = ("he", "default")
-# Fields of removed options (docs/history.md), with the value that meant the option was off
-REMOVED_FIELDS = {
-    "dynamics_width": 128,
-    "residual_activation": "linear",
-    "consistency_relative": False,
-    "action_contrast_weight": 0.0,
-    "action_contrast_negatives": 4,
-    "dynamics_trains_encoder": True,
-    "rollout_noise": 0.0,
-    "inverse_sample": False,
-}
 
 
 @dataclass(frozen=True)
@@ -101,7 +90,7 @@ class ModelConfig:
     def from_dict(cls, values: dict[str, Any]) -> ModelConfig:
         """The config a run folder or checkpoint stored (fields of removed options at their
         off values are dropped; `gap.removed_options`)."""
-        values = drop_removed_fields(values, REMOVED_FIELDS, "model config")
+        values = refuse_removed_fields(values, MODEL_FIELDS, "model config")
         if "zero_init_dynamics" in values:  # run folders written before the scale existed
             values["dynamics_init_scale"] = 0.0 if values.pop("zero_init_dynamics") else 1.0
         known = {f.name for f in fields(cls)}

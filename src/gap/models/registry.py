@@ -15,7 +15,7 @@ from gap.models.gap_no_residual import GAPNoResidual
 from gap.models.inverse import Inverse
 from gap.models.standard import Standard
 from gap.models.vae import VAE
-from gap.removed_options import ARCHIVE_COMMIT
+from gap.removed_options import refuse_weight_average
 from gap.runs import CHECKPOINT
 
 MODELS: dict[str, type[LatentModel]] = {
@@ -43,11 +43,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> LatentMo
         raise GapError(f"no checkpoint at {file}")
     try:
         payload = torch.load(file, map_location=device, weights_only=True)
-        if "planning_model" in payload:
-            raise GapError(
-                f"{file} plans with a weight average (training config field ema_decay), an"
-                f" option removed from gap; the code that used it is at commit {ARCHIVE_COMMIT}"
-            )
+        refuse_weight_average(payload, file)
         model = build_model(payload["model_name"], ModelConfig.from_dict(payload["model_config"]))
         model.load_state_dict(payload["model"])
     except GapError:

@@ -7,7 +7,7 @@ from typing import Any
 
 from gap.errors import GapError
 from gap.models.config import ModelConfig
-from gap.removed_options import drop_removed_fields
+from gap.removed_options import TRAIN_FIELDS, refuse_removed_fields
 
 DEVICES = ("auto", "cpu", "cuda")
 # Which windows of a chunk are rollouts: "random", one uniform start offset per sample (the
@@ -19,17 +19,6 @@ RESUMABLE_FIELDS = frozenset(
     {"iterations", "device", "checkpoint_every", "log_every", "image_every", "eval_every"}
     | {"snapshot_every"}
 )
-# Fields of removed options (docs/history.md), with the value that meant the option was off
-REMOVED_FIELDS = {
-    "episode_goals_from": "episode",
-    "sibling_goal_fraction": 0.0,
-    "start_window_fraction": 0.0,
-    "push_window_fraction": 0.0,
-    "push_threshold": 0.1,
-    "consistency_warmup": 0,
-    "ema_decay": 0.0,
-    "lr_decay_iterations": 0,
-}
 
 
 @dataclass(frozen=True)
@@ -138,7 +127,7 @@ class TrainConfig:
     def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
         """The config a run folder stored (fields of removed options at their off values are
         dropped; `gap.removed_options`)."""
-        values = drop_removed_fields(values, REMOVED_FIELDS, "training config")
+        values = refuse_removed_fields(values, TRAIN_FIELDS, "training config")
         known = {f.name for f in fields(cls)}
         unknown = set(values) - known
         if unknown:
