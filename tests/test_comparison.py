@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from gap.experiments.comparison import (
+from gap.reproduction.pipeline import _rival_cells
+from gap.reproduction.presets import PRESETS, eval_name
+from gap.reproduction.seed_analysis import (
     cell,
     error_claims,
     plot_success,
@@ -16,8 +18,6 @@ from gap.experiments.comparison import (
     versus,
     versus_all,
 )
-from gap.experiments.reproduce import _rival_cells
-from gap.experiments.reproduce_presets import PRESETS, eval_name
 from gap.stats import mcnemar_exact
 
 

@@ -157,8 +157,8 @@ def test_prediction_weight_zero_decodes_only_the_first_frame(batch):
 
 
 def test_paper_preset_keeps_the_papers_objective_and_planner():
-    from gap.experiments.reproduce_presets import PRESETS as REPRODUCE
     from gap.planning.cem import CEMConfig
+    from gap.reproduction.presets import PRESETS as REPRODUCE
     from gap.training.presets import paper
 
     for name in ("gap", "standard", "gap-no-goal", "gap-no-residual"):
@@ -346,9 +346,9 @@ def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_pat
     import gap.experiments.diagnose as diagnose_module
     from gap.experiments.diagnose import DiagnoseConfig, _run_row
     from gap.experiments.evaluate import EvalConfig
-    from gap.experiments.reproduce import _same_protocol
     from gap.planning.cem import CEMConfig
     from gap.planning.episodes import MPCConfig
+    from gap.reproduction.pipeline import _same_protocol
 
     config = DiagnoseConfig(task=1, trials=2, samples=20)
     current = EvalConfig(

@@ -18,6 +18,7 @@ LAYERS = (
     ("planning", "training"),
     ("rig", "video"),
     ("experiments",),
+    ("reproduction",),
     ("commands", "cli"),
 )
 LAYER_OF = {part: level for level, parts in enumerate(LAYERS) for part in parts}

@@ -16,13 +16,13 @@ import torch
 from test_equivalence import skip_on_another_kind_of_host
 
 from gap.envs import ENV_IDS, make_task_env
-from gap.experiments.comparison import Versus
-from gap.experiments.report import shortfall_rows
-from gap.experiments.reproduce import VideoData, reproduce
-from gap.experiments.reproduce_presets import PRESETS, train_config
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.planning.oracle import OraclePlanner
+from gap.reproduction.pipeline import VideoData, reproduce
+from gap.reproduction.presets import PRESETS, train_config
+from gap.reproduction.report import shortfall_rows
+from gap.reproduction.seed_analysis import Versus
 
 # The smoke reproduction here plays the scenes before the authors' action repeat, where the
 # equivalence values were recorded (tests/test_equivalence.py); test_rig.py and
@@ -291,7 +291,7 @@ def test_rerun_resumes_without_redoing_work(smoke_reproduction):
 def test_a_killed_reproduction_keeps_the_times_of_the_stages_it_finished(
     smoke_reproduction, tmp_path, monkeypatch
 ):
-    from gap.experiments import reproduce as module
+    from gap.reproduction import pipeline as module
 
     source, _ = smoke_reproduction
     out = tmp_path / "killed"
@@ -733,7 +733,7 @@ def test_fast_rollout_cost_equals_stepping_the_dynamics(residual):
 
 
 def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(tmp_path):
-    from gap.experiments.report import _objective
+    from gap.reproduction.report import _objective
 
     cases = {
         "a": ({"dynamics_init_scale": 0.0}, "paper's + zero-initialised dynamics"),
@@ -786,7 +786,7 @@ def test_rerun_with_a_larger_budget_resumes_training_and_redoes_what_used_the_mo
 def test_an_output_is_out_of_date_once_a_latent_or_rig_run_it_used_trained_further(tmp_path):
     import os
 
-    from gap.experiments.reproduce import _trained_since
+    from gap.reproduction.pipeline import _trained_since
 
     latent, rig = tmp_path / "latent", tmp_path / "rig"
     (rig / "policy").mkdir(parents=True)

@@ -216,8 +216,8 @@ def test_bad_inputs_are_refused_with_one_line(rig_run, tiny_blocks_path, tmp_pat
 
 
 def test_reproduce_trains_and_evaluates_rig_into_the_success_table(tmp_path):
-    from gap.experiments.reproduce import reproduce
-    from gap.experiments.reproduce_presets import PRESETS
+    from gap.reproduction.pipeline import reproduce
+    from gap.reproduction.presets import PRESETS
 
     preset = replace(PRESETS["smoke"], models=("rig",), tasks=(1,), theorem_trials=2)
     text = reproduce(preset, tmp_path, device="cpu").read_text()

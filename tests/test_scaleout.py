@@ -26,9 +26,9 @@ from gap.data.collect import CollectConfig, collect
 from gap.errors import GapError
 from gap.experiments import evaluate_ray
 from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
-from gap.experiments.reproduce import _train
-from gap.experiments.reproduce_presets import PRESETS
 from gap.planning.cem import CEMConfig
+from gap.reproduction.pipeline import _train
+from gap.reproduction.presets import PRESETS
 from gap.scaleout import ray_cluster as cluster_support
 from gap.training.distributed import spawn
 from gap.training.presets import smoke

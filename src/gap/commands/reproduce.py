@@ -7,13 +7,13 @@ from dataclasses import replace
 from pathlib import Path
 
 from gap.errors import GapError
-from gap.experiments.reproduce import VideoData, reproduce
-from gap.experiments.reproduce_presets import (
+from gap.models.registry import MODEL_NAMES
+from gap.planning.latent_mpc import COSTS
+from gap.reproduction.pipeline import VideoData, reproduce
+from gap.reproduction.presets import (
     ALL_MODELS,
     PRESETS,
 )
-from gap.models.registry import MODEL_NAMES
-from gap.planning.latent_mpc import COSTS
 from gap.runs import read_json
 
 

@@ -5,7 +5,11 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from gap.experiments.comparison import (
+from gap.experiments.diagnose import DiagnoseConfig, simulated_row, weak_links
+from gap.files import write_text
+from gap.models.config import ModelConfig
+from gap.reproduction.presets import train_config
+from gap.reproduction.seed_analysis import (
     FIGURES,
     LABELS,
     Versus,
@@ -18,10 +22,6 @@ from gap.experiments.comparison import (
     versus_all,
     versus_table,
 )
-from gap.experiments.diagnose import DiagnoseConfig, simulated_row, weak_links
-from gap.experiments.reproduce_presets import train_config
-from gap.files import write_text
-from gap.models.config import ModelConfig
 from gap.rig.callbacks import read_eval_log
 from gap.runs import read_json
 from gap.stats import wilson_interval

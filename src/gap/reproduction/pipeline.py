@@ -39,20 +39,20 @@ from gap.experiments.model_error import (
     run_experiment,
     write_outputs,
 )
-from gap.experiments.report import FOUND_DONE_SECONDS, write_report
-from gap.experiments.reproduce_presets import (
-    SCENE_TASKS,
-    ReproducePreset,
-    eval_name,
-    run_name,
-    train_config,
-)
 from gap.experiments.theorem import StudyConfig, plot_study, run_study, write_csv
 from gap.files import write_text
 from gap.models.registry import MODELS
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
 from gap.removed_options import DIAGNOSE_FIELDS, EVAL_FIELDS, drop_fields_left_off
+from gap.reproduction.presets import (
+    SCENE_TASKS,
+    ReproducePreset,
+    eval_name,
+    run_name,
+    train_config,
+)
+from gap.reproduction.report import FOUND_DONE_SECONDS, write_report
 from gap.rig.checkpoint import LATEST, POLICY
 from gap.rig.config import PRESETS as RIG_PRESETS
 from gap.rig.policy import is_rig_run

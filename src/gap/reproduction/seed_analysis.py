@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.figure import Figure  # draws without a backend, so none is set here
 
 from gap.experiments.compare import paired, read_successes
-from gap.experiments.reproduce_presets import eval_name
+from gap.reproduction.presets import eval_name
 from gap.stats import RunsComparison, compare_runs, mcnemar_exact, wilson_interval
 from gap.viz.files import save_figure
 
