@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+import json
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -391,7 +392,7 @@ def test_rank_correlation_skips_candidates_a_screened_cost_left_unscored():
 
 
 def test_verdict_names_plans_that_keep_the_scene_still_only_when_they_do():
-    from gap.experiments.diagnose import Probes, verdict
+    from gap.experiments.reading import Probes, read, render
 
     steps = np.linspace(0.1, 1.0, 15)
     rows = {
@@ -415,14 +416,14 @@ def test_verdict_names_plans_that_keep_the_scene_still_only_when_they_do():
             plan_copy=plan_copy,
         )
 
-    still = verdict(rows, {"m": probe(0.1 * steps)}, cost="latent-ramp")
-    moving = verdict(rows, {"m": probe(0.9 * steps)}, cost="latent-ramp")
+    still = render(read(rows, {"m": probe(0.1 * steps)}, cost="latent-ramp"))
+    moving = render(read(rows, {"m": probe(0.9 * steps)}, cost="latent-ramp"))
     assert any("its plans barely change the true frames: 10.0x" in line for line in still)
     assert not any("barely change" in line for line in moving)
 
 
 def test_verdict_names_a_scene_or_a_cost_that_cannot_see_the_task():
-    from gap.experiments.diagnose import Probes, SceneCheck, verdict
+    from gap.experiments.reading import Probes, Reading, SceneCheck, read, render
 
     steps = np.linspace(0.1, 1.0, 15)
     rows = {
@@ -447,8 +448,8 @@ def test_verdict_names_a_scene_or_a_cost_that_cannot_see_the_task():
         )
 
     weak = {**rows, "sim + m cost": {"rate": 0.2}}
-    blind = verdict(weak, {"m": probe(0.1)}, SceneCheck(0.05, 0.12))
-    seeing = verdict(rows, {"m": probe(0.7)}, SceneCheck(0.81, 0.6))
+    blind = render(read(weak, {"m": probe(0.1)}, SceneCheck(0.05, 0.12)))
+    seeing = render(read(rows, {"m": probe(0.7)}, SceneCheck(0.81, 0.6)))
     assert any(
         "+0.05 (+0.12 blurred) over random sequences: the goal image barely" in line
         for line in blind
@@ -457,20 +458,27 @@ def test_verdict_names_a_scene_or_a_cost_that_cannot_see_the_task():
     assert not any("barely shows" in line or "cannot see" in line for line in seeing)
     assert any("rank correlation +0.81" in line for line in seeing)
     # a low correlation over random sequences is no verdict where that cost planned
-    planned = verdict(rows, {"m": probe(0.1)}, SceneCheck(0.05, 0.12))
+    planned = render(read(rows, {"m": probe(0.1)}, SceneCheck(0.05, 0.12)))
     assert not any("cannot see" in line for line in planned)
     # over the door's grid of posed frames the correlation decides, whatever the rows say
     grid = {"pixel": 0.89, "blurred pixel": 0.88, "m": 0.1}
-    posed = verdict(rows, {"m": probe(0.7)}, SceneCheck(0.05, 0.12, grid))
+    posed = render(read(rows, {"m": probe(0.7)}, SceneCheck(0.05, 0.12, grid)))
     assert not any("barely shows" in line for line in posed)
     assert any(
         "over the grid of posed frames: +0.10): its cost cannot see" in line for line in posed
     )
+    # what summary.json stores is the reading itself, and it renders the same lines
+    for reading in (read(weak, {"m": probe(0.1)}, SceneCheck(0.05, 0.12, grid)), read(rows, {})):
+        stored = json.loads(json.dumps(asdict(reading)))
+        assert Reading.from_dict(stored) == reading
+        assert render(Reading.from_dict(stored)) == render(reading)
+    assert read(weak, {"m": probe(0.1)}).models["m"].weak_links == ["cost"]
 
 
 @pytest.mark.parametrize(("env_id", "sees"), [("gap/Door-v2", True), ("gap/Door-v1", False)])
 def test_the_scene_grid_finds_the_pixel_cost_tracking_the_door_angle_in_door_v2_only(env_id, sees):
-    from gap.experiments.diagnose import BLIND_COST_SPEARMAN, DiagnoseConfig, scene_grid
+    from gap.experiments.diagnose import DiagnoseConfig, scene_grid
+    from gap.experiments.reading import BLIND_COST_SPEARMAN
 
     grid = scene_grid({}, DiagnoseConfig(task=3, starts=1, env_id=env_id), "cpu")
     assert set(grid) == {"pixel", "blurred pixel"}

@@ -45,6 +45,7 @@ from gap.experiments.evaluate import (
     task_env_id,
 )
 from gap.experiments.model_error import true_rollouts
+from gap.experiments.reading import Probes, SceneCheck, read, render
 from gap.files import atomic_open, write_text
 from gap.models.base import images_to_tensor
 from gap.models.diagnostics import latent_rollout_errors, shuffled_action_errors
@@ -82,47 +83,6 @@ class DiagnoseConfig:
         if self.sequences < 2:
             raise GapError("--sequences must be at least 2 (the probes shuffle actions)")
         check_replan_every(self.replan_every)
-
-
-@dataclass(frozen=True)
-class Probes:
-    """The dynamics probes of one model, over steps 1..H (per-step arrays of shape (H,))."""
-
-    latent_rollout: np.ndarray
-    latent_copy: np.ndarray
-    true_actions: np.ndarray
-    shuffled_actions: np.ndarray
-    action_space: str  # "image" or "latent"
-    cost_spearman: float  # predicted planning cost vs true final task distance
-    encoder_spearman: float  # the encoder's cost on the true final frame vs the same
-    # The latent rollout error and the copying-z_t error along the model's own CEM plan from
-    # each start (replayed in the simulator), where the random-sequence probes above may not
-    # reach: a planner that exploits the dynamics finds sequences the model predicts badly.
-    plan_rollout: np.ndarray
-    plan_copy: np.ndarray
-    # From the run's last held-out evaluation (`gap train`), where it logged one: the steps
-    # of its held-out windows (mid-episode, the hand moving) at which the rollout is nearer
-    # the encoder than copying z_t, and the steps evaluated. None for older runs.
-    heldout_steps_closer: int | None = None
-    heldout_steps: int | None = None
-
-
-# a cost whose rank correlation with the true task distance over random sequences stays
-# below this cannot see the task (Door-v1's pixel cost: +0.09 and +0.02 over a grid of hand
-# positions and door angles; Door-v2's +0.81 and +0.68; docs/envs.md)
-BLIND_COST_SPEARMAN = 0.3
-
-
-@dataclass(frozen=True)
-class SceneCheck:
-    """How well an image cost on the true final frames ranks random sequences from the
-    task's starts by their true final task distance (Spearman, mean over the starts), and
-    in the door scene how well each cost ranks a grid of posed frames by the angle error."""
-
-    pixel_spearman: float
-    blurred_pixel_spearman: float
-    # cost -> Spearman over the grid ("pixel", "blurred pixel", then each model's encoder)
-    grid: dict[str, float] | None = None
 
 
 GRID_SIDE = 7  # hand positions per axis of the hand's range, and door angles
@@ -391,151 +351,11 @@ def heldout_closeness(run: Path, model) -> dict[str, int]:
 # ---- verdict and outputs ------------------------------------------------------------------
 
 
-# the true-simulator row that scores final frames as an image planning cost scores predictions
-SIMULATED_IMAGE_COST_ROWS = {
-    "image-final": "sim + pixel",
-    "image-blur": "sim + blurred pixel",
-}
-# a link is weak where planning with it loses more than this share of the trials
-WEAK_LINK_LOSS = 0.2
-
-
-def simulated_row(label: str, cost: str) -> str:
-    """The planning row that plans with ``label``'s ``cost`` on the true simulator."""
-    return SIMULATED_IMAGE_COST_ROWS.get(cost, f"sim + {label} cost")
-
-
-def weak_links(rates: dict[str, float], label: str, cost: str) -> list[str]:
-    """Which of ``label``'s links are weak, from the planning rows' success ``rates``:
-    "cost" (its cost on the true simulator loses to the oracle), "dynamics" (planning
-    through the model loses to the true simulator with the same cost)."""
-    simulated = rates[simulated_row(label, cost)]
-    links = []
-    if rates["oracle"] - simulated > WEAK_LINK_LOSS:
-        links.append("cost")
-    if simulated - rates[label] > WEAK_LINK_LOSS:
-        links.append("dynamics")
-    return links
-
-
-# random sequences change the true frames' latents this many times more than the model's CEM
-# plans do: the plans keep the scene still (a verdict line names it)
-STALLED_PLANS = 2.0
-
-
-def verdict(
-    rows: dict[str, dict],
-    probes: dict[str, Probes],
-    scene: SceneCheck | None = None,
-    cost: str = "latent",
-) -> list[str]:
-    """A few plain lines on the scene (``scene``: whether its image cost can see the task)
-    and per model on which link of its planning loop is weakest, its learned row (planned
-    with ``cost``) set against the simulator row with the same cost."""
-    oracle = rows["oracle"]["rate"]
-    pixel, blurred = rows["sim + pixel"]["rate"], rows["sim + blurred pixel"]["rate"]
-    lines = [
-        f"oracle {oracle:.0%}, true simulator with the pixel cost {pixel:.0%}"
-        f" ({blurred:.0%} blurred)"
-    ]
-    grid = scene.grid if scene is not None else None
-    if scene is not None:
-        # over random sequences the pixel cost is called blind only where no image cost
-        # planned either: those sequences may barely move what the task is about
-        blind = max(scene.pixel_spearman, scene.blurred_pixel_spearman) < BLIND_COST_SPEARMAN
-        if grid is not None:
-            blind = max(grid["pixel"], grid["blurred pixel"]) < BLIND_COST_SPEARMAN
-        elif max(pixel, blurred) >= 0.5:
-            blind = False
-        lines.append(
-            f"  pixel cost of the true final frames vs the task distance: rank correlation"
-            f" {scene.pixel_spearman:+.2f} ({scene.blurred_pixel_spearman:+.2f} blurred)"
-            " over random sequences"
-            + (
-                f", {grid['pixel']:+.2f} ({grid['blurred pixel']:+.2f} blurred) over a grid"
-                " of hand positions and door angles"
-                if grid is not None
-                else ""
-            )
-            + (
-                ": the goal image barely shows the task, no image cost can plan it here"
-                if blind
-                else ""
-            )
-        )
-    rates = {name: row["rate"] for name, row in rows.items()}
-    for label, probe in probes.items():
-        simulated, learned = rates[simulated_row(label, cost)], rates[label]
-        weak = weak_links(rates, label, cost)
-        on_manifold = probe.latent_rollout < probe.latent_copy
-        gap = (probe.shuffled_actions.mean() - probe.true_actions.mean()) / max(
-            probe.true_actions.mean(), 1e-12
-        )
-        lines.append(
-            f"{label}: {learned:.0%} with its dynamics, {simulated:.0%} with its cost on the"
-            f" true simulator"
-        )
-        if "cost" in weak:
-            lines.append(
-                f"  weak cost: its cost on true frames loses {oracle - simulated:.0%}"
-                " against the oracle"
-                + (
-                    ""
-                    if cost in SIMULATED_IMAGE_COST_ROWS
-                    else f" (rank correlation with the task distance {probe.encoder_spearman:+.2f})"
-                )
-            )
-        if "dynamics" in weak:
-            lines.append(
-                f"  weak dynamics: planning through it loses {simulated - learned:.0%} against"
-                " the true simulator with the same cost"
-            )
-        heldout = ""
-        if probe.heldout_steps_closer is not None:
-            heldout = (
-                f"; on its trainer's held-out windows at"
-                f" {probe.heldout_steps_closer}/{probe.heldout_steps} steps"
-            )
-        lines.append(
-            f"  rollout latents closer to the encoder than copying z_t at"
-            f" {int(on_manifold.sum())}/{len(on_manifold)} steps from the task's starts"
-            f" (step 1: {probe.latent_rollout[0]:.4f} vs {probe.latent_copy[0]:.4f};"
-            f" step {len(on_manifold)}: {probe.latent_rollout[-1]:.4f} vs"
-            f" {probe.latent_copy[-1]:.4f}){heldout}"
-        )
-        exploited = probe.plan_rollout.mean() / max(probe.latent_rollout.mean(), 1e-12)
-        lines.append(
-            f"  along its own CEM plans the rollout is {exploited:.1f}x as far from the encoder"
-            f" as along random sequences ({probe.plan_rollout.mean():.4f}; copying z_t:"
-            f" {probe.plan_copy.mean():.4f})"
-            + (": the planner exploits the dynamics" if exploited > 2 else "")
-        )
-        stalled = probe.latent_copy.mean() / max(probe.plan_copy.mean(), 1e-12)
-        if stalled > STALLED_PLANS and probe.plan_rollout.mean() > probe.plan_copy.mean():
-            lines.append(
-                f"  its plans barely change the true frames: {stalled:.1f}x less latent change"
-                " than random sequences, while its rollouts along them move farther than"
-                " that (the planner picks sequences whose predicted progress does not happen)"
-            )
-        lines.append(
-            f"  shuffled actions raise its {probe.action_space} error by {gap:+.1%}"
-            + (" (action-blind)" if gap < 0.02 else "")
-        )
-        seen = probe.encoder_spearman if grid is None else grid[label]
-        blind = seen < BLIND_COST_SPEARMAN and (grid is not None or simulated < 0.5)
-        lines.append(
-            f"  predicted cost vs true task distance: rank correlation {probe.cost_spearman:+.2f}"
-            f" (its encoder on the true final frames: {probe.encoder_spearman:+.2f}"
-            + (f"; over the grid of posed frames: {grid[label]:+.2f}" if grid is not None else "")
-            + ")"
-            + (": its cost cannot see the task" if blind else "")
-        )
-    return lines
-
-
 def write_outputs(
     rows, probes: dict[str, Probes], scene: SceneCheck, config: DiagnoseConfig, out: Path
-) -> None:
+) -> list[str]:
+    """diagnose.csv, summary.json (with the `Reading`), verdict.txt and diagnose.png; returns
+    the verdict's lines."""
     out.mkdir(parents=True, exist_ok=True)
     table = out / "diagnose.csv"
     with atomic_open(table) as file:
@@ -569,7 +389,8 @@ def write_outputs(
             if probe.heldout_steps_closer is not None:
                 row = ["probe", label, "heldout_steps_closer", "", probe.heldout_steps_closer]
                 writer.writerow(row)
-    lines = verdict(rows, probes, scene, config.cost)
+    reading = read(rows, probes, scene, config.cost)
+    lines = render(reading)
     for name, text in (
         ("verdict.txt", "\n".join(lines) + "\n"),
         (
@@ -586,6 +407,7 @@ def write_outputs(
                         }
                         for label, p in probes.items()
                     },
+                    "reading": asdict(reading),
                     "verdict": lines,
                 },
                 indent=2,
@@ -594,6 +416,7 @@ def write_outputs(
     ):
         write_text(out / name, text)
     _plot(rows, probes, config, out / "diagnose.png")
+    return lines
 
 
 def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -> None:
@@ -660,5 +483,4 @@ def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "
     probes, scene = probe_models(models, config, torch_device)
     scene = replace(scene, grid=scene_grid(models, config, torch_device))
     probes = {label: replace(probe, **heldout[label]) for label, probe in probes.items()}
-    write_outputs(rows, probes, scene, config, out)
-    return verdict(rows, probes, scene, config.cost)
+    return write_outputs(rows, probes, scene, config, out)

@@ -413,6 +413,7 @@ def _diagnose(preset, out: Path, runs: list[Path], task: int, device: str) -> li
         stored_values = drop_fields_left_off(stored.get("config", {}), DIAGNOSE_FIELDS)
         stored_config = {**asdict(DiagnoseConfig()), **stored_values}
         same = sorted(stored["probes"]) == names and stored_config == asdict(config)
+        same = same and "reading" in stored  # older diagnoses stored no `Reading`
         if same and not _trained_since(summary, runs):
             print(f"{target} exists")
             return stored["verdict"]

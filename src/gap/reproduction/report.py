@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from gap.experiments.diagnose import DiagnoseConfig, simulated_row, weak_links
+from gap.experiments.reading import Reading, render
 from gap.files import write_text
 from gap.models.config import ModelConfig
 from gap.reproduction.presets import train_config
@@ -90,6 +90,7 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
     if not summary_file.is_file():
         return []
     summary = read_json(summary_file)
+    reading = Reading.from_dict(summary["reading"])
     lines = ["| planner: dynamics + cost | success |", "|---|---|"]
     lines += [f"| {name} | {rate:.0%} |" for name, rate in summary["planning"].items()]
     lines += [
@@ -100,33 +101,28 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
         " encoder on true frames |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for label, probe in summary["probes"].items():
-        rollout, copy = probe["latent_rollout"], probe["latent_copy"]
-        true, shuffled = probe["true_actions"], probe["shuffled_actions"]
-        gap = (sum(shuffled) - sum(true)) / max(sum(true), 1e-12)
-        planned = probe.get("plan_rollout")  # absent from diagnoses written before it
-        ratio = f"{sum(planned) / max(sum(rollout), 1e-12):.1f}x" if planned else "-"
-        closer = f"{sum(r < c for r, c in zip(rollout, copy, strict=True))}/{len(rollout)}"
-        heldout = probe.get("heldout_steps_closer")  # absent from older diagnoses and runs
-        closer += f" / {heldout}/{probe['heldout_steps']}" if heldout is not None else " / -"
+    for label, model in reading.models.items():
+        (first, last), (copy_first, copy_last) = model.rollout, model.copy
+        closer = f"{model.steps_closer}/{model.steps}"
+        closer += f" / {model.heldout[0]}/{model.heldout[1]}" if model.heldout else " / -"
         lines.append(
-            f"| {label} | {rollout[0]:.4f} / {copy[0]:.4f} | {rollout[-1]:.4f} / {copy[-1]:.4f}"
-            f" | {closer} | {gap:+.1%} | {ratio} | {probe['cost_spearman']:+.2f} /"
-            f" {probe['encoder_spearman']:+.2f} |"
+            f"| {label} | {first:.4f} / {copy_first:.4f} | {last:.4f} / {copy_last:.4f}"
+            f" | {closer} | {model.shuffled_gap:+.1%} | {model.exploitation:.1f}x |"
+            f" {model.cost_spearman:+.2f} / {model.encoder_spearman:+.2f} |"
         )
-    scene = summary.get("scene")  # absent from diagnoses written before the scene check
-    if scene:
+    scene = reading.scene
+    if scene is not None:
         lines += [
             "",
             "Rank correlation of the pixel cost of the true final frames with the true task"
-            f" distance, over the probes' random sequences: {scene['pixel_spearman']:+.2f}"
-            f" ({scene['blurred_pixel_spearman']:+.2f} blurred)."
+            f" distance, over the probes' random sequences: {scene.pixel_spearman:+.2f}"
+            f" ({scene.blurred_pixel_spearman:+.2f} blurred)."
             + (
                 " Over a grid of posed frames (the hand on a 7 x 7 grid, the door at 7"
                 " angles): "
-                + ", ".join(f"{name} {rho:+.2f}" for name, rho in scene["grid"].items())
+                + ", ".join(f"{name} {rho:+.2f}" for name, rho in scene.grid.items())
                 + "."
-                if scene.get("grid")
+                if scene.grid
                 else ""
             ),
         ]
@@ -137,7 +133,7 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
         f" {config['sequences']} random sequences from"
         f" {config['starts']} starts. The verdict of `gap diagnose`:",
         "",
-        *[f"    {line}" for line in summary["verdict"]],
+        *[f"    {line}" for line in render(reading)],
         "",
         *lines,
         "",
@@ -158,18 +154,15 @@ def shortfall_rows(out: Path, rows: list[Versus]) -> list[str]:
         summary_file = out / "diagnose" / f"task{task}" / "summary.json"
         if not summary_file.is_file():
             continue
-        summary = read_json(summary_file)
-        label = next((name for name in summary["probes"] if name.endswith("-gap")), None)
+        reading = Reading.from_dict(read_json(summary_file)["reading"])
+        label = next((name for name in reading.models if name.endswith("-gap")), None)
         if label is None:
             continue
-        planning = summary["planning"]
-        cost = summary["config"].get("cost", DiagnoseConfig.cost)  # absent from older ones
-        weak = weak_links(planning, label, cost)
-        reading = " and ".join(f"its {link}" for link in weak) or "neither link alone"
+        model = reading.models[label]
+        weak = " and ".join(f"its {link}" for link in model.weak_links) or "neither link alone"
         lines.append(
-            f"| {task} | {', '.join(rivals)} | {planning[label]:.0%} |"
-            f" {planning[simulated_row(label, cost)]:.0%} | {planning['oracle']:.0%} |"
-            f" {reading} |"
+            f"| {task} | {', '.join(rivals)} | {model.learned:.0%} | {model.simulated:.0%} |"
+            f" {reading.oracle:.0%} | {weak} |"
         )
     if not lines:
         return []
