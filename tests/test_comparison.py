@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from gap.reproduction.folder import eval_name
 from gap.reproduction.pipeline import _rival_cells
-from gap.reproduction.presets import PRESETS, eval_name
+from gap.reproduction.presets import PRESETS
 from gap.reproduction.seed_analysis import (
     cell,
     error_claims,

@@ -349,7 +349,7 @@ def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_pat
     from gap.experiments.evaluate import EvalConfig
     from gap.planning.cem import CEMConfig
     from gap.planning.episodes import MPCConfig
-    from gap.reproduction.pipeline import _same_protocol
+    from gap.reproduction.stages import same_protocol
 
     config = DiagnoseConfig(task=1, trials=2, samples=20)
     current = EvalConfig(
@@ -376,10 +376,10 @@ def test_a_diagnosis_row_stored_before_a_planner_field_existed_is_reused(tmp_pat
     assert len(evaluated) == 1
     # gap reproduce's check of a stored evaluation alike
     played = replace(current, env_id="gap/Blocks-v0")
-    assert _same_protocol(stored, played)
-    assert not _same_protocol({**stored, "disagreement": 3.0}, played)
-    assert not _same_protocol({**stored, "warm_start": True}, played)
-    assert not _same_protocol({**stored, "cem": {**stored["cem"], "noise_beta": 1.0}}, played)
+    assert same_protocol(stored, played)
+    assert not same_protocol({**stored, "disagreement": 3.0}, played)
+    assert not same_protocol({**stored, "warm_start": True}, played)
+    assert not same_protocol({**stored, "cem": {**stored["cem"], "noise_beta": 1.0}}, played)
 
 
 def test_rank_correlation_skips_candidates_a_screened_cost_left_unscored():

@@ -19,10 +19,11 @@ from gap.envs import ENV_IDS, make_task_env
 from gap.planning.cem import CEMConfig, make_generator
 from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.planning.oracle import OraclePlanner
-from gap.reproduction.pipeline import VideoData, reproduce
+from gap.reproduction.pipeline import reproduce
 from gap.reproduction.presets import PRESETS, train_config
 from gap.reproduction.report import shortfall_rows
 from gap.reproduction.seed_analysis import Versus
+from gap.reproduction.stages import VideoData
 
 # The smoke reproduction here plays the scenes before the authors' action repeat, where the
 # equivalence values were recorded (tests/test_equivalence.py); test_rig.py and
@@ -302,7 +303,7 @@ def test_a_killed_reproduction_keeps_the_times_of_the_stages_it_finished(
     def killed(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(module, "_evaluate", killed)  # killed at the first evaluation
+    monkeypatch.setattr(module, "evaluate_stage", killed)  # killed at the first evaluation
     with pytest.raises(KeyboardInterrupt):
         reproduce(SMOKE, out, device="cpu")
     times = json.loads((out / "timings.json").read_text())
@@ -786,7 +787,7 @@ def test_rerun_with_a_larger_budget_resumes_training_and_redoes_what_used_the_mo
 def test_an_output_is_out_of_date_once_a_latent_or_rig_run_it_used_trained_further(tmp_path):
     import os
 
-    from gap.reproduction.pipeline import _trained_since
+    from gap.reproduction.folder import trained_since
 
     latent, rig = tmp_path / "latent", tmp_path / "rig"
     (rig / "policy").mkdir(parents=True)
@@ -798,8 +799,8 @@ def test_an_output_is_out_of_date_once_a_latent_or_rig_run_it_used_trained_furth
     os.utime(output, ns=(2_000, 2_000))
     for run, model_file in ((latent, checkpoint), (rig, pointer)):
         os.utime(model_file, ns=(1_000, 1_000))
-        assert not _trained_since(output, [run, None])
+        assert not trained_since(output, [run, None])
         os.utime(model_file, ns=(3_000, 3_000))  # the model trained after the output
-        assert _trained_since(output, [run])
+        assert trained_since(output, [run])
         os.utime(model_file, ns=(1_000, 1_000))
-    assert not _trained_since(tmp_path / "missing.json", [latent, rig])
+    assert not trained_since(tmp_path / "missing.json", [latent, rig])

@@ -27,8 +27,8 @@ from gap.errors import GapError
 from gap.experiments import evaluate_ray
 from gap.experiments.evaluate import EvalConfig, build_planner, evaluate
 from gap.planning.cem import CEMConfig
-from gap.reproduction.pipeline import _train
 from gap.reproduction.presets import PRESETS
+from gap.reproduction.stages import train_stage
 from gap.scaleout import ray_cluster as cluster_support
 from gap.training.distributed import spawn
 from gap.training.presets import smoke
@@ -189,7 +189,9 @@ def test_killed_training_task_is_retried_and_resumes(ray_cluster, tiny_blocks_pa
     # a checkpoint every 3; no per-scene budget, so the blocks train for 30
     preset = replace(PRESETS["smoke"], iterations=30, scene_budgets={})
     job = cluster_support.Job(
-        "train gap", _train, (preset, tmp_path, "blocks", "gap", tiny_blocks_path, "cpu", False)
+        "train gap",
+        train_stage,
+        (preset, tmp_path, "blocks", "gap", tiny_blocks_path, "cpu", False),
     )
     done: dict = {}
     runner = threading.Thread(

@@ -9,11 +9,10 @@ from pathlib import Path
 from gap.errors import GapError
 from gap.models.registry import MODEL_NAMES
 from gap.planning.latent_mpc import COSTS
-from gap.reproduction.pipeline import VideoData, reproduce
-from gap.reproduction.presets import (
-    ALL_MODELS,
-    PRESETS,
-)
+from gap.reproduction.folder import ReproductionFolder
+from gap.reproduction.pipeline import reproduce
+from gap.reproduction.presets import ALL_MODELS, PRESETS
+from gap.reproduction.stages import VideoData
 from gap.runs import read_json
 
 
@@ -110,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise GapError(f"{out} is a file, not a folder")
-    saved = out / "preset.json"
+    folder = ReproductionFolder(out)
+    saved = folder.preset
     if saved.is_file() and read_json(saved).get("name") != args.preset:
         raise GapError(f"{out} holds a reproduction with another preset; use another --out")
     preset = PRESETS[args.preset]
@@ -133,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         if not video.path.exists():
             raise GapError(f"video data {video.path} does not exist")
     elif not args.no_video:
-        video = VideoData(out / "data" / "blocks", "gap")
+        video = VideoData(folder.data("blocks"), "gap")
     report = reproduce(preset, out, args.device, video, args.ray)
     print(f"\nreport: {report}")
     return 0

@@ -157,13 +157,3 @@ def train_config(
     episodes, iterations = preset.budget(scene)
     config = replace(config, device=device, episodes=episodes, seed=seed)
     return config if iterations is None else at_budget(config, iterations)
-
-
-def run_name(scene: str, model: str, seed: int) -> str:
-    """A training run's folder under ``runs/``: ``door-gap``, ``door-gap-seed1``, ..."""
-    return f"{scene}-{model}" if seed == 0 else f"{scene}-{model}-seed{seed}"
-
-
-def eval_name(model: str, seed: int) -> str:
-    """An evaluation's folder under ``eval/``: ``gap``, ``gap-seed1``, ..."""
-    return model if seed == 0 else f"{model}-seed{seed}"

@@ -3,24 +3,21 @@
 from __future__ import annotations
 
 import csv
+from collections.abc import Iterable
 from pathlib import Path
 
 from gap.experiments.reading import Reading, render
 from gap.files import write_text
 from gap.models.config import ModelConfig
+from gap.reproduction.folder import ReproductionFolder
 from gap.reproduction.presets import train_config
 from gap.reproduction.seed_analysis import (
-    FIGURES,
     LABELS,
     Versus,
     cell,
-    claims_table,
     error_claims,
-    plot_success,
     success_claims,
-    trial_tables,
     versus_all,
-    versus_table,
 )
 from gap.rig.callbacks import read_eval_log
 from gap.runs import read_json
@@ -65,7 +62,7 @@ def _pooled_rate(tables: list[Path], hit) -> str | None:
 
 
 def _model_error_rows(out: Path) -> list[str]:
-    table = out / "model-error" / "model_error.csv"
+    table = ReproductionFolder(out).model_error / "model_error.csv"
     if not table.is_file():
         return []
     with open(table) as file:
@@ -86,7 +83,7 @@ def _model_error_rows(out: Path) -> list[str]:
 
 def _diagnose_rows(out: Path, task: int) -> list[str]:
     """The planning rows of `gap diagnose` on ``task`` as a table, and its probe figures."""
-    summary_file = out / "diagnose" / f"task{task}" / "summary.json"
+    summary_file = ReproductionFolder(out).diagnosis(task) / "summary.json"
     if not summary_file.is_file():
         return []
     summary = read_json(summary_file)
@@ -151,7 +148,7 @@ def shortfall_rows(out: Path, rows: list[Versus]) -> list[str]:
             below.setdefault(row.task, []).append(LABELS.get(row.rival, row.rival))
     lines = []
     for task, rivals in below.items():
-        summary_file = out / "diagnose" / f"task{task}" / "summary.json"
+        summary_file = ReproductionFolder(out).diagnosis(task) / "summary.json"
         if not summary_file.is_file():
             continue
         reading = Reading.from_dict(read_json(summary_file)["reading"])
@@ -183,7 +180,7 @@ def shortfall_rows(out: Path, rows: list[Versus]) -> list[str]:
 
 def _objective(out: Path, model: str) -> str:
     """What a model's training objective was, from the config of its first run."""
-    configs = sorted((out / "runs").glob(f"*-{model}/config.json"))
+    configs = sorted(ReproductionFolder(out).runs.glob(f"*-{model}/config.json"))
     if not configs:
         return "-"
     config = read_json(configs[0])["config"]
@@ -223,7 +220,7 @@ PAPER_VIDEO = (
 def _video_rows(out: Path) -> list[str]:
     """Experiment 3's table from ``video/error/video_error.csv``: per variant the best-sample
     MSE at the first, middle and last predicted step and PSNR / SSIM averaged over steps."""
-    path = out / "video" / "error" / "video_error.csv"
+    path = ReproductionFolder(out).video_error / "video_error.csv"
     if not path.is_file():
         return []
     table: dict[str, dict[str, list[tuple[float, float]]]] = {}
@@ -263,14 +260,37 @@ def write_report(
     results: dict,
     timings: dict[str, float],
     diagnoses: dict[int, list[str]] | None = None,
+    figures: Iterable[str] = (),
 ) -> Path:
-    """Write ``out/report.md`` (atomically) and return its path."""
+    """Write ``out/report.md`` (atomically) from what the stages left in ``out`` (the
+    figures among them: ``figures`` names the success charts drawn) and return its path."""
+    folder = ReproductionFolder(out)
     models = [m for m in preset.models if any((m, t) in results for t in preset.tasks)]
     planners = models + (["oracle"] if preset.oracle_trials else [])
-    tasks = list(preset.tasks)
+    rows = versus_all(out, results, models, list(preset.tasks))
+    sections = [
+        _title(preset, results, models, timings),
+        _success_table(folder, preset, results, planners),
+        _thresholds(folder, results, planners, list(preset.tasks)),
+        *(["", f"![{name}]({name}.png)"] for name in figures),
+        _verdicts(folder, results, rows, models, list(preset.tasks)),
+        *(_diagnose_section(folder, task) for task in diagnoses or {}),
+        _rig_section(folder),
+        _model_error_section(folder, preset, models),
+        _video_section(folder),
+        _theorem_section(folder),
+        ["", "## Time per stage", "", "| stage | minutes |", "|---|---|"],
+        [f"| {name} | {_stage_minutes(seconds)} |" for name, seconds in timings.items()],
+    ]
+    write_text(folder.report, "\n".join(line for section in sections for line in section) + "\n")
+    return folder.report
+
+
+def _title(preset, results: dict, models: list[str], timings: dict[str, float]) -> list[str]:
+    tasks = preset.tasks
     seeds = {m: max(len(results[m, t]) for t in tasks if (m, t) in results) for m in models}
     seeded = ", ".join(f"{m} {n}" for m, n in seeds.items() if n > 1)
-    lines = [
+    return [
         f"# GAP reproduction: `{preset.name}` preset",
         "",
         f"Data: {_budgets(preset)}; "
@@ -278,6 +298,13 @@ def write_report(
         f"{preset.eval_trials} trials per model, task and training seed"
         + (f" (training seeds: {seeded}; the others 1)" if seeded else "")
         + f". Time of the stages timed (see the end): {sum(timings.values()) / 60:.0f} min.",
+    ]
+
+
+def _success_table(folder, preset, results: dict, planners: list[str]) -> list[str]:
+    """Experiment 2's table: each planner's success on each task."""
+    tasks = preset.tasks
+    lines = [
         "",
         "## Experiment 2: task success (paper §5.3, Figs. 6-7)",
         "",
@@ -295,13 +322,19 @@ def write_report(
         cells = [
             cell(results[planner, t]).text() if (planner, t) in results else "-" for t in tasks
         ]
-        objective = "simulator" if planner == "oracle" else _objective(out, planner)
+        objective = "simulator" if planner == "oracle" else _objective(folder.root, planner)
         lines.append(f"| {planner} | {objective} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _thresholds(folder, results: dict, planners: list[str], tasks: list[int]) -> list[str]:
+    """Success under the other thresholds: Task 1 at 0.1, the door tasks at the code's."""
 
     def pooled(model: str, task: int, hit) -> str | None:
         count = len(results.get((model, task), []))
-        return _pooled_rate(trial_tables(out, model, task, count), hit)
+        return _pooled_rate(folder.trials(model, task, count), hit)
 
+    lines = []
     loose = {m: pooled(m, 1, lambda row: float(row["final_distance"]) < 0.1) for m in planners}
     if 1 in tasks and any(loose.values()):
         lines += [
@@ -323,100 +356,123 @@ def write_report(
             + ", ".join(f"{m} task {t} {v}" for (m, t), v in door.items() if v)
             + ".",
         ]
-    for name, shown in FIGURES.items():
-        if plot_success(results, shown, tasks, out / f"{name}.png"):
-            lines += ["", f"![{name}]({name}.png)"]
-    rows = versus_all(out, results, models, tasks)
-    lines += ["", f"**Paper's expectation:** {PAPER_SUCCESS}", "", "**Ours:**", ""]
+    return lines
+
+
+def _verdicts(folder, results: dict, rows: list[Versus], models, tasks) -> list[str]:
+    """GAP against each rival, the paper's claims, where GAP falls short, the episodes."""
+    lines = ["", f"**Paper's expectation:** {PAPER_SUCCESS}", "", "**Ours:**", ""]
     lines += versus_table(rows) if rows else ["- (needs GAP and one comparison)"]
-    claims = success_claims(rows, tasks) + error_claims(out / "model-error" / "model_error.csv")
+    claims = success_claims(rows, tasks) + error_claims(folder.model_error / "model_error.csv")
     if claims:
         lines += ["", "### The paper's claims", "", *claims_table(claims)]
-    shortfalls = shortfall_rows(out, rows)
+    shortfalls = shortfall_rows(folder.root, rows)
     if shortfalls:
         lines += ["", *shortfalls]
-    lines += [
-        "",
-        "Episodes (goal | actual | model's prediction): "
-        + ", ".join(
-            f"[{m} task {t}](eval/{m}/task{t}/episodes.gif)"
-            for m in models
-            for t in tasks
-            if (m, t) in results
-        ),
+    episodes = [
+        f"[{m} task {t}](eval/{m}/task{t}/episodes.gif)"
+        for m in models
+        for t in tasks
+        if (m, t) in results
     ]
-    for task in diagnoses or {}:
-        rows = _diagnose_rows(out, task)
-        if rows:
-            lines += ["", f"## `gap diagnose`: Task {task}", "", *rows]
-    curves = sorted((out / "runs").glob("*-rig/learning_curve.png"))
-    if curves:
-        lines += ["", "## RIG's learning curves", ""]
-        for curve in curves:
-            history = read_eval_log(curve.parent)
-            lines += [
-                f"{curve.parent.name}: stopped at {history[-1]['step']:,} SAC steps, mean"
-                f" success of the periodic evaluation {history[-1]['success']:.0%} (best"
-                f" {max(row['success'] for row in history):.0%}).",
-                "",
-                f"![{curve.parent.name}]({curve.relative_to(out)})",
-                "",
-            ]
-    error_rows = _model_error_rows(out)
-    if error_rows:
+    return [*lines, "", "Episodes (goal | actual | model's prediction): " + ", ".join(episodes)]
+
+
+def versus_table(rows: list[Versus]) -> list[str]:
+    """Markdown: GAP against each rival on each task, with its margin, verdict and test."""
+    lines = [
+        "| task | rival | GAP minus rival | GAP at or above? | test |",
+        "|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row.task} | {LABELS.get(row.rival, row.rival)} | {row.margin * 100:+.0f} points"
+            f" | {row.verdict} | {row.test()} |"
+        )
+    return lines
+
+
+def claims_table(claims: list[tuple[str, str, str]]) -> list[str]:
+    """Markdown: the paper's claims, each with its verdict here and the evidence."""
+    lines = ["| the paper's claim | here | evidence |", "|---|---|---|"]
+    return lines + [f"| {claim} | {verdict} | {evidence} |" for claim, verdict, evidence in claims]
+
+
+def _diagnose_section(folder, task: int) -> list[str]:
+    rows = _diagnose_rows(folder.root, task)
+    return ["", f"## `gap diagnose`: Task {task}", "", *rows] if rows else []
+
+
+def _rig_section(folder) -> list[str]:
+    """Where each RIG run stopped, and its learning curve."""
+    curves = sorted(folder.runs.glob("*-rig/learning_curve.png"))
+    lines = ["", "## RIG's learning curves", ""] if curves else []
+    for curve in curves:
+        history = read_eval_log(curve.parent)
         lines += [
+            f"{curve.parent.name}: stopped at {history[-1]['step']:,} SAC steps, mean"
+            f" success of the periodic evaluation {history[-1]['success']:.0%} (best"
+            f" {max(row['success'] for row in history):.0%}).",
             "",
-            "## Experiment 1: where the model error falls (paper §5.2, Fig. 5)",
+            f"![{curve.parent.name}]({curve.relative_to(folder.root)})",
             "",
-            f"Task 1, random action sequences from {_starts(preset.error_starts)}: per-step"
-            " image MSE "
-            "(mean ± s.e.) over all sequences and the best by true cost.",
-            "",
-            *error_rows,
-            "",
-            *(
-                [
-                    "The inverse model (no image decoder) and RIG (no dynamics) predict no images.",
-                    "",
-                ]
-                if {"inverse", "rig"} & set(models)
-                else []
-            ),
-            "![model error](model-error/model_error.png)",
-            "",
-            f"**Paper's expectation:** {PAPER_MODEL_ERROR}",
         ]
-    video_rows = _video_rows(out)
-    if video_rows:
-        lines += [
-            "",
-            "## Experiment 3: GAP inside a video model (paper §5.4, Figs. 8-9)",
-            "",
-            "Held-out goal-reaching windows (the goal is each window's last frame), best of"
-            " the prior samples by MSE: per-step error, mean ± s.e. over windows.",
-            "",
-            *video_rows,
-            "",
-            "![per-step error](video/error/video_error.png)",
-            "![predictions](video/error/video_predictions.png)",
-            "",
-            f"**Paper's expectation:** {PAPER_VIDEO}",
-        ]
-    if (out / "theorem" / "theorem.png").is_file():
-        lines += [
-            "",
-            "## Theorem 1 study (paper §3.3, Fig. 2)",
-            "",
-            "![theorem](theorem/theorem.png)",
-            "",
-            "**Paper's expectation:** noise on the best decile hurts a lot, on the "
-            "worst deciles hardly at all. Rates: `theorem/theorem.csv`.",
-        ]
-    lines += ["", "## Time per stage", "", "| stage | minutes |", "|---|---|"]
-    lines += [f"| {name} | {_stage_minutes(seconds)} |" for name, seconds in timings.items()]
-    report = out / "report.md"
-    write_text(report, "\n".join(lines) + "\n")
-    return report
+    return lines
+
+
+def _model_error_section(folder, preset, models: list[str]) -> list[str]:
+    error_rows = _model_error_rows(folder.root)
+    if not error_rows:
+        return []
+    no_images = "The inverse model (no image decoder) and RIG (no dynamics) predict no images."
+    return [
+        "",
+        "## Experiment 1: where the model error falls (paper §5.2, Fig. 5)",
+        "",
+        f"Task 1, random action sequences from {_starts(preset.error_starts)}: per-step"
+        " image MSE (mean ± s.e.) over all sequences and the best by true cost.",
+        "",
+        *error_rows,
+        "",
+        *([no_images, ""] if {"inverse", "rig"} & set(models) else []),
+        "![model error](model-error/model_error.png)",
+        "",
+        f"**Paper's expectation:** {PAPER_MODEL_ERROR}",
+    ]
+
+
+def _video_section(folder) -> list[str]:
+    video_rows = _video_rows(folder.root)
+    if not video_rows:
+        return []
+    return [
+        "",
+        "## Experiment 3: GAP inside a video model (paper §5.4, Figs. 8-9)",
+        "",
+        "Held-out goal-reaching windows (the goal is each window's last frame), best of"
+        " the prior samples by MSE: per-step error, mean ± s.e. over windows.",
+        "",
+        *video_rows,
+        "",
+        "![per-step error](video/error/video_error.png)",
+        "![predictions](video/error/video_predictions.png)",
+        "",
+        f"**Paper's expectation:** {PAPER_VIDEO}",
+    ]
+
+
+def _theorem_section(folder) -> list[str]:
+    if not (folder.theorem / "theorem.png").is_file():
+        return []
+    return [
+        "",
+        "## Theorem 1 study (paper §3.3, Fig. 2)",
+        "",
+        "![theorem](theorem/theorem.png)",
+        "",
+        "**Paper's expectation:** noise on the best decile hurts a lot, on the "
+        "worst deciles hardly at all. Rates: `theorem/theorem.csv`.",
+    ]
 
 
 def _starts(count: int) -> str:

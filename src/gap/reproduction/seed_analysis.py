@@ -18,7 +18,7 @@ import numpy as np
 from matplotlib.figure import Figure  # draws without a backend, so none is set here
 
 from gap.experiments.compare import paired, read_successes
-from gap.reproduction.presets import eval_name
+from gap.reproduction.folder import ReproductionFolder
 from gap.stats import RunsComparison, compare_runs, mcnemar_exact, wilson_interval
 from gap.viz.files import save_figure
 
@@ -105,22 +105,13 @@ class Versus:
         return text
 
 
-def trial_tables(out: Path, model: str, task: int, seeds: int) -> list[Path]:
-    """The per-trial tables of ``model``'s first ``seeds`` seeds on ``task``."""
-    return [out / "eval" / eval_name(model, s) / f"task{task}" / "trials.csv" for s in range(seeds)]
-
-
 def versus(out: Path, results: dict, rival: str, task: int) -> Versus | None:
     """GAP against ``rival`` on ``task``; None where a trial table is missing."""
     gap, other = results["gap", task], results[rival, task]
     common = min(len(gap), len(other))
-    tables = list(
-        zip(
-            trial_tables(out, "gap", task, common),
-            trial_tables(out, rival, task, common),
-            strict=True,
-        )
-    )
+    folder = ReproductionFolder(out)
+    pairs = zip(folder.trials("gap", task, common), folder.trials(rival, task, common), strict=True)
+    tables = list(pairs)
     if not all(a.is_file() and b.is_file() for a, b in tables):
         return None
     successes = [(read_successes(a), read_successes(b)) for a, b in tables]
@@ -152,20 +143,6 @@ def versus_all(out: Path, results: dict, models: list[str], tasks: list[int]) ->
                 if row is not None:
                     rows.append(row)
     return rows
-
-
-def versus_table(rows: list[Versus]) -> list[str]:
-    """Markdown: GAP against each rival on each task, with its margin, verdict and test."""
-    lines = [
-        "| task | rival | GAP minus rival | GAP at or above? | test |",
-        "|---|---|---|---|---|",
-    ]
-    for row in rows:
-        lines.append(
-            f"| {row.task} | {LABELS.get(row.rival, row.rival)} | {row.margin * 100:+.0f} points"
-            f" | {row.verdict} | {row.test()} |"
-        )
-    return lines
 
 
 def success_claims(rows: list[Versus], tasks: list[int]) -> list[tuple[str, str, str]]:
@@ -286,11 +263,6 @@ def error_claims(table: Path) -> list[tuple[str, str, str]]:
             )
         )
     return claims
-
-
-def claims_table(claims: list[tuple[str, str, str]]) -> list[str]:
-    lines = ["| the paper's claim | here | evidence |", "|---|---|---|"]
-    return lines + [f"| {claim} | {verdict} | {evidence} |" for claim, verdict, evidence in claims]
 
 
 def plot_success(
