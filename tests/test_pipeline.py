@@ -266,6 +266,14 @@ def test_damaged_files_of_a_reproduction_are_named_and_their_stages_run_again(
     assert json.loads(evaluation.read_text())["trials"] == 2  # evaluated again, whole
     assert trials() == before  # the same trials
     assert json.loads((out / "timings.json").read_text())
+    table = out / "eval" / "standard" / "task2" / "trials.csv"
+    whole = table.read_text()
+    table.write_text(whole[: len(whole) - 30])  # its last row cut short
+    capsys.readouterr()
+    reproduce(SMOKE, out, device="cpu", video=VideoData(out / "data" / "blocks", "gap"))
+    err = capsys.readouterr().err
+    assert f"cannot read {table}: line 3 does not have the header's fields" in err
+    assert "Traceback" not in err and table.read_text().count("\n") == whole.count("\n")
     (out / "preset.json").write_text("{")
     code, err = run_main(capsys, "reproduce", "--preset", "smoke", "--out", str(out))
     assert code == 2 and f"cannot read {out / 'preset.json'}" in err

@@ -9,6 +9,7 @@ a RIG run and a video model's run keep the same ``config.json`` and ``checkpoint
 
 from __future__ import annotations
 
+import csv
 import json
 import subprocess
 import sys
@@ -90,13 +91,36 @@ def read_json(path: Path) -> dict[str, Any]:
         raise GapError(f"cannot read {path}: {error}") from error
 
 
+def read_table(path: Path) -> list[dict[str, str]]:
+    """A CSV table of a run or reproduction folder (``trials.csv``), or one line naming it
+    when it is missing or damaged (a row cut short or too long, as a killed write leaves)."""
+    try:
+        with open(path, newline="") as file:
+            rows = list(csv.DictReader(file))
+    except (OSError, UnicodeDecodeError, csv.Error) as error:
+        raise GapError(f"cannot read {path}: {error}") from error
+    for number, row in enumerate(rows, start=2):
+        if None in row or None in row.values():
+            raise GapError(f"cannot read {path}: line {number} does not have the header's fields")
+    return rows
+
+
 def stored_json(path: Path) -> dict[str, Any] | None:
     """What a stage stored in ``path``: None where the file is missing or damaged (said in
     one line), so that the stage that wrote it runs again."""
+    return _stored(read_json, path)
+
+
+def stored_table(path: Path) -> list[dict[str, str]] | None:
+    """A stage's CSV table as `stored_json` reads its JSON: None where missing or damaged."""
+    return _stored(read_table, path)
+
+
+def _stored(read: Callable[[Path], Any], path: Path) -> Any:
     if not path.is_file():
         return None
     try:
-        return read_json(path)
+        return read(path)
     except GapError as error:
         print(f"{error}; running the stage that writes it again", file=sys.stderr)
         return None

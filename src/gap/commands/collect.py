@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from gap.commands import config_from_args
 from gap.data.collect import CollectConfig, collect
 
 
@@ -29,13 +30,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = CollectConfig(
-        env=args.env,
-        episodes=args.episodes,
-        steps=args.steps,
-        workers=args.workers,
-        seed=args.seed,
-    )
+    config = config_from_args(CollectConfig, args)
     path = collect(config, args.out, force=args.force, ray=args.ray)
     print(f"wrote {config.episodes} episodes x {config.steps} steps to {path}")
     return 0

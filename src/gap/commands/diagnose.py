@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gap.commands import config_from_args
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.experiments.diagnose import DiagnoseConfig, diagnose
 from gap.planning.latent_mpc import COSTS, PRECISIONS
@@ -43,19 +44,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = DiagnoseConfig(
-        task=args.task,
-        trials=args.trials,
-        samples=args.samples,
-        seed=args.seed,
-        sequences=args.sequences,
-        starts=args.starts,
-        cost=args.cost,
-        precision=args.precision,
-        workers=args.workers,
-        replan_every=args.replan_every,
-        env_id=args.env,
-    )
+    config = config_from_args(DiagnoseConfig, args, env_id=args.env)
     default = Path(args.run[0]) if args.run else Path("out")
     out = Path(args.out) if args.out else default / "diagnose" / f"task{args.task}"
     for line in diagnose(args.run, config, out, args.device):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gap.commands import config_from_args
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.experiments import evaluate_ray
@@ -153,17 +154,8 @@ def run(args: argparse.Namespace) -> int:
         for iteration in args.iteration:  # every snapshot is there before any is planned with
             model_file(args.run, iteration)
     env_id = task_env_id(None if args.oracle else args.run, args.task, args.env)
-    config = EvalConfig(
-        task=args.task,
-        trials=args.trials,
-        seed=args.seed,
-        batch=args.batch,
-        videos=args.videos,
-        cost=args.cost,
-        env_id=env_id,
-        cem=cem_config,
-        mpc=MPCConfig(replan_every=args.replan_every),
-    )
+    mpc = MPCConfig(replan_every=args.replan_every)
+    config = config_from_args(EvalConfig, args, env_id=env_id, cem=cem_config, mpc=mpc)
     rates = []
     for iteration in args.iteration or [None]:
         out = output_folder(args, iteration)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from gap.commands import config_from_args
 from gap.experiments.model_error import ModelErrorConfig, group_label, run_experiment, write_outputs
 
 
@@ -21,13 +22,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    config = ModelErrorConfig(
-        task=args.task,
-        sequences=args.sequences,
-        horizon=args.horizon,
-        starts=args.starts,
-        seed=args.seed,
-    )
+    config = config_from_args(ModelErrorConfig, args)
     results = run_experiment(args.runs, config, args.device)
     write_outputs(results, config, Path(args.out))
     for name, groups in results.items():

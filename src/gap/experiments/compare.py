@@ -14,12 +14,11 @@ one checkpoint's success rate moves by up to 20 points from the next one's.
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass
 from pathlib import Path
 
 from gap.errors import GapError
-from gap.runs import read_json
+from gap.runs import read_json, read_table
 from gap.stats import compare_runs, mcnemar_exact, wilson_interval
 
 
@@ -49,8 +48,7 @@ class PairedComparison:
 
 def read_successes(table: Path) -> dict[int, bool]:
     """Success per trial seed from a `gap eval` ``trials.csv``."""
-    with open(table) as file:
-        return {int(row["seed"]): row["success"] == "1" for row in csv.DictReader(file)}
+    return {int(row["seed"]): row["success"] == "1" for row in read_table(table)}
 
 
 def load_evaluation(folder: Path) -> Evaluation:

@@ -239,7 +239,6 @@ def probe_models(
     plans scored as `planning_rows` scores them), and the scene check of the pixel costs on
     those sequences."""
     cem_config = CEMConfig(samples=config.samples, elites=min(CEMConfig.elites, config.samples))
-    low = torch.full((4,), -1.0, device=device)
     env = make_task_env(config.task, config.env_id)
     rng = np.random.default_rng(config.seed)
     pixel_rho, blurred_rho = [], []
@@ -269,52 +268,15 @@ def probe_models(
             )
             for label, model in models.items():
                 cost = planners[label].cost_function(start[None], goal[None], start[None])
-                predicted = cost(torch.as_tensor(actions, device=device)[None])[0].cpu().numpy()
-                latent, action, encoder_costs = [], [], []
-                for first in range(0, len(actions), 50):
-                    block = slice(first, min(first + 50, len(actions)))
-                    images = images_to_tensor(all_frames[block], device)
-                    count = images.shape[0]
-                    goals = images_to_tensor(goal[None], device).expand(count, -1, -1, -1)
-                    starts = images_to_tensor(start[None], device).expand(count, -1, -1, -1)
-                    moves = torch.as_tensor(actions[block], device=device)
-                    latent.append(latent_rollout_errors(model, images, moves, goals, starts))
-                    if count > 1:
-                        action.append(shuffled_action_errors(model, images, moves, goals, starts))
-                    means = model.posterior_means(images[:, -1:], goals, starts)[:, 0]
-                    z_goal = model.goal_latent(goals[:1], starts[:1])
-                    encoder_costs.append((means - z_goal).square().mean(-1).cpu().numpy())
-                record = sums[label]
-                record.setdefault("rollout", []).append(
-                    torch.stack([e.rollout for e in latent]).mean(0).numpy()
-                )
-                record.setdefault("copy", []).append(
-                    torch.stack([e.copy for e in latent]).mean(0).numpy()
-                )
-                record.setdefault("true", []).append(
-                    torch.stack([e.true for e in action]).mean(0).numpy()
-                )
-                record.setdefault("shuffled", []).append(
-                    torch.stack([e.shuffled for e in action]).mean(0).numpy()
-                )
-                record.setdefault("space", [action[0].space])
-                record.setdefault("cost_rho", []).append(_spearman(predicted, true_costs))
-                record.setdefault("encoder_rho", []).append(
-                    _spearman(np.concatenate(encoder_costs), true_costs)
-                )
                 generator = make_generator(config.seed + start_index, device)
-                plan = cem(cost, low, -low, cem_config, batch=1, generator=generator).actions
-                plan_frames, _ = true_rollouts(env, snapshot, plan.cpu().numpy())
-                plan_images = np.concatenate([start[None, None], plan_frames], axis=1)
-                planned = latent_rollout_errors(
-                    model,
-                    images_to_tensor(plan_images, device),
-                    plan,
-                    images_to_tensor(goal[None], device),
-                    images_to_tensor(start[None], device),
-                )
-                record.setdefault("plan_rollout", []).append(planned.rollout.numpy())
-                record.setdefault("plan_copy", []).append(planned.copy.numpy())
+                found = {
+                    **_sequence_probes(model, cost, actions, all_frames, start, goal, device),
+                    **_plan_probe(model, cost, env, snapshot, observation, cem_config, generator),
+                }
+                found["cost_rho"] = _spearman(found.pop("predicted"), true_costs)
+                found["encoder_rho"] = _spearman(found.pop("encoder_costs"), true_costs)
+                for key, value in found.items():
+                    sums[label].setdefault(key, []).append(value)
     finally:
         env.close()
     scene = SceneCheck(float(np.mean(pixel_rho)), float(np.mean(blurred_rho)))
@@ -332,6 +294,54 @@ def probe_models(
         )
         for label, r in sums.items()
     }, scene
+
+
+def _sequence_probes(model, cost, actions, all_frames, start, goal, device) -> dict:
+    """One model's probes over one start's random sequences: its latent rollout and copy
+    errors, its true and shuffled-action errors, its planning cost of every sequence and
+    the encoder's latent distance of each true final frame to the goal."""
+    predicted = cost(torch.as_tensor(actions, device=device)[None])[0].cpu().numpy()
+    latent, action, encoder_costs = [], [], []
+    for first in range(0, len(actions), 50):
+        block = slice(first, min(first + 50, len(actions)))
+        images = images_to_tensor(all_frames[block], device)
+        count = images.shape[0]
+        goals = images_to_tensor(goal[None], device).expand(count, -1, -1, -1)
+        starts = images_to_tensor(start[None], device).expand(count, -1, -1, -1)
+        moves = torch.as_tensor(actions[block], device=device)
+        latent.append(latent_rollout_errors(model, images, moves, goals, starts))
+        if count > 1:
+            action.append(shuffled_action_errors(model, images, moves, goals, starts))
+        means = model.posterior_means(images[:, -1:], goals, starts)[:, 0]
+        z_goal = model.goal_latent(goals[:1], starts[:1])
+        encoder_costs.append((means - z_goal).square().mean(-1).cpu().numpy())
+    return {
+        "rollout": torch.stack([e.rollout for e in latent]).mean(0).numpy(),
+        "copy": torch.stack([e.copy for e in latent]).mean(0).numpy(),
+        "true": torch.stack([e.true for e in action]).mean(0).numpy(),
+        "shuffled": torch.stack([e.shuffled for e in action]).mean(0).numpy(),
+        "space": action[0].space,
+        "predicted": predicted,
+        "encoder_costs": np.concatenate(encoder_costs),
+    }
+
+
+def _plan_probe(model, cost, env, snapshot, observation, cem_config, generator) -> dict:
+    """The latent rollout and copy errors along the model's own CEM plan from the start."""
+    start, goal = observation["observation"], observation["desired_goal"]
+    device = generator.device
+    low = torch.full((4,), -1.0, device=device)
+    plan = cem(cost, low, -low, cem_config, batch=1, generator=generator).actions
+    plan_frames, _ = true_rollouts(env, snapshot, plan.cpu().numpy())
+    plan_images = np.concatenate([start[None, None], plan_frames], axis=1)
+    planned = latent_rollout_errors(
+        model,
+        images_to_tensor(plan_images, device),
+        plan,
+        images_to_tensor(goal[None], device),
+        images_to_tensor(start[None], device),
+    )
+    return {"plan_rollout": planned.rollout.numpy(), "plan_copy": planned.copy.numpy()}
 
 
 def heldout_closeness(run: Path, model) -> dict[str, int]:

@@ -21,15 +21,15 @@ class ReproducePreset:
 
     name: str
     episodes: int
-    steps: int
-    models: tuple[str, ...]
     train: str
-    iterations: int | None  # None: the training preset's own
     eval_trials: int
-    oracle_trials: int
     error_sequences: int
-    error_starts: int
-    theorem_trials: int
+    steps: int = 50
+    models: tuple[str, ...] = ("gap", "standard")
+    iterations: int | None = None  # None: the training preset's own
+    oracle_trials: int = 0
+    error_starts: int = 1
+    theorem_trials: int = 500
     tasks: tuple[int, ...] = (1, 2, 3, 4)
     workers: int = 2
     cem: CEMConfig = CEMConfig()  # the planner's settings in Experiment 2
@@ -81,15 +81,9 @@ class ReproducePreset:
 QUICK = ReproducePreset(
     name="quick",
     episodes=400,
-    steps=50,
-    models=("gap", "standard"),
     train="quick",
-    iterations=None,
     eval_trials=100,
-    oracle_trials=0,
     error_sequences=1000,
-    error_starts=1,
-    theorem_trials=500,
     replan_every=3,
     cost="latent-ramp",
     diagnose_tasks=(1, 2, 3, 4),
@@ -115,15 +109,12 @@ PRESETS = {
     "paper": ReproducePreset(
         name="paper",
         episodes=2000,
-        steps=50,
         models=ALL_MODELS,
         train="paper",
-        iterations=None,
         eval_trials=200,
         oracle_trials=20,
         error_sequences=1000,
         error_starts=5,
-        theorem_trials=500,
         diagnose_tasks=(1, 2, 3, 4),
         video="paper",
     ),
@@ -131,13 +122,9 @@ PRESETS = {
         name="smoke",
         episodes=4,
         steps=35,
-        models=("gap", "standard"),
         train="smoke",
-        iterations=None,
         eval_trials=2,
-        oracle_trials=0,
         error_sequences=12,
-        error_starts=1,
         theorem_trials=20,
         cem=CEMConfig(samples=40, elites=4),
         diagnose_tasks=(1,),

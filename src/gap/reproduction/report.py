@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from gap.reproduction.seed_analysis import (
     versus_all,
 )
 from gap.rig.callbacks import read_eval_log
-from gap.runs import read_json
+from gap.runs import read_json, read_table
 from gap.stats import wilson_interval
 
 PAPER_SUCCESS = (
@@ -51,8 +50,7 @@ def _pooled_rate(tables: list[Path], hit) -> str | None:
         return None
     rows = []
     for table in tables:
-        with open(table) as file:
-            rows += list(csv.DictReader(file))
+        rows += read_table(table)
     try:
         hits = sum(bool(hit(row)) for row in rows)
     except KeyError:  # a Door-v1 table has no success_authors column
@@ -65,8 +63,7 @@ def _model_error_rows(out: Path) -> list[str]:
     table = ReproductionFolder(out).model_error / "model_error.csv"
     if not table.is_file():
         return []
-    with open(table) as file:
-        rows = [r for r in csv.DictReader(file) if r["step"] == "all"]
+    rows = [r for r in read_table(table) if r["step"] == "all"]
     groups = list(dict.fromkeys(r["group"] for r in rows))
     models = list(dict.fromkeys(r["model"] for r in rows))
     lines = ["| model | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
@@ -224,10 +221,9 @@ def _video_rows(out: Path) -> list[str]:
     if not path.is_file():
         return []
     table: dict[str, dict[str, list[tuple[float, float]]]] = {}
-    with open(path, newline="") as file:
-        for row in csv.DictReader(file):
-            metrics = table.setdefault(row["variant"], {})
-            metrics.setdefault(row["metric"], []).append((float(row["mean"]), float(row["se"])))
+    for row in read_table(path):
+        metrics = table.setdefault(row["variant"], {})
+        metrics.setdefault(row["metric"], []).append((float(row["mean"]), float(row["se"])))
     steps = len(next(iter(table.values()))["mse_best"])
     shown = sorted({1, (steps + 1) // 2, steps})
     lines = [

@@ -9,7 +9,6 @@ seeds both have. Where both have two or more seeds, the seeds are also the obser
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ from matplotlib.figure import Figure  # draws without a backend, so none is set 
 
 from gap.experiments.compare import paired, read_successes
 from gap.reproduction.folder import ReproductionFolder
+from gap.runs import read_table
 from gap.stats import RunsComparison, compare_runs, mcnemar_exact, wilson_interval
 from gap.viz.files import save_figure
 
@@ -213,8 +213,7 @@ def error_claims(table: Path) -> list[tuple[str, str, str]]:
     model and group), each difference tested with a two-sided z-test of two means."""
     if not table.is_file():
         return []
-    with open(table) as file:
-        rows = [r for r in csv.DictReader(file) if r["step"] == "all"]
+    rows = [r for r in read_table(table) if r["step"] == "all"]
     error = {(r["model"], r["group"]): (float(r["mse_mean"]), float(r["mse_se"])) for r in rows}
     models = list(dict.fromkeys(r["model"] for r in rows))
     groups = list(dict.fromkeys(r["group"] for r in rows))

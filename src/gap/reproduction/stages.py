@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import csv
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -38,7 +37,7 @@ from gap.reproduction.seed_analysis import FIGURES, plot_success
 from gap.rig.config import PRESETS as RIG_PRESETS
 from gap.rig.policy import is_rig_run
 from gap.rig.train import RigTrainer
-from gap.runs import CHECKPOINT, read_json, stored_json
+from gap.runs import CHECKPOINT, read_json, stored_json, stored_table
 from gap.training.trainer import Trainer
 from gap.video.error import CSV_NAME, GRID_NAME, PLOT_NAME, per_step_errors
 from gap.video.sources import FORMAT_WINDOWS, load_sequences
@@ -171,10 +170,8 @@ def model_error_stage(preset: ReproducePreset, out: Path, runs: dict, device: st
 
 def _table_models(table: Path) -> set[str]:
     """The models an earlier Experiment 1 table holds (an extra model reruns it)."""
-    if not table.is_file():
-        return set()
-    with open(table) as file:
-        return {row["model"] for row in csv.DictReader(file)}
+    rows = stored_table(table)  # a damaged table is said in one line and made again
+    return set() if rows is None else {row["model"] for row in rows}
 
 
 def diagnose_stage(preset, out: Path, runs: list[Path], task: int, device: str) -> list[str]:
@@ -214,7 +211,12 @@ def evaluate_stage(
     stored = stored_json(summary_file)
     same = stored is not None and same_protocol(stored.get("config", {}), config)
     differs = None if same else "planned with other settings"
-    if _stands(target, staleness([summary_file], [run_dir], differs)):
+    table = stored_table(target / "trials.csv") if same else None
+    if same and table is not None and len(table) != config.trials:
+        differs = f"trials.csv holds {len(table)} of its {config.trials} trials"
+    elif same and table is None and (target / "trials.csv").is_file():
+        differs = "trials.csv is damaged"
+    if _stands(target, staleness([summary_file, target / "trials.csv"], [run_dir], differs)):
         return stored
     model = None if run_dir is None else str(run_dir)
     planner, _ = build_planner(model, name == "oracle", device, preset.cem, cost=preset.cost)

@@ -102,21 +102,12 @@ def authors(model: str) -> TrainConfig:
     The quick budget's schedule otherwise: lr 3e-4, 400 episodes, batch 32 with one random
     start offset per chunk (every offset would be 26-30 x the compute: docs/departures.md).
     """
-    return TrainConfig(
-        model=model,
+    return replace(
+        quick(model),
         preset="authors",
-        iterations=AUTHORS_ITERATIONS,
-        batch_size=32,
-        lr=3e-4,
-        adam_eps=1e-4,
         horizon_every=AUTHORS_ITERATIONS // (AUTHORS_HORIZON_CAP + 1),
         horizon_cap=AUTHORS_HORIZON_CAP,
-        episodes=400,
-        eval_every=500,
-        eval_samples=128,
-        checkpoint_every=500,
-        log_every=25,
-        image_every=1_000,
+        episode_goal_fraction=0.0,
         model_config=AUTHORS_MODEL,
     )
 
