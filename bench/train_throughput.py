@@ -35,6 +35,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from gap.data.dataset import Dataset
+from gap.models.base import LossInputs
 from gap.models.registry import MODEL_NAMES, build_model
 from gap.training.batches import to_device
 from gap.training.presets import PRESETS
@@ -87,7 +88,9 @@ def step_flops(trainer: Trainer, horizon: int) -> int:
     every = config.start_offsets == "every"
     with FlopCounterMode(display=False) as counter:
         out = model.loss(
-            batch.frames, batch.actions, batch.goal, batch.start, horizon, every_offset=every
+            LossInputs(
+                batch.frames, batch.actions, batch.goal, batch.start, horizon, every_offset=every
+            )
         )
         out.total.backward()
     model.zero_grad(set_to_none=True)
@@ -98,7 +101,9 @@ def plain_fp32_step(model, optimizer, batch, horizon, every_offset=False):
     """One iteration of the naive path: contiguous fp32 tensors, no autocast."""
 
     def step():
-        out = model.loss(batch[0], batch[1], batch[2], batch[3], horizon, every_offset=every_offset)
+        out = model.loss(
+            LossInputs(batch[0], batch[1], batch[2], batch[3], horizon, every_offset=every_offset)
+        )
         optimizer.zero_grad(set_to_none=True)
         out.total.backward()
         optimizer.step()

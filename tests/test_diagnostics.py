@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from gap.errors import GapError
-from gap.models import ModelConfig, build_model
+from gap.models import LossInputs, ModelConfig, build_model
 from gap.models.diagnostics import (
     LatentErrors,
     latent_rollout_errors,
@@ -52,8 +52,8 @@ def test_consistency_is_zero_on_the_posterior_and_positive_elsewhere(batch, name
 def test_consistency_enters_the_loss_and_its_gradient_reaches_the_dynamics(batch):
     frames, actions, goal, start = batch
     with_term, without = _model("gap", 1.0), _model("gap", 0.0)
-    out = with_term.loss(frames, actions, goal, start, H, sample=False)
-    base = without.loss(frames, actions, goal, start, H, sample=False)
+    out = with_term.loss(LossInputs(frames, actions, goal, start, H, sample=False))
+    base = without.loss(LossInputs(frames, actions, goal, start, H, sample=False))
     assert "consistency" in out.terms and "consistency" not in base.terms
     difference = float((out.total - base.total).detach())
     assert difference == pytest.approx(float(out.terms["consistency"]), rel=1e-4)
@@ -87,7 +87,7 @@ def test_consistency_on_a_step_subset_scores_only_those_steps(batch):
     torch.manual_seed(0)
     model = build_model("gap", ModelConfig(consistency_weight=1.0, consistency_steps=1))
     generator = torch.Generator().manual_seed(3)
-    out = model.loss(frames, actions, goal, start, H, generator, sample=False)
+    out = model.loss(LossInputs(frames, actions, goal, start, H, generator, sample=False))
     with torch.no_grad():
         rolled = model.rollout(model.encode(frames[:, 0], goal).mean, actions)
         targets = model.posterior_means(frames[:, 1:], goal, start)
@@ -141,7 +141,7 @@ def test_prediction_weight_zero_decodes_only_the_first_frame(batch):
     frames, actions, goal, start = batch
     paper, latent_only = _model("gap", 0.0), build_model("gap", ModelConfig(prediction_weight=0))
     latent_only.load_state_dict(paper.state_dict())
-    out = latent_only.loss(frames, actions, goal, start, H, sample=False)
+    out = latent_only.loss(LossInputs(frames, actions, goal, start, H, sample=False))
     assert "pred" not in out.terms
     residual = goal - frames[:, 0]
     with torch.no_grad():
@@ -150,7 +150,7 @@ def test_prediction_weight_zero_decodes_only_the_first_frame(batch):
     assert float(out.terms["recon"]) == pytest.approx(float(sse), rel=1e-5)
     # weight 1 is the paper's mean over h = 0..H
     with torch.no_grad():
-        full = paper.loss(frames, actions, goal, start, H, sample=False)
+        full = paper.loss(LossInputs(frames, actions, goal, start, H, sample=False))
     assert float(full.total) == pytest.approx(
         float((full.terms["recon"] + H * full.terms["pred"]) / (H + 1) + 1e-3 * full.terms["kl"]),
         rel=1e-5,

@@ -7,7 +7,14 @@ import pytest
 import torch
 
 from gap.errors import GapError
-from gap.models import MODEL_NAMES, ModelConfig, build_model, images_to_tensor, load_model
+from gap.models import (
+    MODEL_NAMES,
+    LossInputs,
+    ModelConfig,
+    build_model,
+    images_to_tensor,
+    load_model,
+)
 from gap.models.blocks import ENCODER_CONVS, Decoder, Encoder, decoder_spatial
 from gap.models.image_model import ImageModel
 
@@ -133,7 +140,7 @@ def test_loss_terms_and_windows(models, images):
     for name, model in models.items():
         window = model.actions_needed(horizon)
         frames = torch.rand(B, window + 1, 3, 64, 64)
-        out = model.loss(frames, actions[:, :window], goal, start, horizon)
+        out = model.loss(LossInputs(frames, actions[:, :window], goal, start, horizon))
         assert out.total.dim() == 0 and torch.isfinite(out.total)
         expected = {
             "inverse": {"action", "latent_dyn", "latent_dyn_rel", "kl"},
@@ -188,7 +195,9 @@ def test_uint8_frames_give_the_loss_and_gradients_of_float_frames(name):
     results = []
     for frames in (images_to_tensor(raw), images_to_tensor(raw, as_float=False)):
         model.zero_grad()
-        out = model.loss(frames, actions, goal, start, 4, torch.Generator().manual_seed(1))
+        out = model.loss(
+            LossInputs(frames, actions, goal, start, 4, torch.Generator().manual_seed(1))
+        )
         out.total.backward()
         grads = [p.grad for p in model.parameters() if p.grad is not None]
         results.append((out.total.detach(), [g.clone() for g in grads]))
@@ -208,15 +217,19 @@ def test_every_offset_loss_is_the_mean_of_the_one_window_losses(name, horizon):
     g = torch.Generator().manual_seed(2)
     chunk, goal, start = torch.rand(2, 7, 3, 64, 64, generator=g), *torch.rand(2, 2, 3, 64, 64)
     actions = torch.rand(2, 6, 4, generator=g) * 2 - 1
-    every = model.loss(chunk, actions, goal, start, horizon, sample=False, every_offset=True)
+    every = model.loss(
+        LossInputs(chunk, actions, goal, start, horizon, sample=False, every_offset=True)
+    )
     windows = [
         model.loss(
-            chunk[:, t : t + horizon + 1],
-            actions[:, t : t + horizon],
-            goal,
-            start,
-            horizon,
-            sample=False,
+            LossInputs(
+                chunk[:, t : t + horizon + 1],
+                actions[:, t : t + horizon],
+                goal,
+                start,
+                horizon,
+                sample=False,
+            )
         )
         for t in range(7 - horizon)
     ]
@@ -234,14 +247,16 @@ def test_every_offset_loss_trains_the_dynamics_and_is_refused_where_it_does_not_
     torch.manual_seed(0)
     model = build_model("gap")
     chunk, goal = torch.rand(2, 6, 3, 64, 64), torch.rand(2, 3, 64, 64)
-    out = model.loss(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True)
+    out = model.loss(LossInputs(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True))
     out.total.backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.dynamics.parameters())
     with pytest.raises(GapError, match="one start offset"):
-        build_model("inverse").loss(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True)
+        build_model("inverse").loss(
+            LossInputs(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True)
+        )
     history = build_model("gap", ModelConfig(action_history=2))
     with pytest.raises(GapError, match="authors' objective alone"):
-        history.loss(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True)
+        history.loss(LossInputs(chunk, torch.rand(2, 5, 4), goal, goal, 2, every_offset=True))
 
 
 def test_default_dynamics_init_is_pytorchs_and_he_init_is_wider():

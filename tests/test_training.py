@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 from gap.cli import main
 from gap.data.dataset import Dataset
 from gap.errors import GapError
-from gap.models import MODEL_NAMES, build_model, load_model
+from gap.models import MODEL_NAMES, LossInputs, build_model, load_model
 from gap.removed_options import MODEL_FIELDS as MODEL_REMOVED
 from gap.removed_options import TRAIN_FIELDS as TRAIN_REMOVED
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
@@ -211,7 +211,7 @@ def test_each_loss_term_decreases_when_overfitting(tiny_blocks_dataset, name):
 
     def loss(generator=None):
         with runtime.autocast():
-            return model.loss(b.frames, b.actions, b.goal, b.start, horizon, generator)
+            return model.loss(LossInputs(b.frames, b.actions, b.goal, b.start, horizon, generator))
 
     def terms() -> dict[str, float]:
         with torch.no_grad():
@@ -488,7 +488,9 @@ def test_cpu_and_cuda_give_the_same_loss(tiny_blocks_dataset, tmp_path, name, pr
         b = to_device(batch, trainer.runtime.device)
         with torch.no_grad(), trainer.runtime.autocast():
             # noise-free (the posterior mean), as the two devices' generators differ
-            out = trainer.model.loss(b.frames, b.actions, b.goal, b.start, 2, sample=False)
+            out = trainer.model.loss(
+                LossInputs(b.frames, b.actions, b.goal, b.start, 2, sample=False)
+            )
         losses[device] = {k: float(v) for k, v in out.terms.items()} | {"total": float(out.total)}
     for key, value in losses["cpu"].items():
         if key == "latent_dyn_rel":  # a ratio of two small numbers at initialisation

@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gap.commands import config_from_args
+from gap.commands import add_planning_options, config_from_args
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.experiments.diagnose import DiagnoseConfig, diagnose
-from gap.planning.latent_mpc import COSTS, PRECISIONS
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -26,20 +25,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--task", type=int, required=True, choices=(1, 2, 3, 4))
     parser.add_argument("--trials", type=int, default=defaults.trials)
-    parser.add_argument("--samples", type=int, default=defaults.samples, help="CEM samples")
     parser.add_argument("--sequences", type=int, default=defaults.sequences)
     parser.add_argument("--starts", type=int, default=defaults.starts)
     parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--cost", default=defaults.cost, choices=COSTS)
-    parser.add_argument("--precision", default=defaults.precision, choices=PRECISIONS)
     parser.add_argument("--workers", type=int, default=defaults.workers, help="simulator processes")
-    parser.add_argument(
-        "--replan-every",
-        type=int,
-        default=defaults.replan_every,
-        help="actions executed of each plan before replanning, in every row (see gap eval)",
+    add_planning_options(
+        parser, defaults.samples, defaults.precision, defaults.cost, defaults.replan_every
     )
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
     parser.add_argument("--out", help="output folder (default: RUN/diagnose/taskN)")
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gap.commands import config_from_args
+from gap.commands import add_planning_options, config_from_args
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.experiments import evaluate_ray
@@ -24,7 +24,6 @@ from gap.experiments.evaluate import (
 )
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
-from gap.planning.latent_mpc import COSTS, PRECISIONS
 from gap.runs import model_file
 
 
@@ -61,7 +60,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " one: gap/Blocks-v1 for Tasks 1 and 2, gap/Door-v3 for Tasks 3 and 4)",
     )
     parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
-    parser.add_argument("--samples", type=int, default=CEMConfig.samples, help="CEM samples")
     parser.add_argument(
         "--plan-horizon",
         type=int,
@@ -80,29 +78,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         default=CEMConfig.elites,
         help="CEM elites the Gaussian is refitted to (the paper's 10; at most --samples)",
     )
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
-    parser.add_argument(
-        "--precision",
-        default="fp32",
-        choices=PRECISIONS,
-        help="latent rollout precision: bf16 runs a compiled bfloat16 copy of the dynamics "
-        "(about 3x faster planning on a CPU with AMX; needs a C++ compiler)",
-    )
-    parser.add_argument(
-        "--cost",
-        default="latent",
-        choices=COSTS,
-        help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
-        " latent-ramp (step h of H weighted by h), image-final (decoded last frame to the"
-        " goal image) or image-blur (the same after a Gaussian blur of both)",
-    )
-    parser.add_argument(
-        "--replan-every",
-        type=int,
-        default=MPCConfig.replan_every,
-        help="execute this many actions of each plan before replanning (the paper's 15: "
-        "replan once per 30-step episode; smaller is receding-horizon MPC)",
-    )
+    add_planning_options(parser, CEMConfig.samples, "fp32", "latent", MPCConfig.replan_every)
     parser.add_argument("--videos", type=int, default=3, help="episodes in the GIF")
     parser.add_argument(
         "--iteration",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gap.commands import config_from_args
+from gap.commands import DEVICES, config_from_args
 from gap.experiments.model_error import ModelErrorConfig, group_label, run_experiment, write_outputs
 
 
@@ -17,7 +17,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--horizon", type=int, default=defaults.horizon)
     parser.add_argument("--starts", type=int, default=defaults.starts, help="start states K")
     parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    parser.add_argument("--device", default="auto", choices=DEVICES)
     parser.add_argument("--out", default="out/model-error", help="output folder")
 
 

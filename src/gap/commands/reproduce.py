@@ -6,6 +6,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from gap.commands import DEVICES
 from gap.errors import GapError
 from gap.models.registry import MODEL_NAMES
 from gap.planning.latent_mpc import COSTS
@@ -54,7 +55,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         " planning cost, not the init'); rerunning into the same --out with another cost"
         " plans again without retraining",
     )
-    parser.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    parser.add_argument("--device", default="auto", choices=DEVICES)
     parser.add_argument(
         "--ray",
         metavar="ADDRESS",

@@ -7,10 +7,11 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from gap.data.dataset import fingerprint
 from gap.errors import GapError
 from gap.training.config import DEVICES
 from gap.video.error import per_step_errors  # skimage and matplotlib, only when scoring
-from gap.video.sources import FORMAT_WINDOWS, FORMATS, fingerprint, load_held_out, load_sequences
+from gap.video.sources import FORMAT_WINDOWS, FORMATS, load_held_out, load_sequences
 from gap.video.svg import VARIANTS
 from gap.video.train import PRESETS, VideoTrainer, read_run, with_data
 
@@ -88,7 +89,10 @@ def run_error(args: argparse.Namespace) -> int:
     if path is None or data_format is None:
         raise GapError(f"{args.runs[0]} does not record where its data is")
     test = load_held_out(path, data_format, window)
-    if any(s["data"]["test_fingerprint"] != fingerprint(test) for s in stored):
+    if any(
+        s["data"]["test_fingerprint"] != fingerprint(test.source, test.frames, test.actions)
+        for s in stored
+    ):
         raise GapError(f"the held-out data at {path} changed since the runs were trained")
     report = per_step_errors(args.runs, test, args.out, samples=args.samples, progress=True)
     for result in report.runs:

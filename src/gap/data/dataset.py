@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+def fingerprint(name: str, frames: np.ndarray, actions: np.ndarray) -> str:
+    """A cheap identity of episodes: their source's name, the shapes, the actions and the
+    first frames."""
+    digest = hashlib.sha1()
+    digest.update(name.encode())
+    digest.update(repr((frames.shape, actions.shape)).encode())
+    digest.update(np.ascontiguousarray(actions).tobytes())
+    digest.update(np.ascontiguousarray(frames[:, 0]).tobytes())
+    return digest.hexdigest()[:16]
 
 
 @dataclass(frozen=True)

@@ -92,21 +92,12 @@ def evaluate(
     config = as_played(config, getattr(planner, "acts_per_step", False))
     out.mkdir(parents=True, exist_ok=True)
     generator = make_generator(config.seed)
-    batch = min(config.batch, config.trials)
-    envs = [make_task_env(config.task, config.env_id) for _ in range(batch)]
+    batches = batch_seeds(config)
+    envs = [make_task_env(config.task, config.env_id) for _ in batches[0]]
     records: list[EpisodeRecord] = []
     try:
-        with tqdm(
-            total=config.trials,
-            desc=f"task {config.task} {planner_name}",
-            unit="trial",
-            disable=not progress,
-        ) as bar:
-            for first in range(0, config.trials, batch):
-                seeds = [
-                    trial_seed(config.seed, t)
-                    for t in range(first, min(first + batch, config.trials))
-                ]
+        with trial_bar(config, planner_name, progress) as bar:
+            for seeds in batches:
                 record = max(0, config.videos - len(records))
                 records += run_episodes(
                     envs[: len(seeds)], planner, seeds, config.mpc, generator, record=record
@@ -119,6 +110,23 @@ def evaluate(
     summary = summarise(records, config.task, planner_name)
     write_outputs(records, summary, config, out, source)
     return summary
+
+
+def batch_seeds(config: EvalConfig) -> list[list[int]]:
+    """The trials' reset seeds, in the batches of ``config.batch`` that are planned together."""
+    batch = min(config.batch, config.trials)
+    trials = [trial_seed(config.seed, t) for t in range(config.trials)]
+    return [trials[first : first + batch] for first in range(0, config.trials, batch)]
+
+
+def trial_bar(config: EvalConfig, planner_name: str, progress: bool) -> tqdm:
+    """The progress bar over the trials of one evaluation."""
+    return tqdm(
+        total=config.trials,
+        desc=f"task {config.task} {planner_name}",
+        unit="trial",
+        disable=not progress,
+    )
 
 
 def summarise(records: list[EpisodeRecord], task: int, planner_name: str) -> EvalSummary:

@@ -13,13 +13,19 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from tqdm import tqdm
 
 from gap.envs import make_task_env
 from gap.errors import GapError
-from gap.experiments.evaluate import build_planner, summarise, validate, write_outputs
+from gap.experiments.evaluate import (
+    batch_seeds,
+    build_planner,
+    summarise,
+    trial_bar,
+    validate,
+    write_outputs,
+)
 from gap.planning.cem import cem, make_generator
-from gap.planning.episodes import run_episodes, trial_seed
+from gap.planning.episodes import run_episodes
 from gap.rig.policy import is_rig_run
 from gap.runs import CHECKPOINT, model_file
 from gap.scaleout.ray_cluster import RETRIES, cluster, cpus, get
@@ -67,6 +73,10 @@ class _EvalWorker:
         return index, run_episodes(envs, self.planner, seeds, self.mpc, generator, record=record)
 
 
+def _zero_cost(actions: torch.Tensor) -> torch.Tensor:
+    return actions.new_zeros(actions.shape[:2])
+
+
 def batch_generator_states(config, oracle: bool) -> list:
     """The CEM generator's state at the start of each batch of `evaluate`'s loop.
 
@@ -77,20 +87,11 @@ def batch_generator_states(config, oracle: bool) -> list:
     generator = make_generator(config.seed)
     low = torch.full((4,), -1.0, dtype=torch.float64 if oracle else torch.float32)
     plans = len(range(0, config.mpc.episode_steps, config.mpc.replan_every))
-    batch = min(config.batch, config.trials)
     states = []
-    for first in range(0, config.trials, batch):
+    for seeds in batch_seeds(config):
         states.append(generator.get_state())
-        size = min(batch, config.trials - first)
         for _ in range(plans):
-            cem(
-                lambda a: a.new_zeros(a.shape[:2]),
-                low,
-                -low,
-                config.cem,
-                batch=size,
-                generator=generator,
-            )
+            cem(_zero_cost, low, -low, config.cem, batch=len(seeds), generator=generator)
     return states
 
 
@@ -116,35 +117,21 @@ def evaluate(
         if not file.is_file():
             raise GapError(f"no checkpoint at {file}")
         checkpoint = file.read_bytes()
-    batch = min(config.batch, config.trials)
-    firsts = range(0, config.trials, batch)
+    batches = batch_seeds(config)
     states = batch_generator_states(config, spec.oracle)
     with cluster(address) as ray:
         from ray.util import ActorPool
 
         worker = ray.remote(num_cpus=1, max_restarts=RETRIES, max_task_retries=RETRIES)(_EvalWorker)
         shared = ray.put(checkpoint)
-        actors = [worker.remote(spec, shared, config) for _ in range(min(len(firsts), cpus(ray)))]
+        actors = [worker.remote(spec, shared, config) for _ in range(min(len(batches), cpus(ray)))]
         name = get(ray, actors[0].planner_name.remote())
         jobs = [
-            (
-                index,
-                [
-                    trial_seed(config.seed, t)
-                    for t in range(first, min(first + batch, config.trials))
-                ],
-                states[index],
-                max(0, config.videos - first),
-            )
-            for index, first in enumerate(firsts)
+            (index, seeds, states[index], max(0, config.videos - index * len(batches[0])))
+            for index, seeds in enumerate(batches)
         ]
         results: dict[int, list] = {}
-        with tqdm(
-            total=config.trials,
-            desc=f"task {config.task} {name} (ray)",
-            unit="trial",
-            disable=not progress,
-        ) as bar:
+        with trial_bar(config, f"{name} (ray)", progress) as bar:
             pool = ActorPool(actors)
             for index, records in pool.map_unordered(lambda a, job: a.run_batch.remote(*job), jobs):
                 results[index] = records

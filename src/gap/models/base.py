@@ -32,6 +32,33 @@ class LossOutput:
     terms: dict[str, torch.Tensor]
 
 
+@dataclass(frozen=True)
+class LossInputs:
+    """One training batch of sub-trajectories, and how a loss reads it.
+
+    frames (B, W + 1, 3, 64, 64) hold s_t..s_{t+W} with W = `actions_needed(horizon)`
+    (float in [0, 1], or uint8: then only the frames the loss reads are converted), actions
+    (B, W, A) hold a_t..a_{t+W-1}; goal and start are the chunk's last and first frames,
+    (B, 3, 64, 64); ``history`` (B, K, A) holds the K actions before a_t (see `rollout`).
+    The latent is a reparameterised sample drawn with ``generator`` (``sample=False``: the
+    posterior mean, for noise-free comparisons); ``kl_scale`` multiplies the KL weight (the
+    trainer's KL warm-up). ``every_offset`` (the authors' objective): frames and actions are
+    whole chunks, and every start offset whose H steps fit in the chunk is a rollout (models
+    with an image decoder only).
+    """
+
+    frames: torch.Tensor
+    actions: torch.Tensor
+    goal: torch.Tensor
+    start: torch.Tensor
+    horizon: int
+    generator: torch.Generator | None = None
+    sample: bool = True
+    kl_scale: float = 1.0
+    history: torch.Tensor | None = None
+    every_offset: bool = False
+
+
 def images_to_tensor(
     frames: np.ndarray | torch.Tensor, device: torch.device | str = "cpu", as_float: bool = True
 ) -> torch.Tensor:
@@ -141,20 +168,15 @@ class LatentModel(nn.Module):
         the arm at rest)."""
         return self.rollout(z, action.unsqueeze(1), history)[:, 0]
 
-    def rollout_cost(
-        self,
-        z: torch.Tensor,
-        actions: torch.Tensor,
-        target: torch.Tensor,
-        weighting: str = "mean",
-        history: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """The planning cost: a weighted mean over steps (``weighting``, see
+    @property
+    def rollout_cost(self):
+        """The planning cost ``rollout_cost(z, actions, target, weighting="mean",
+        history=None)``: a weighted mean over steps (``weighting``, see
         `gap.models.blocks.step_weights`) of the mean over dims of (z_{t+h} - target)^2,
-        shape (B,); ``history`` as for `rollout`."""
+        shape (B,); ``history`` as for `rollout` (`Dynamics.rollout_cost`)."""
         if self.dynamics is None:
             raise GapError(f"model {self.name!r} has no latent dynamics")
-        return self.dynamics.rollout_cost(z, actions, target, weighting, history)
+        return self.dynamics.rollout_cost
 
     def rollout(
         self,
@@ -204,33 +226,8 @@ class LatentModel(nn.Module):
             horizon -= 1
         return horizon if self.has_dynamics else 0
 
-    def loss(
-        self,
-        frames: torch.Tensor,
-        actions: torch.Tensor,
-        goal: torch.Tensor,
-        start: torch.Tensor,
-        horizon: int,
-        generator: torch.Generator | None = None,
-        sample: bool = True,
-        kl_scale: float = 1.0,
-        history: torch.Tensor | None = None,
-        every_offset: bool = False,
-    ) -> LossOutput:
-        """Training loss on a batch of sub-trajectories.
-
-        frames (B, W + 1, 3, 64, 64) hold s_t..s_{t+W} with W = `actions_needed(horizon)`
-        (float in [0, 1], or uint8: then only the frames the loss reads are converted),
-        actions (B, W, A) hold a_t..a_{t+W-1}; goal and start are the chunk's last and first
-        frames, (B, 3, 64, 64). The latent is a reparameterised sample drawn with
-        ``generator`` (``sample=False``: the posterior mean, for noise-free comparisons);
-        ``kl_scale`` multiplies the KL weight (the trainer's KL warm-up); ``history``
-        (B, K, A) holds the K actions before a_t (see `rollout`).
-
-        ``every_offset`` (the authors' objective): frames and actions are whole chunks, and
-        every start offset whose H steps fit in the chunk is a rollout (models with an image
-        decoder only).
-        """
+    def loss(self, inputs: LossInputs) -> LossOutput:
+        """Training loss on a batch of sub-trajectories (`LossInputs`)."""
         raise NotImplementedError
 
     # ---- helpers ---------------------------------------------------------------------------

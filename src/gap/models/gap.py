@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import torch
-
-from gap.models.image_model import ImageModel, align
+from gap.models.image_model import ImageModel
 
 
 class GAP(ImageModel):
@@ -18,16 +16,3 @@ class GAP(ImageModel):
     conditioning = "goal"
     predicts = "goal residual s_g - s_t"
     residual_target = True
-
-    def target(
-        self, frames: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
-    ) -> torch.Tensor:
-        return align(frames, goal) - frames
-
-    def undo_target(
-        self, decoded: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
-    ) -> torch.Tensor:
-        return align(decoded, goal) - decoded
-
-    def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
-        return self.encode(goal, goal, start).mean

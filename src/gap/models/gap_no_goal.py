@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from gap.models.image_model import ImageModel, align
+from gap.models.image_model import ImageModel
 
 
 class GAPNoGoal(ImageModel):
@@ -22,16 +22,6 @@ class GAPNoGoal(ImageModel):
     conditioning = "start"
     predicts = "start residual s_0 - s_t"
     residual_target = True
-
-    def target(
-        self, frames: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
-    ) -> torch.Tensor:
-        return align(frames, start) - frames
-
-    def undo_target(
-        self, decoded: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
-    ) -> torch.Tensor:
-        return align(decoded, start) - decoded
 
     def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
         return self.encode(goal, goal, goal if start is None else start).mean

@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 
 from gap.errors import GapError
-from gap.models.base import LatentModel, LossOutput, float_images, repeat_rows
+from gap.models.base import LatentModel, LossInputs, LossOutput, float_images, repeat_rows
 from gap.models.blocks import Decoder, Encoder
 from gap.models.config import ModelConfig
 
@@ -21,7 +21,8 @@ class ImageModel(LatentModel):
     h = 0..H, where z_t is a reparameterised sample and z_{t+h} its dynamics rollout.
     """
 
-    residual_target: bool = False  # True where the target is a difference in [-1, 1]
+    # True where the target is the conditioning image minus the frame, a difference in [-1, 1]
+    residual_target: bool = False
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(config)
@@ -32,8 +33,9 @@ class ImageModel(LatentModel):
     def target(
         self, frames: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
     ) -> torch.Tensor:
-        """The decoder target for frames (B, S, 3, 64, 64); goal, start are (B, 3, 64, 64)."""
-        return frames
+        """The decoder target for frames (B, S, 3, 64, 64): the frames, or for a residual
+        model the conditioning image minus them; goal, start are (B, 3, 64, 64)."""
+        return self._residual(frames, goal, start) if self.residual_target else frames
 
     def prediction_to_image(
         self,
@@ -47,8 +49,15 @@ class ImageModel(LatentModel):
     def undo_target(
         self, decoded: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
     ) -> torch.Tensor:
-        """The inverse of `target`: the frame that a decoded prediction stands for."""
-        return decoded
+        """The inverse of `target`: the frame that a decoded prediction stands for (a residual
+        taken from the conditioning image undoes itself)."""
+        return self._residual(decoded, goal, start) if self.residual_target else decoded
+
+    def _residual(
+        self, images: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
+    ) -> torch.Tensor:
+        """The conditioning image minus ``images`` (B, [S,] 3, 64, 64)."""
+        return align(images, goal if self.conditioning == "goal" else start) - images
 
     def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
         return self.encode(goal, goal, start).mean
@@ -70,31 +79,17 @@ class ImageModel(LatentModel):
         decoded = self.decode(latents.reshape(batch * steps, -1))
         return decoded.reshape(batch, steps, *decoded.shape[1:])
 
-    def loss(
-        self,
-        frames: torch.Tensor,
-        actions: torch.Tensor,
-        goal: torch.Tensor,
-        start: torch.Tensor,
-        horizon: int,
-        generator: torch.Generator | None = None,
-        sample: bool = True,
-        kl_scale: float = 1.0,
-        history: torch.Tensor | None = None,
-        every_offset: bool = False,
-    ) -> LossOutput:
-        batch = frames.shape[0]
-        if not self.has_dynamics:
-            horizon = 0
-        if every_offset:
-            return self.every_offset_loss(
-                frames, actions, goal, start, horizon, generator, sample, kl_scale
-            )
+    def loss(self, inputs: LossInputs) -> LossOutput:
+        horizon = inputs.horizon if self.has_dynamics else 0
+        if inputs.every_offset:
+            return self.every_offset_loss(inputs, horizon)
+        frames, actions, goal, start = inputs.frames, inputs.actions, inputs.goal, inputs.start
+        generator, batch = inputs.generator, frames.shape[0]
         steps = horizon + 1
         posterior = self.encode(float_images(frames[:, 0]), goal, start)
-        z = posterior.rsample(generator) if sample else posterior.mean
+        z = posterior.rsample(generator) if inputs.sample else posterior.mean
         if horizon > 0:
-            rolled = self.rollout(z, actions[:, :horizon], history)
+            rolled = self.rollout(z, actions[:, :horizon], inputs.history)
             latents = torch.cat([z.unsqueeze(1), rolled], dim=1)
         else:
             latents = z.unsqueeze(1)
@@ -109,7 +104,7 @@ class ImageModel(LatentModel):
             image_loss = sse.mean()  # the paper's: the mean over h = 0..H
         else:
             image_loss = (sse[:, 0] + weight * sse[:, 1:].sum(1)).mean() / (1 + weight * horizon)
-        total = image_loss + kl_scale * self.config.beta * kl
+        total = image_loss + inputs.kl_scale * self.config.beta * kl
         terms = {"recon": sse[:, 0].mean().detach(), "kl": kl.detach()}
         if horizon > 0 and decoded_steps > 1:
             terms["pred"] = sse[:, 1:].mean().detach()
@@ -124,17 +119,7 @@ class ImageModel(LatentModel):
             terms["consistency"] = consistency.detach()
         return LossOutput(total, terms)
 
-    def every_offset_loss(
-        self,
-        frames: torch.Tensor,
-        actions: torch.Tensor,
-        goal: torch.Tensor,
-        start: torch.Tensor,
-        horizon: int,
-        generator: torch.Generator | None = None,
-        sample: bool = True,
-        kl_scale: float = 1.0,
-    ) -> LossOutput:
+    def every_offset_loss(self, inputs: LossInputs, horizon: int) -> LossOutput:
         """The authors' objective (train_gap.py L135-159), batched: frames (B, C, 3, 64, 64)
         and actions (B, C - 1, A) are whole chunks. Every frame is encoded with its sample's
         conditioning image; from each of the C - H start offsets a reparameterised sample is
@@ -147,13 +132,14 @@ class ImageModel(LatentModel):
                 "every start offset trains the authors' objective alone: no action"
                 " history and no consistency term"
             )
+        frames, actions, goal, start = inputs.frames, inputs.actions, inputs.goal, inputs.start
         batch, length = frames.shape[:2]
         offsets = length - horizon
         images = float_images(frames)
         posterior = self.encode(
             images.flatten(0, 1), repeat_rows(goal, length), repeat_rows(start, length)
         )
-        z = posterior.rsample(generator) if sample else posterior.mean
+        z = posterior.rsample(inputs.generator) if inputs.sample else posterior.mean
         starts = z.reshape(batch, length, -1)[:, :offsets].flatten(0, 1)
         latents = starts.unsqueeze(1)
         if horizon > 0:
@@ -166,7 +152,7 @@ class ImageModel(LatentModel):
         targets = self.target(images[:, index.to(images.device)], goal, start)
         sse = (decoded - targets).square().sum(dim=(2, 3, 4)).reshape(batch, offsets, -1)
         kl = posterior.kl_to_standard_normal().mean()
-        total = sse.mean() + kl_scale * self.config.beta * kl
+        total = sse.mean() + inputs.kl_scale * self.config.beta * kl
         terms = {"recon": sse[..., 0].mean().detach(), "kl": kl.detach()}
         if horizon > 0:
             terms["pred"] = sse[..., 1:].mean().detach()

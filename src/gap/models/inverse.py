@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from gap.errors import GapError
-from gap.models.base import LatentModel, LossOutput, float_images
+from gap.models.base import LatentModel, LossInputs, LossOutput, float_images
 from gap.models.blocks import INVERSE_FC, Encoder, he_init, mlp
 from gap.models.config import ModelConfig
 
@@ -50,21 +50,10 @@ class Inverse(LatentModel):
         """The inverse head: the action that takes z to z_next, (B, A)."""
         return self.inverse_head(torch.cat([z, z_next], dim=-1)).float()
 
-    def loss(
-        self,
-        frames: torch.Tensor,
-        actions: torch.Tensor,
-        goal: torch.Tensor,
-        start: torch.Tensor,
-        horizon: int,
-        generator: torch.Generator | None = None,
-        sample: bool = True,
-        kl_scale: float = 1.0,
-        history: torch.Tensor | None = None,
-        every_offset: bool = False,
-    ) -> LossOutput:
-        if every_offset:
+    def loss(self, inputs: LossInputs) -> LossOutput:
+        if inputs.every_offset:
             raise GapError("the inverse model trains on one start offset per sample")
+        frames, actions, horizon = inputs.frames, inputs.actions, inputs.horizon
         batch = frames.shape[0]
         transitions = horizon + 1
         posterior = self.encode(float_images(frames[:, : transitions + 1]).flatten(0, 1))
@@ -73,12 +62,12 @@ class Inverse(LatentModel):
         taken = actions[:, :transitions]
         predicted = self.predict_action(z[:, :-1], z[:, 1:])
         action_sse = (predicted - taken).square().sum(-1).mean()
-        rolled = self.rollout(mean[:, 0], taken, history)
+        rolled = self.rollout(mean[:, 0], taken, inputs.history)
         dyn_sse = (rolled - mean[:, 1:]).square().sum(-1)
         kl = posterior.kl_to_standard_normal().mean()
         config = self.config
         total = action_sse + config.inverse_dynamics_weight * dyn_sse.mean()
-        total = total + kl_scale * config.inverse_beta * kl
+        total = total + inputs.kl_scale * config.inverse_beta * kl
         spread = (mean - mean.mean(dim=(0, 1))).square().sum(-1).mean().clamp_min(1e-8)
         terms = {
             "action": action_sse.detach(),

@@ -22,6 +22,7 @@ import torch
 
 import gap.runs as ckpt
 from gap.data import load
+from gap.data.dataset import fingerprint
 from gap.errors import GapError
 from gap.models.registry import load_model
 from gap.rig.callbacks import RigCallback, read_eval_log
@@ -35,7 +36,7 @@ from gap.rig.sac import build_sac, load_sac
 from gap.training.presets import PRESETS
 from gap.training.runtime import resolve_device
 from gap.training.signals import stop_signals
-from gap.training.trainer import Trainer, TrainingInterrupted, check_env, dataset_fingerprint
+from gap.training.trainer import Trainer, TrainingInterrupted, check_env
 
 VAE_DIR = "vae"
 TIMING = "timing.json"
@@ -86,7 +87,9 @@ class RigTrainer:
         self.data_info = {
             "path": str(data_path),
             "env_id": self.env_id,
-            "fingerprint": dataset_fingerprint(self.dataset),
+            "fingerprint": fingerprint(
+                self.dataset.env_id, self.dataset.frames, self.dataset.actions
+            ),
         }
         self.own_vae = vae_run is None
         self.vae_run = self.run_dir / VAE_DIR if self.own_vae else Path(vae_run).resolve()

@@ -23,14 +23,15 @@ RESUMABLE_FIELDS = frozenset(
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything that determines a training run (the run directory stores it as JSON)."""
+    """Everything that determines a training run (the run directory stores it as JSON); the
+    defaults of the schedule are the paper's (`presets.paper`)."""
 
     model: str
     preset: str
-    iterations: int
-    batch_size: int
-    lr: float
-    adam_eps: float
+    iterations: int = 300_000
+    batch_size: int = 32
+    lr: float = 1e-4
+    adam_eps: float = 1e-4
     seed: int = 0
     device: str = "auto"
     precision: str = "auto"  # auto: bf16 autocast where the hardware has bf16, else fp32
@@ -46,15 +47,15 @@ class TrainConfig:
     kl_warmup: int = 1_000  # the KL weight ramps linearly from 0 over this many iterations
     episodes: int | None = None  # use only the first N episodes of the dataset (None: all)
     held_out_fraction: float = 0.1  # episodes kept out of training for the held-out error
-    eval_every: int = 2_000
-    eval_samples: int = 64
+    eval_every: int = 5_000
+    eval_samples: int = 128
     eval_horizon: int = 15  # held-out error is measured over this many predicted steps
-    checkpoint_every: int = 5_000
+    checkpoint_every: int = 10_000
     # Every N iterations a weights-only file snapshots/iter-NNNNNNN.pt that `gap eval
     # --iteration` plans with (0: none, every preset's), kept beside the one checkpoint
     snapshot_every: int = 0
-    log_every: int = 50
-    image_every: int = 5_000
+    log_every: int = 100
+    image_every: int = 10_000
     model_config: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:

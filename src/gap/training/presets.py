@@ -28,23 +28,7 @@ def paper(model: str) -> TrainConfig:
     without them training stalls on the mean target), and bf16 autocast where the hardware
     has it.
     """
-    return TrainConfig(
-        model=model,
-        preset="paper",
-        iterations=300_000,
-        batch_size=32,
-        lr=1e-4,
-        adam_eps=1e-4,
-        start_offsets="every",
-        horizon_every=50_000,
-        horizon_cap=10,
-        eval_every=5_000,
-        eval_samples=128,
-        checkpoint_every=10_000,
-        log_every=100,
-        image_every=10_000,
-        model_config=AUTHORS_MODEL,
-    )
+    return TrainConfig(model, "paper", start_offsets="every", model_config=AUTHORS_MODEL)
 
 
 # The objective of the quick preset, beyond the paper (docs/history.md, "Dynamics a planner
@@ -75,14 +59,11 @@ def quick(model: str) -> TrainConfig:
         model=model,
         preset="quick",
         iterations=5_000,
-        batch_size=32,
         lr=3e-4,
-        adam_eps=1e-4,
         horizon_every=150,
         horizon_cap=15,
         episodes=400,
         eval_every=500,
-        eval_samples=128,
         checkpoint_every=500,
         log_every=25,
         image_every=1_000,
@@ -129,7 +110,6 @@ def smoke(model: str) -> TrainConfig:
         iterations=6,
         batch_size=4,
         lr=1e-3,
-        adam_eps=1e-4,
         horizon_every=2,
         horizon_cap=2,
         kl_warmup=3,

@@ -19,7 +19,6 @@ comes from generators whose states the checkpoint stores, and evaluation consume
 
 from __future__ import annotations
 
-import hashlib
 import json
 import sys
 import time
@@ -33,10 +32,10 @@ import torch
 from tqdm import tqdm
 
 import gap.runs as ckpt
-from gap.data.dataset import Dataset
+from gap.data.dataset import Dataset, fingerprint
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
-from gap.models.base import LatentModel
+from gap.models.base import LatentModel, LossInputs
 from gap.models.registry import build_model
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
 from gap.training.config import TrainConfig, config_differences
@@ -58,16 +57,6 @@ class TrainResult:
     iteration: int
     metrics: dict[str, float] = field(default_factory=dict)
     resumed_from: int = 0
-
-
-def dataset_fingerprint(dataset: Dataset) -> str:
-    """A cheap identity of the data: env, shapes, the actions and the first frames."""
-    digest = hashlib.sha1()
-    digest.update(dataset.env_id.encode())
-    digest.update(repr((dataset.frames.shape, dataset.actions.shape)).encode())
-    digest.update(np.ascontiguousarray(dataset.actions).tobytes())
-    digest.update(np.ascontiguousarray(dataset.frames[:, 0]).tobytes())
-    return digest.hexdigest()[:16]
 
 
 def check_env(dataset: Dataset, expected_env: str | None) -> None:
@@ -155,7 +144,7 @@ class Trainer:
             "steps": dataset.steps,
             "train_episodes": train.num_episodes,
             "held_out_episodes": held_out.num_episodes,
-            "fingerprint": dataset_fingerprint(dataset),
+            "fingerprint": fingerprint(dataset.env_id, dataset.frames, dataset.actions),
         }
         if distributed is None:
             self.resumed_from = self._prepare_run_dir()
@@ -264,15 +253,17 @@ class Trainer:
         loss = self.model.loss if self._parallel_loss is None else self._parallel_loss
         with self.runtime.autocast():
             out = loss(
-                batch.frames,
-                batch.actions,
-                batch.goal,
-                batch.start,
-                horizon,
-                self.noise,
-                kl_scale=config.kl_scale(self.iteration),
-                history=batch.history,
-                every_offset=every_offset,
+                LossInputs(
+                    batch.frames,
+                    batch.actions,
+                    batch.goal,
+                    batch.start,
+                    horizon,
+                    self.noise,
+                    kl_scale=config.kl_scale(self.iteration),
+                    history=batch.history,
+                    every_offset=every_offset,
+                )
             )
         total = out.total.detach()
         if not bool(torch.isfinite(total)):

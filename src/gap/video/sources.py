@@ -10,10 +10,7 @@ trajectories.
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
-
-import numpy as np
 
 from gap.data import load
 from gap.errors import GapError
@@ -86,13 +83,3 @@ def load_held_out(
     path, window = _checked(path, format, window)
     test = read_bair(path, "test") if format == "bair" else _split(path, format)[1]
     return _windows(test, window, "held-out")
-
-
-def fingerprint(sequences: VideoSequences) -> str:
-    """A cheap identity of the data: source, shapes, actions and the first frames."""
-    digest = hashlib.sha1()
-    digest.update(sequences.source.encode())
-    digest.update(repr((sequences.frames.shape, sequences.actions.shape)).encode())
-    digest.update(np.ascontiguousarray(sequences.actions).tobytes())
-    digest.update(np.ascontiguousarray(sequences.frames[:, 0]).tobytes())
-    return digest.hexdigest()[:16]

@@ -30,13 +30,13 @@ import torch
 from tqdm import tqdm
 
 import gap.runs as ckpt
+from gap.data.dataset import fingerprint
 from gap.errors import GapError
 from gap.training.config import DEVICES, PRECISIONS, config_differences
 from gap.training.runtime import Runtime, resolve_runtime
 from gap.training.signals import stop_signals
 from gap.training.trainer import TrainingInterrupted
 from gap.video.datasets import VideoSequences, WindowSpec
-from gap.video.sources import fingerprint
 from gap.video.svg import SVGConfig, SVGModel, build_svg, make_optimizer
 
 RUN_KIND = "video"
@@ -44,16 +44,17 @@ RUN_KIND = "video"
 
 @dataclass(frozen=True)
 class VideoTrainConfig:
-    """Everything that determines a video training run (config.json stores it)."""
+    """Everything that determines a video training run (config.json stores it); the
+    defaults of the schedule are the paper's (`paper`)."""
 
     svg: SVGConfig
     preset: str
-    iterations: int
+    iterations: int = 180_000
     seed: int = 0
-    eval_every: int = 1_000
-    eval_windows: int = 64  # held-out windows scored (one prior sample each) for the TB MSE
-    checkpoint_every: int = 1_000
-    log_every: int = 50
+    eval_every: int = 3_000
+    eval_windows: int = 256  # held-out windows scored (one prior sample each) for the TB MSE
+    checkpoint_every: int = 3_000
+    log_every: int = 100
     device: str = "auto"
     precision: str = "auto"  # auto: bf16 autocast where the hardware has bf16, else fp32
 
@@ -92,15 +93,7 @@ def paper(variant: str, window: WindowSpec) -> VideoTrainConfig:
     beta 1e-4, Adam lr 2e-3, beta1 0.9) at batch 32, for a GPU. 180,000 iterations: the
     official ``train_svg_lp.py`` runs ``niter`` 300 epochs of ``epoch_size`` 600 iterations."""
     svg = SVGConfig(variant=variant, encoder="vgg", context=window.context, predict=window.predict)
-    return VideoTrainConfig(
-        svg=svg,
-        preset="paper",
-        iterations=180_000,
-        eval_every=3_000,
-        eval_windows=256,
-        checkpoint_every=3_000,
-        log_every=100,
-    )
+    return VideoTrainConfig(svg=svg, preset="paper")
 
 
 def quick(variant: str, window: WindowSpec) -> VideoTrainConfig:
@@ -294,8 +287,8 @@ class VideoTrainer:
             "source": train.source,
             "train_windows": len(train),
             "test_windows": len(test),
-            "train_fingerprint": fingerprint(train),
-            "test_fingerprint": fingerprint(test),
+            "train_fingerprint": fingerprint(train.source, train.frames, train.actions),
+            "test_fingerprint": fingerprint(test.source, test.frames, test.actions),
         }
         self.resumed_from = self._prepare_run_dir()
         self._saved_iteration = self.resumed_from
