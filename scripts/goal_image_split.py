@@ -22,9 +22,9 @@ from functools import partial
 
 from gap.envs import BlocksEnv, BlocksV1Env, DoorV2Env, DoorV3Env
 from gap.errors import GapError
-from gap.experiments.evaluate import build_planner, run_env_id
+from gap.experiments.evaluate import EvalConfig, batch_seeds, build_planner, run_env_id
 from gap.planning.cem import CEMConfig, make_generator
-from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
+from gap.planning.episodes import MPCConfig, run_episodes
 from gap.planning.oracle import SimulatorPlanner, pixel_frame_cost
 from gap.stats import wilson_interval
 
@@ -56,11 +56,11 @@ SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
 def success(planner, env_class, task: int, trials: int, mpc: MPCConfig, batch: int) -> str:
     """The planner's success on ``task`` in ``env_class``, with its Wilson interval."""
     generator = make_generator(0)
-    envs = [env_class(task=task) for _ in range(min(batch, trials))]
+    batches = batch_seeds(EvalConfig(task=task, trials=trials, batch=batch))
+    envs = [env_class(task=task) for _ in batches[0]]
     records = []
     try:
-        for first in range(0, trials, len(envs)):
-            seeds = [trial_seed(0, i) for i in range(first, min(first + len(envs), trials))]
+        for seeds in batches:
             records += run_episodes(envs[: len(seeds)], planner, seeds, mpc, generator)
     finally:
         for env in envs:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gap.commands import add_planning_options, config_from_args
+from gap.commands import config_from_args
+from gap.commands.eval import add_planning_options
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.experiments.diagnose import DiagnoseConfig, diagnose
 

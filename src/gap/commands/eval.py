@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gap.commands import add_planning_options, config_from_args
+from gap.commands import config_from_args
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.experiments import evaluate_ray
@@ -24,7 +24,9 @@ from gap.experiments.evaluate import (
 )
 from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
+from gap.planning.latent_mpc import COSTS, PRECISIONS
 from gap.runs import model_file
+from gap.training.config import DEVICES
 
 
 def default_output(run: str | None, oracle: bool, task: int, iteration: int | None = None) -> Path:
@@ -45,6 +47,36 @@ def output_folder(args: argparse.Namespace, iteration: int | None) -> Path:
         return default_output(args.run, args.oracle, args.task, iteration)
     several = args.iteration is not None and len(args.iteration) > 1
     return Path(args.out) / f"iter{iteration}" if several else Path(args.out)
+
+
+def add_planning_options(
+    parser: argparse.ArgumentParser, samples: int, precision: str, cost: str, replan_every: int
+) -> None:
+    """The latent planner's flags that `gap eval` and `gap diagnose` share, with defaults."""
+    parser.add_argument("--samples", type=int, default=samples, help="CEM samples")
+    parser.add_argument("--device", default="auto", choices=DEVICES)
+    parser.add_argument(
+        "--precision",
+        default=precision,
+        choices=PRECISIONS,
+        help="latent rollout precision: bf16 runs a compiled bfloat16 copy of the dynamics "
+        "(about 3x faster planning on a CPU with AMX; needs a C++ compiler)",
+    )
+    parser.add_argument(
+        "--cost",
+        default=cost,
+        choices=COSTS,
+        help="planning cost: latent (the paper's, mean over steps), latent-final (last step),"
+        " latent-ramp (step h of H weighted by h), image-final (decoded last frame to the"
+        " goal image) or image-blur (the same after a Gaussian blur of both)",
+    )
+    parser.add_argument(
+        "--replan-every",
+        type=int,
+        default=replan_every,
+        help="execute this many actions of each plan before replanning (the paper's 15: "
+        "replan once per 30-step episode; smaller is receding-horizon MPC)",
+    )
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

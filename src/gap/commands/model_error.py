@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gap.commands import DEVICES, config_from_args
+from gap.commands import config_from_args
 from gap.experiments.model_error import ModelErrorConfig, group_label, run_experiment, write_outputs
+from gap.training.config import DEVICES
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

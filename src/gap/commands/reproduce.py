@@ -6,7 +6,6 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from gap.commands import DEVICES
 from gap.errors import GapError
 from gap.models.registry import MODEL_NAMES
 from gap.planning.latent_mpc import COSTS
@@ -15,6 +14,7 @@ from gap.reproduction.pipeline import reproduce
 from gap.reproduction.presets import ALL_MODELS, PRESETS
 from gap.reproduction.stages import VideoData
 from gap.runs import read_json
+from gap.training.config import DEVICES
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
