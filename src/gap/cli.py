@@ -25,10 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "which link of a model's planning loop is weakest: its cost or its dynamics",
     ),
     "video": ("gap.commands.video", "Experiment 3: train SVG-LP / GAP video models and score them"),
-    "reproduce": (
-        "gap.commands.reproduce",
-        "the whole pipeline, resumable, ending in report.md",
-    ),
+    "reproduce": ("gap.commands.reproduce", "the whole pipeline, resumable, ending in report.md"),
 }
 
 

@@ -19,9 +19,7 @@ def atomic_open(path: str | Path, binary: bool = False) -> Iterator[IO[Any]]:
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(
-            temporary, "wb" if binary else "w", **({} if binary else {"newline": ""})
-        ) as file:
+        with open(temporary, "wb" if binary else "w", newline=None if binary else "") as file:
             yield file
             file.flush()
             os.fsync(file.fileno())

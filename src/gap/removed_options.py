@@ -1,14 +1,10 @@
 """Options removed from gap after they measured no gain (docs/history.md, "Options removed,
 and what they measured"); the code that had them is at commit 92fc029.
 
-Every table of their fields is here, each field with the value that meant its option was
-off. Two policies read them:
-
-- `refuse_removed_fields` (run folders and checkpoints): at the off value the field is
-  dropped and the folder loads and resumes as before; any other value is refused in one line;
-- `drop_fields_left_off` (stored evaluations and diagnoses): fields at their off value are
-  dropped, any other value stays, so that the stored config matches none gap writes now
-  and the stage runs again.
+Each table maps a removed field to the value that meant its option was off. Run folders
+and checkpoints drop a field at that value and refuse any other (`refuse_removed_fields`);
+stored evaluations and diagnoses keep any other (`drop_fields_left_off`), so that they match
+no config gap writes now and their stage runs again.
 """
 
 from __future__ import annotations

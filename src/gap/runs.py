@@ -1,10 +1,8 @@
-"""The run folder's format, one place for it: its file names, atomic writes, checkpoints,
-weight snapshots, the resolved config with the git commit (`prepare_run_dir`), and reading
-any of them back with one clear line when the file is damaged.
+"""The run folder's format: file names, atomic writes, checkpoints, weight snapshots, the
+resolved config with the git commit (`prepare_run_dir`), and one clear line on a damaged file.
 
-A latent model's run folder (`gap train`) holds ``config.json``, ``checkpoint.pt``,
-``metrics.json`` and ``metrics.jsonl`` (held-out evaluations), ``snapshots/`` and ``tb/``;
-a RIG run and a video model's run keep the same ``config.json`` and ``checkpoint.pt`` names.
+A `gap train` run holds ``config.json``, ``checkpoint.pt``, ``metrics.json``, ``metrics.jsonl``
+(held-out evaluations), ``snapshots/`` and ``tb/``; RIG and video runs share the first two.
 """
 
 from __future__ import annotations
@@ -79,8 +77,7 @@ def model_file(run_dir: Path, iteration: int | None = None) -> Path:
 
 
 def write_json(path: Path, values: dict[str, Any]) -> None:
-    text = json.dumps(values, indent=2, sort_keys=True) + "\n"
-    write_text(path, text)
+    write_text(path, json.dumps(values, indent=2, sort_keys=True) + "\n")
 
 
 def read_json(path: Path) -> dict[str, Any]:
@@ -168,15 +165,13 @@ def prepare_run_dir(
 
 def git_commit() -> str:
     """The commit of the checkout this package runs from ("unknown" outside a git repo)."""
-    here = Path(__file__).resolve().parent
     try:
         result = subprocess.run(
             ["git", "rev-parse", "HEAD"],
-            cwd=here,
+            cwd=Path(__file__).resolve().parent,
             capture_output=True,
             text=True,
             timeout=10,
-            check=False,
         )
     except (OSError, subprocess.SubprocessError):
         return "unknown"

@@ -17,11 +17,8 @@ def standard_error(values: np.ndarray) -> float:
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
-    """The Wilson score interval for a binomial rate; ``z = 1.96`` gives 95 %.
-
-    Unlike the normal approximation it stays inside [0, 1] and is sensible at 0 or ``trials``
-    successes.
-    """
+    """The Wilson score interval for a binomial rate (``z = 1.96``: 95 %); unlike the normal
+    approximation it stays inside [0, 1] and is sensible at 0 or ``trials`` successes."""
     if trials < 1:
         raise ValueError(f"trials must be at least 1, got {trials}")
     if not 0 <= successes <= trials:
@@ -36,12 +33,9 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
 
 
 def mcnemar_exact(only_first: int, only_second: int) -> float:
-    """Two-sided exact McNemar p-value for two planners run on the same trials.
-
-    ``only_first`` and ``only_second`` count the trials that only one of them solved (the
-    discordant pairs); trials both or neither solved carry no information about which is
-    better. Under the null each discordant trial is a fair coin, so this is a binomial test.
-    """
+    """Two-sided exact McNemar p-value for two planners run on the same trials: a binomial
+    test of the discordant pairs ``only_first`` and ``only_second`` (the trials only one of
+    them solved), each a fair coin under the null."""
     if only_first < 0 or only_second < 0:
         raise ValueError(f"counts must be non-negative, got {only_first} and {only_second}")
     from scipy.stats import binomtest  # scipy.stats takes a while to import; only here

@@ -30,12 +30,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.against is not None:
-        first, second = ([load_evaluation(f) for f in g] for g in (args.evaluations, args.against))
-        print("\n".join(runs_table(first, second)))
-        return 0
-    if len(args.evaluations) < 2:
+    if args.against is None and len(args.evaluations) < 2:
         raise GapError("give at least two `gap eval` output folders to compare")
-    evaluations = [load_evaluation(folder) for folder in args.evaluations]
-    print("\n".join(comparison_table(evaluations)))
+    first = [load_evaluation(folder) for folder in args.evaluations]
+    if args.against is None:
+        print("\n".join(comparison_table(first)))
+    else:
+        print("\n".join(runs_table(first, [load_evaluation(f) for f in args.against])))
     return 0

@@ -34,11 +34,8 @@ def default_output(run: str | None, oracle: bool, task: int, iteration: int | No
     .../taskN-oracle or out/oracle/taskN for the oracle."""
     if run is None:
         return Path("out") / "oracle" / f"task{task}"
-    if oracle:
-        return Path(run) / "eval" / f"task{task}-oracle"
-    return (
-        Path(run) / "eval" / (f"task{task}" if iteration is None else f"task{task}-iter{iteration}")
-    )
+    suffix = "-oracle" if oracle else "" if iteration is None else f"-iter{iteration}"
+    return Path(run) / "eval" / f"task{task}{suffix}"
 
 
 def output_folder(args: argparse.Namespace, iteration: int | None) -> Path:
@@ -134,8 +131,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def cem_from_args(args: argparse.Namespace) -> CEMConfig:
-    """The planner's CEM settings from `--plan-horizon`, `--samples`, `--cem-iterations`,
-    and `--elites`."""
+    """The CEM settings from `--plan-horizon`, `--samples`, `--cem-iterations`, `--elites`."""
     try:
         return CEMConfig(
             horizon=args.plan_horizon,

@@ -114,13 +114,8 @@ def run(args: argparse.Namespace) -> int:
     saved = folder.preset
     if saved.is_file() and read_json(saved).get("name") != args.preset:
         raise GapError(f"{out} holds a reproduction with another preset; use another --out")
-    preset = PRESETS[args.preset]
-    if args.models:
-        preset = replace(preset, models=args.models)
-    if args.cost:
-        preset = replace(preset, cost=args.cost)
-    if args.seeds:
-        preset = replace(preset, seeds=args.seeds)
+    overrides = {"models": args.models, "cost": args.cost, "seeds": args.seeds}
+    preset = replace(PRESETS[args.preset], **{k: v for k, v in overrides.items() if v})
     if args.tasks:
         diagnosed = tuple(t for t in preset.diagnose_tasks if t in args.tasks)
         preset = replace(preset, tasks=args.tasks, diagnose_tasks=diagnosed)

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from gap.commands import config_from_args
 from gap.errors import GapError
 from gap.experiments.theorem import (
     DEFAULT_EPS,
@@ -38,14 +39,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        task = NavigationTask(horizon=args.horizon, max_action=args.max_action)
-        config = StudyConfig(
-            trials=args.trials,
-            candidates=args.candidates,
-            eps=tuple(args.eps),
-            seed=args.seed,
-            task=task,
-        )
+        task = config_from_args(NavigationTask, args)
+        config = config_from_args(StudyConfig, args, eps=tuple(args.eps), task=task)
     except ValueError as error:
         raise GapError(str(error)) from None
     out: Path = args.out

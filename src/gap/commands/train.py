@@ -29,11 +29,6 @@ RIG = ("rig",)  # a VAE, then SAC in its latent space (gap.rig)
 EVERY = (*LATENT, *RIG)
 
 
-def switch(value: str | None) -> bool | None:
-    """An on/off flag as a bool; None where it was not given."""
-    return None if value is None else value == "on"
-
-
 @dataclass(frozen=True)
 class Option:
     """One `gap train` flag: how it is parsed, which models use it and which field it sets.
@@ -99,11 +94,7 @@ OPTIONS: tuple[Option, ...] = (
         "--seed", "seed for initialisation, batches and noise", train="seed", rig="seed", type=int
     ),
     Option(
-        "--device",
-        "auto picks cuda when available",
-        train="device",
-        rig="device",
-        choices=DEVICES,
+        "--device", "auto picks cuda when available", train="device", rig="device", choices=DEVICES
     ),
     Option(
         "--precision",
@@ -181,7 +172,7 @@ OPTIONS: tuple[Option, ...] = (
         LATENT,
         model_config="residual_dynamics",
         choices=("on", "off"),
-        convert=switch,
+        convert=lambda value: value == "on",
     ),
     Option(
         "--dynamics-init-scale",
@@ -319,15 +310,15 @@ def train(context, config, data_path: str, out: str, expected_env: str | None, p
 
 def run(args: argparse.Namespace) -> int:
     refuse_flags_that_do_not_apply(args)
+    expected_env = ENV_IDS.get(args.env, args.env) if args.env else None
     if args.model == "rig":
-        return _run_rig(args)
+        return _run_rig(args, expected_env)
     config = build_config(args)
     check_nproc(args.nproc, config.device)
     if config.batch_size % args.nproc:
         raise GapError(
             f"the batch of {config.batch_size} does not split evenly over --nproc {args.nproc}"
         )
-    expected_env = ENV_IDS.get(args.env, args.env) if args.env else None
     job = (config, str(args.data), args.out, expected_env, not args.no_progress)
     result = train(None, *job) if args.nproc == 1 else spawn(args.nproc, config.device, train, *job)
     summary = ", ".join(f"{k}={v:.4g}" for k, v in result.metrics.items() if k != "iteration")
@@ -335,23 +326,22 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_rig(args: argparse.Namespace) -> int:
+def _run_rig(args: argparse.Namespace, expected_env: str | None) -> int:
     """RIG: the VAE (the VAE flags of `OPTIONS` apply to it) and then SAC in the live scene."""
     # imported here only: SAC trains in the live scene, which brings MuJoCo, and training a
     # latent model must run where MuJoCo cannot (tests/test_scaleout.py)
     from gap.rig.train import RigTrainer
 
     config, vae_overrides = build_rig_config(args)
-    trainer = RigTrainer(
+    result = RigTrainer(
         config,
         args.data,
         args.out,
         vae_run=args.vae,
         vae_overrides=vae_overrides,
-        expected_env=ENV_IDS.get(args.env, args.env) if args.env else None,
+        expected_env=expected_env,
         progress=not args.no_progress,
-    )
-    result = trainer.run()
+    ).run()
     rate = result.timing.get("steps_per_s")
     speed = f" at {rate:.0f} steps/s" if rate else ""
     print(f"trained rig to step {result.steps}{speed} in {args.out}")

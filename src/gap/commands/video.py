@@ -19,9 +19,8 @@ from gap.video.train import PRESETS, VideoTrainer, read_run, with_data
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Add the ``train`` and ``error`` subcommands to the ``video`` command's parser."""
     sub = parser.add_subparsers(dest="video_command", required=True, metavar="SUBCOMMAND")
-    train = sub.add_parser(
-        "train", help="train one SVG-LP variant", description="train one SVG-LP variant"
-    )
+    text = "train one SVG-LP variant"
+    train = sub.add_parser("train", help=text, description=text)
     train.add_argument("--data", required=True, help="a `gap collect` dataset, BAIR or RoboNet")
     train.add_argument("--format", required=True, choices=FORMATS, help="how --data is stored")
     train.add_argument("--model", required=True, choices=tuple(VARIANTS), help="the variant")
@@ -37,11 +36,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     train.add_argument("--no-progress", action="store_true", help="no progress bar")
     train.set_defaults(video_run=run_train)
 
-    error = sub.add_parser(
-        "error",
-        help="per-step MSE, PSNR and SSIM on held-out windows (Fig. 8, 9)",
-        description="per-step MSE, PSNR and SSIM on held-out windows (Fig. 8, 9)",
-    )
+    text = "per-step MSE, PSNR and SSIM on held-out windows (Fig. 8, 9)"
+    error = sub.add_parser("error", help=text, description=text)
     error.add_argument("--runs", nargs="+", required=True, help="video run directories")
     error.add_argument("--out", required=True, help="folder for the CSV and the figures")
     error.add_argument("--samples", type=int, default=10, help="prior samples per window")

@@ -1,13 +1,11 @@
 """Random-policy data collection in parallel worker processes, crash-safe and resumable.
 
-Episodes are collected in shards by W worker processes (one worker: in the calling
-process). Each finished shard is written atomically into ``<out>.partial/``; when all are
-done they are packed into a Minari dataset at ``<out>.tmp`` which is then renamed to
-``<out>``. An interrupted run (Ctrl-C or kill -9) therefore never leaves a dataset under the
-final name, and rerunning the same command resumes from the shards already written. Episode
-``i`` is seeded from (seed, i) alone, so the data do not depend on the number of workers,
-nor on whether Ray tasks collected them (``collect(..., ray=ADDRESS)``: one task per shard,
-the shards written here as they come back).
+W worker processes (one: the calling process) or Ray tasks (``ray=ADDRESS``) collect shards
+of episodes, each written atomically into ``<out>.partial/``; the finished shards are packed
+into a Minari dataset at ``<out>.tmp``, then renamed to ``<out>``. An interrupted run (Ctrl-C
+or kill -9) never leaves a dataset under the final name; rerunning it resumes from the
+shards written. Episode ``i`` is seeded from (seed, i) alone, so the data do not depend on
+the number of workers, nor on whether Ray tasks collected them.
 """
 
 from __future__ import annotations
@@ -28,7 +26,7 @@ from tqdm import tqdm
 
 import gap.envs  # noqa: F401  (registers the environments in this worker)
 from gap.data.storage import write_dataset
-from gap.envs import ENV_IDS, KNOWN_ENV_IDS
+from gap.env_ids import ENV_IDS, KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.files import atomic_open
 from gap.scaleout.ray_cluster import RETRIES, cluster, cpus, get
@@ -115,11 +113,7 @@ def collect_shard(env_id: str, seed: int, start: int, stop: int, steps: int):
         episodes = [collect_episode(env, episode_seed(seed, i), steps) for i in range(start, stop)]
     finally:
         env.close()
-    arrays = {
-        "seed": np.stack([e["seed"] for e in episodes]),
-        "frames": np.stack([e["frames"] for e in episodes]),
-        "actions": np.stack([e["actions"] for e in episodes]),
-    }
+    arrays = {key: np.stack([e[key] for e in episodes]) for key in ("seed", "frames", "actions")}
     for key in episodes[0]["states"]:
         arrays[f"state/{key}"] = np.stack([e["states"][key] for e in episodes])
     return arrays
@@ -182,24 +176,17 @@ def collect(
     _prepare_partial(partial, config)
     shutil.rmtree(temporary, ignore_errors=True)
 
+    shard = config.shard_episodes
     jobs = [
-        (
-            config.env_id,
-            config.seed,
-            a,
-            min(a + config.shard_episodes, config.episodes),
-            config.steps,
-            str(partial),
-        )
-        for a in range(0, config.episodes, config.shard_episodes)
+        (config.env_id, config.seed, a, min(a + shard, config.episodes), config.steps, str(partial))
+        for a in range(0, config.episodes, shard)
         if not (partial / f"shard_{a:07d}.npz").exists()
     ]
     workers = min(config.workers, len(jobs))
     total_frames = config.episodes * (config.steps + 1)
     done_frames = total_frames - sum((job[3] - job[2]) * (config.steps + 1) for job in jobs)
-    connection = contextlib.nullcontext()
-    if jobs and ray is not None:  # connect first: an unreachable cluster fails before the bar
-        connection = cluster(ray)
+    # connect first: an unreachable cluster fails before the bar
+    connection = cluster(ray) if jobs and ray is not None else contextlib.nullcontext()
     with (
         connection,
         tqdm(

@@ -24,12 +24,7 @@ ACTION_SPACE = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
 METADATA_FILE = "metadata.json"
 
 
-def write_dataset(
-    path: Path,
-    env_id: str,
-    episodes,
-    description: str,
-) -> None:
+def write_dataset(path: Path, env_id: str, episodes, description: str) -> None:
     """Write episodes (dicts of frames, actions, states) of the uniform random policy as a
     new Minari dataset at ``path``.
 
@@ -39,6 +34,7 @@ def write_dataset(
     the raw size). Minari and h5py read the result transparently.
     """
     import h5py
+    import minari
     from minari.dataset.minari_storage import MinariStorage
 
     path = Path(path).resolve()  # Minari joins relative paths onto themselves
@@ -76,19 +72,13 @@ def write_dataset(
             "env_id": env_id,
             "algorithm_name": "uniform random policy",
             "description": description,
-            "minari_version": _minari_version(),
+            "minari_version": minari.__version__,
         }
     )
 
 
 def _write_array(group, name: str, array: np.ndarray) -> None:
     group.create_dataset(name, data=array, chunks=array.shape, compression="lzf")
-
-
-def _minari_version() -> str:
-    import minari
-
-    return minari.__version__
 
 
 def load(path: str | Path) -> Dataset:
@@ -98,8 +88,7 @@ def load(path: str | Path) -> Dataset:
         raise GapError(f"{path} is not a dataset (no {METADATA_FILE}); run `gap collect` first")
     try:
         metadata = json.loads((path / METADATA_FILE).read_text())
-        env_id = metadata["env_id"]
-        return _read_episodes(path, env_id, int(metadata["total_episodes"]))
+        return _read_episodes(path, metadata["env_id"], int(metadata["total_episodes"]))
     except GapError:
         raise
     except Exception as error:  # h5py, json and key errors all mean the same to a user
@@ -119,11 +108,8 @@ def _read_episodes(path: Path, env_id: str, total: int) -> Dataset:
         frames = np.empty((total, steps + 1, IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
         actions = np.empty((total, steps, 4), np.float32)
         reset_seeds = np.empty(total, np.int64)
-        state_keys = list(first["infos"].keys())
-        states = {
-            k: np.empty((total, *first["infos"][k].shape), first["infos"][k].dtype)
-            for k in state_keys
-        }
+        infos = first["infos"]
+        states = {k: np.empty((total, *infos[k].shape), infos[k].dtype) for k in infos}
         for e in range(total):
             group = file[f"episode_{e}"]
             if group["actions"].shape[0] != steps:
@@ -131,6 +117,6 @@ def _read_episodes(path: Path, env_id: str, total: int) -> Dataset:
             group["observations"].read_direct(frames[e])
             group["actions"].read_direct(actions[e])
             reset_seeds[e] = int(group.attrs["seed"])
-            for k in state_keys:
+            for k in states:
                 group["infos"][k].read_direct(states[k][e])
     return Dataset(env_id, frames, actions, states, reset_seeds)

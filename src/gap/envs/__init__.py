@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from gap.env_ids import ENV_IDS, KNOWN_ENV_IDS, SCENE_VERSIONS, TASK_ENV
+from gap.env_ids import ENV_IDS, SCENE_VERSIONS, TASK_ENV
 from gap.envs.blocks import BlocksEnv, BlocksV1Env
 from gap.envs.door import DoorEnv, DoorV2Env, DoorV3Env
-from gap.envs.sawyer_env import SawyerGoalEnv, SimState
+from gap.envs.sawyer_env import SawyerGoalEnv
 
 ENV_CLASSES: dict[str, type[SawyerGoalEnv]] = {
     env.env_id: env for env in (BlocksEnv, BlocksV1Env, DoorEnv, DoorV2Env, DoorV3Env)
@@ -35,20 +35,3 @@ def make_task_env(task: int, env_id: str | None = None) -> SawyerGoalEnv:
             f"task {task} is played in {' or '.join(SCENE_VERSIONS[scene])}, not {env_id}"
         )
     return gym.make(env_id, task=task).unwrapped
-
-
-__all__ = [
-    "ENV_CLASSES",
-    "ENV_IDS",
-    "KNOWN_ENV_IDS",
-    "BlocksEnv",
-    "BlocksV1Env",
-    "DoorEnv",
-    "DoorV2Env",
-    "DoorV3Env",
-    "SCENE_VERSIONS",
-    "TASK_ENV",
-    "SawyerGoalEnv",
-    "SimState",
-    "make_task_env",
-]

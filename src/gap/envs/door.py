@@ -29,20 +29,14 @@ def goal_hand_position(goal: float, start: float, door: DoorGeometry = DOOR_V1) 
 
 class DoorEnv(SawyerGoalEnv):
     """Swing a door to the angle shown in a goal image (0 closed, -pi/2 fully open): the
-    first door scene, ``gap/Door-v1``, kept so that its datasets and runs evaluate as they
-    did (`DoorV2Env` is the current one).
+    first door scene, ``gap/Door-v1``, kept so that its datasets and runs evaluate as they did.
 
-    ``task=None``: goal angle U[-pi/2, 0], start -pi/3 (data collection). ``task=3`` (close):
-    goal 0, start U[-pi/2, -pi/3]. ``task=4`` (open): goal -pi/2, start U[-pi/3, 0].
-    Success: within pi/6 of the goal angle (``info["successes"]`` adds the authors' code's
-    test, squared error under pi/6). The blocks start at offsets x U[-.2, .2], y U[-.2, 0]
-    and are settled 100 steps. The goal image shows the door at the goal angle with the
-    hand against it where pushing it there ends (`goal_hand_position`), as the last frame
-    of a successful episode would. The hand moves by action/20 per step with its height
-    fixed (fingertips at the tabletop), x in [-.3, .3], y in [.4, 1.0]. Here the door opens
-    away from the arm and its panel runs from the hinge past the hand's start, so closing
-    it means reaching round behind its free end, and the brown panel is hard to tell from
-    the table (docs/envs.md).
+    ``task=None`` is the data reset, Task 3 closes the door, Task 4 opens it (`_reset_layout`
+    draws their angles). Success: within pi/6 of the goal angle (``info["successes"]`` adds
+    the authors' code's test, squared error under pi/6). The goal image shows the hand
+    against the door where pushing it there ends (`goal_hand_position`). The panel runs from
+    the hinge past the hand's start, so closing it means reaching round behind its free end,
+    and the brown panel is hard to tell from the table (docs/envs.md).
     """
 
     scene = "door"
@@ -127,14 +121,11 @@ class DoorEnv(SawyerGoalEnv):
 class DoorV2Env(DoorEnv):
     """``gap/Door-v2``: the door tasks of `DoorEnv` in a scene an image cost can see.
 
-    The hinge sits at (-0.08, 0.72), left of the hand's start, and the closed 0.25 m panel
-    runs from it along -x, so the door still opens away from the arm but the hand starts
-    beyond the hinge: opening is a push on the panel's near face, closing one on its far
-    face, and neither needs to reach round the free end. The panel is white, and a 0.24 m
-    plate on its top edge (visual only: the physics is the panel's) shows the door to the
-    steep camera as a broad bar at every angle. The goal image's hand rests halfway along
-    the panel (Door-v1: 0.8 of the way). Tasks, angles, thresholds, the hand's range and
-    the camera are those of Door-v1 (docs/envs.md).
+    The closed 0.25 m panel runs along -x from a hinge at (-0.08, 0.72), so the hand starts
+    beyond the hinge: opening pushes the panel's near face, closing its far face, neither
+    round the free end. The panel is white, with a 0.24 m visual-only plate on its top edge
+    that the steep camera sees as a bar at every angle; the goal image's hand rests halfway
+    along it (Door-v1: 0.8). All else is Door-v1's (docs/envs.md).
     """
 
     env_id = "gap/Door-v2"

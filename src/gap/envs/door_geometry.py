@@ -53,10 +53,8 @@ class DoorGeometry:
 DOOR_V1 = DoorGeometry(
     hinge=(-0.15, 0.72), half_length=0.15, pointing=1, rgba=(0.65, 0.42, 0.2, 1.0)
 )
-# Door-v2 (docs/envs.md): the closed panel runs from the hinge along -x, away from the hand's
-# start, so that the hand starts beyond the hinge and both tasks are straight pushes; a
-# white panel with a 0.24 m top plate, which the camera sees at every angle; the goal
-# image's hand halfway along the panel (0.8 of the way let more trials end on a lure).
+# Door-v2's door (`DoorV2Env`, docs/envs.md); its goal image's hand rests halfway along the
+# panel because 0.8 of the way let more trials end on a lure.
 DOOR_V2 = DoorGeometry(
     hinge=(-0.08, 0.72),
     half_length=0.125,

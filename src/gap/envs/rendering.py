@@ -17,7 +17,6 @@ _OFF_FLAGS = (
     mujoco.mjtRndFlag.mjRND_FOG,
 )
 
-
 _LIVE_RENDERERS: weakref.WeakSet[FrameRenderer] = weakref.WeakSet()
 
 

@@ -193,11 +193,8 @@ class SawyerGoalEnv(gym.Env):
         self._steps += 1
 
     def simulate(self, actions: np.ndarray) -> float:
-        """Apply actions (H, 4) without rendering and return the final :meth:`task_cost`.
-
-        The fast path for planners that score candidates in the true simulator; pair it
-        with :meth:`get_sim_state` / :meth:`set_sim_state`.
-        """
+        """Apply actions (H, 4) without rendering and return the final :meth:`task_cost`: the
+        oracle's fast path, with :meth:`get_sim_state` / :meth:`set_sim_state`."""
         for action in np.asarray(actions, dtype=np.float64):
             self._apply_action(action)
         return self.task_cost()

@@ -177,12 +177,10 @@ def _read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def light_visual_meshes(spec: mujoco.MjSpec, keep: float = VISUAL_MESH_KEEP) -> None:
     """Simplify every visual mesh of more than `_SIMPLIFY_ABOVE` faces to ``keep`` of them.
 
-    The Sawyer's 67,000 triangles are most of a software-rendered frame (6.6 of 8.0 ms on
-    Mesa's llvmpipe; 2.9 ms simplified), though at 64x64 a link is a few hundred pixels.
-    Quadric decimation (fast-simplification) keeps the silhouettes; only the arm's shading
-    changes. A geom that collides keeps its full mesh, hidden from the camera (group 3), and
-    gets a visual twin with the simplified one, so the physics is the same as with the full
-    meshes.
+    The Sawyer's 67,000 triangles are most of a software-rendered frame (docs/envs.md, "The
+    arm's meshes"); quadric decimation keeps the silhouettes. A geom that collides keeps its
+    full mesh, hidden from the camera (group 3), beside a visual twin with the simplified
+    one, so the physics is that of the full meshes.
     """
     import fast_simplification
 

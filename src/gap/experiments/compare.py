@@ -61,13 +61,8 @@ def load_evaluation(folder: Path) -> Evaluation:
     if not successes:
         raise GapError(f"{table} has no trials")
     run = summary.get("model", {}).get("run")
-    return Evaluation(
-        folder,
-        int(summary["task"]),
-        str(summary["planner"]),
-        successes,
-        None if run is None else Path(run),
-    )
+    run = None if run is None else Path(run)
+    return Evaluation(folder, int(summary["task"]), str(summary["planner"]), successes, run)
 
 
 def by_run(evaluations: list[Evaluation]) -> dict[Path, list[Evaluation]]:
@@ -108,11 +103,8 @@ def comparison_table(evaluations: list[Evaluation]) -> list[str]:
     for evaluation in evaluations:
         solved, trials = sum(evaluation.successes.values()), len(evaluation.successes)
         low, high = wilson_interval(solved, trials)
-        cells = [
-            str(evaluation.folder),
-            evaluation.planner,
-            f"{solved / trials:.0%} [{low:.0%}, {high:.0%}]",
-        ]
+        rate = f"{solved / trials:.0%} [{low:.0%}, {high:.0%}]"
+        cells = [str(evaluation.folder), evaluation.planner, rate]
         if evaluation is reference:
             cells += ["-", "-", "-"]
         else:

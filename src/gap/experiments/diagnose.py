@@ -13,15 +13,14 @@ with the same trial seeds and the same CEM settings in every planning row:
   final frame (``|mu(s_H) - z_g|^2``): the model's cost with perfect dynamics;
 - ``<model>``: the model's own dynamics and planning cost (what `gap eval` does).
 
-Beside the rows it probes the dynamics on random action sequences from the task's start
-states: per-step latent error of rollouts against the encoder's posterior means of the true
-frames (and against copying z_t), the prediction error with true against shuffled actions,
-and the rank correlation of the predicted planning cost with the true final task distance
-(and of the encoder's cost on the true final frames). The same random sequences give the
-pixel cost's rank correlation with the task distance: a scene whose goal image does not
-show the task is named as such. Without ``--run`` only the simulator rows and that scene
-check run. Writes ``diagnose.csv``,
-``summary.json``, ``diagnose.png`` and ``verdict.txt``: a few lines on the weakest link.
+Beside the rows it probes the dynamics on random action sequences from the task's start states:
+per-step latent error of rollouts against the encoder's posterior means of the true frames (and
+against copying z_t), the prediction error with true against shuffled actions, and the rank
+correlation of the predicted planning cost (and of the encoder's cost on the true final frames)
+with the true final task distance. The same sequences give the pixel cost's rank correlation
+with the task distance: a scene whose goal image does not show the task is named as such.
+Without ``--run`` only the simulator rows and that scene check run. Writes ``diagnose.csv``,
+``summary.json``, ``diagnose.png`` and ``verdict.txt`` (a few lines on the weakest link).
 """
 
 from __future__ import annotations
@@ -206,15 +205,9 @@ def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> di
         finally:
             planner.close()
     for label, model in models.items():
-        learned = learned_planner(model, cem_config, config, device)
-        folder = out / f"learned-{label}"
-        rows[label] = _run_row(learned, label, config, folder, 50, config.cost)
+        learned = LatentPlanner(model, cem_config, device, config.precision, config.cost)
+        rows[label] = _run_row(learned, label, config, out / f"learned-{label}", 50, config.cost)
     return rows
-
-
-def learned_planner(model, cem_config, config: DiagnoseConfig, device):
-    """Latent MPC with the model's dynamics and ``config.cost``."""
-    return LatentPlanner(model, cem_config, device, config.precision, config.cost)
 
 
 # ---- dynamics probes ----------------------------------------------------------------------
@@ -245,7 +238,7 @@ def probe_models(
     horizon = CEMConfig.horizon
     sums: dict[str, dict[str, list]] = {label: {} for label in models}
     planners = {
-        label: learned_planner(model, CEMConfig(), config, device)
+        label: LatentPlanner(model, CEMConfig(), device, config.precision, config.cost)
         for label, model in models.items()
     }
     try:
@@ -273,27 +266,19 @@ def probe_models(
                     **_sequence_probes(model, cost, actions, all_frames, start, goal, device),
                     **_plan_probe(model, cost, env, snapshot, observation, cem_config, generator),
                 }
-                found["cost_rho"] = _spearman(found.pop("predicted"), true_costs)
-                found["encoder_rho"] = _spearman(found.pop("encoder_costs"), true_costs)
+                found["cost_spearman"] = _spearman(found.pop("predicted"), true_costs)
+                found["encoder_spearman"] = _spearman(found.pop("encoder_costs"), true_costs)
                 for key, value in found.items():
                     sums[label].setdefault(key, []).append(value)
     finally:
         env.close()
-    scene = SceneCheck(float(np.mean(pixel_rho)), float(np.mean(blurred_rho)))
-    return {
-        label: Probes(
-            latent_rollout=np.mean(r["rollout"], axis=0),
-            latent_copy=np.mean(r["copy"], axis=0),
-            true_actions=np.mean(r["true"], axis=0),
-            shuffled_actions=np.mean(r["shuffled"], axis=0),
-            action_space=r["space"][0],
-            cost_spearman=float(np.mean(r["cost_rho"])),
-            encoder_spearman=float(np.mean(r["encoder_rho"])),
-            plan_rollout=np.mean(r["plan_rollout"], axis=0),
-            plan_copy=np.mean(r["plan_copy"], axis=0),
-        )
-        for label, r in sums.items()
-    }, scene
+    probes = {}
+    for label, found in sums.items():  # each probe's mean over the starts
+        space = found.pop("action_space")[0]
+        means = {key: np.mean(values, axis=0) for key, values in found.items()}
+        spearman = {key: float(means.pop(key)) for key in ("cost_spearman", "encoder_spearman")}
+        probes[label] = Probes(action_space=space, **means, **spearman)
+    return probes, SceneCheck(float(np.mean(pixel_rho)), float(np.mean(blurred_rho)))
 
 
 def _sequence_probes(model, cost, actions, all_frames, start, goal, device) -> dict:
@@ -316,11 +301,11 @@ def _sequence_probes(model, cost, actions, all_frames, start, goal, device) -> d
         z_goal = model.goal_latent(goals[:1], starts[:1])
         encoder_costs.append((means - z_goal).square().mean(-1).cpu().numpy())
     return {
-        "rollout": torch.stack([e.rollout for e in latent]).mean(0).numpy(),
-        "copy": torch.stack([e.copy for e in latent]).mean(0).numpy(),
-        "true": torch.stack([e.true for e in action]).mean(0).numpy(),
-        "shuffled": torch.stack([e.shuffled for e in action]).mean(0).numpy(),
-        "space": action[0].space,
+        "latent_rollout": torch.stack([e.rollout for e in latent]).mean(0).numpy(),
+        "latent_copy": torch.stack([e.copy for e in latent]).mean(0).numpy(),
+        "true_actions": torch.stack([e.true for e in action]).mean(0).numpy(),
+        "shuffled_actions": torch.stack([e.shuffled for e in action]).mean(0).numpy(),
+        "action_space": action[0].space,
         "predicted": predicted,
         "encoder_costs": np.concatenate(encoder_costs),
     }
@@ -334,13 +319,10 @@ def _plan_probe(model, cost, env, snapshot, observation, cem_config, generator) 
     plan = cem(cost, low, -low, cem_config, batch=1, generator=generator).actions
     plan_frames, _ = true_rollouts(env, snapshot, plan.cpu().numpy())
     plan_images = np.concatenate([start[None, None], plan_frames], axis=1)
-    planned = latent_rollout_errors(
-        model,
-        images_to_tensor(plan_images, device),
-        plan,
-        images_to_tensor(goal[None], device),
-        images_to_tensor(start[None], device),
+    images, goals, starts = (
+        images_to_tensor(x, device) for x in (plan_images, goal[None], start[None])
     )
+    planned = latent_rollout_errors(model, images, plan, goals, starts)
     return {"plan_rollout": planned.rollout.numpy(), "plan_copy": planned.copy.numpy()}
 
 
@@ -367,17 +349,14 @@ def write_outputs(
     """diagnose.csv, summary.json (with the `Reading`), verdict.txt and diagnose.png; returns
     the verdict's lines."""
     out.mkdir(parents=True, exist_ok=True)
-    table = out / "diagnose.csv"
-    with atomic_open(table) as file:
+    with atomic_open(out / "diagnose.csv") as file:
         writer = csv.writer(file)
         writer.writerow(["section", "name", "metric", "step", "value"])
         for name, summary in rows.items():
             for metric in ("rate", "low", "high", "successes", "trials", "mean_final_distance"):
                 writer.writerow(["planning", name, metric, "", summary[metric]])
-        for name, value in (
-            ("pixel", scene.pixel_spearman),
-            ("blurred pixel", scene.blurred_pixel_spearman),
-        ):
+        pixel = {"pixel": scene.pixel_spearman, "blurred pixel": scene.blurred_pixel_spearman}
+        for name, value in pixel.items():
             writer.writerow(["scene", name, "cost_spearman", "", f"{value:.4f}"])
         for name, value in (scene.grid or {}).items():
             writer.writerow(["scene", name, "grid_spearman", "", f"{value:.4f}"])
@@ -392,39 +371,26 @@ def write_outputs(
             ):
                 for step, value in enumerate(values, start=1):
                     writer.writerow(["probe", label, metric, step, f"{value:.6g}"])
-            writer.writerow(["probe", label, "cost_spearman", "", f"{probe.cost_spearman:.4f}"])
-            writer.writerow(
-                ["probe", label, "encoder_spearman", "", f"{probe.encoder_spearman:.4f}"]
-            )
+            for metric in ("cost_spearman", "encoder_spearman"):
+                writer.writerow(["probe", label, metric, "", f"{getattr(probe, metric):.4f}"])
             if probe.heldout_steps_closer is not None:
                 row = ["probe", label, "heldout_steps_closer", "", probe.heldout_steps_closer]
                 writer.writerow(row)
     reading = read(rows, probes, scene, config.cost)
     lines = render(reading)
-    for name, text in (
-        ("verdict.txt", "\n".join(lines) + "\n"),
-        (
-            "summary.json",
-            json.dumps(
-                {
-                    "config": asdict(config),
-                    "planning": {name: summary["rate"] for name, summary in rows.items()},
-                    "scene": asdict(scene),
-                    "probes": {
-                        label: {
-                            k: v.tolist() if isinstance(v, np.ndarray) else v
-                            for k, v in asdict(p).items()
-                        }
-                        for label, p in probes.items()
-                    },
-                    "reading": asdict(reading),
-                    "verdict": lines,
-                },
-                indent=2,
-            ),
-        ),
-    ):
-        write_text(out / name, text)
+    write_text(out / "verdict.txt", "\n".join(lines) + "\n")
+    summary = {
+        "config": asdict(config),
+        "planning": {name: row["rate"] for name, row in rows.items()},
+        "scene": asdict(scene),
+        "probes": {
+            label: {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in asdict(p).items()}
+            for label, p in probes.items()
+        },
+        "reading": asdict(reading),
+        "verdict": lines,
+    }
+    write_text(out / "summary.json", json.dumps(summary, indent=2))
     _plot(rows, probes, config, out / "diagnose.png")
     return lines
 
@@ -454,14 +420,10 @@ def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -
         latent.plot(steps, probe.plan_rollout, ":", color=line.get_color(), label="its CEM plans")
         (line,) = action.plot(steps, probe.true_actions, label=f"{label} true actions")
         action.plot(steps, probe.shuffled_actions, ":", color=line.get_color(), label="shuffled")
-    latent.set_yscale("log")
-    latent.set_xlabel("step")
-    latent.set_ylabel("MSE to the encoder's mean of the true frame")
+    latent.set(yscale="log", xlabel="step", ylabel="MSE to the encoder's mean of the true frame")
     latent.set_title("rollout vs copying z_t")
     latent.legend(fontsize=7)
-    action.set_xlabel("step")
-    action.set_ylabel("prediction MSE")
-    action.set_title("true vs shuffled actions")
+    action.set(xlabel="step", ylabel="prediction MSE", title="true vs shuffled actions")
     action.legend(fontsize=7)
     figure.tight_layout()
     save_figure(figure, path, dpi=110)

@@ -161,30 +161,21 @@ def model_source(run: str | None, oracle: bool, iteration: int | None) -> dict |
 def write_outputs(
     records, summary: EvalSummary, config: EvalConfig, out: Path, source: dict | None = None
 ) -> None:
-    table = out / "trials.csv"
     extra = list(records[0].distances)[1:]  # the first is final_distance
     thresholds = list(records[0].successes)
-    with atomic_open(table) as file:
+    with atomic_open(out / "trials.csv") as file:
         writer = csv.writer(file)
         header = ["trial", "seed", "success", *thresholds, "final_distance", *extra]
         writer.writerow([*header, "planning_seconds"])
         for trial, r in enumerate(records):
-            writer.writerow(
-                [
-                    trial,
-                    r.seed,
-                    int(r.success),
-                    *(int(r.successes[name]) for name in thresholds),
-                    f"{r.final_distance:.5f}",
-                    *(f"{r.distances[name]:.5f}" for name in extra),
-                    f"{r.planning_seconds:.4f}",
-                ]
-            )
-    summary_file = out / "summary.json"
+            successes = (int(r.successes[name]) for name in thresholds)
+            distances = (f"{r.distances[name]:.5f}" for name in extra)
+            row = [trial, r.seed, int(r.success), *successes, f"{r.final_distance:.5f}", *distances]
+            writer.writerow([*row, f"{r.planning_seconds:.4f}"])
     values = {**asdict(summary), "config": asdict(config)}
     if source is not None:
         values["model"] = source
-    write_text(summary_file, json.dumps(values, indent=2))
+    write_text(out / "summary.json", json.dumps(values, indent=2))
     frames = [f for r in records for f in r.frames]
     if frames:
         save_gif(frames, out / "episodes.gif")
@@ -206,7 +197,6 @@ def build_planner(
         return OraclePlanner(cem_config), "oracle"
     if run is None:
         raise GapError("give --run RUN_DIR (a trained model) or --oracle")
-
     torch_device = resolve_device(device)
     if is_rig_run(run):  # a policy, not a model to plan with: acts on every step
         if iteration is not None:

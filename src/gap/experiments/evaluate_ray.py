@@ -57,10 +57,7 @@ class _EvalWorker:
         self.planner, self.name = build_planner(
             run, spec.oracle, spec.device, config.cem, spec.precision, spec.cost
         )
-        self.envs = [
-            make_task_env(config.task, config.env_id)
-            for _ in range(min(config.batch, config.trials))
-        ]
+        self.envs = [make_task_env(config.task, config.env_id) for _ in batch_seeds(config)[0]]
         self.mpc = config.mpc
 
     def planner_name(self) -> str:

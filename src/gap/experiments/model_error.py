@@ -139,27 +139,16 @@ def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    table = out / "model_error.csv"
-    with atomic_open(table) as file:
+    with atomic_open(out / "model_error.csv") as file:
         writer = csv.writer(file)
         writer.writerow(["model", "group", "step", "sequences", "mse_mean", "mse_se"])
         for name, groups in results.items():
             for group, values in groups.items():
-                per_sequence = values.mean(axis=1)
-                rows = [("all", per_sequence)] + [
-                    (str(h + 1), values[:, h]) for h in range(values.shape[1])
-                ]
+                rows = [("all", values.mean(axis=1))]
+                rows += [(str(step), column) for step, column in enumerate(values.T, start=1)]
                 for step, v in rows:
-                    writer.writerow(
-                        [
-                            name,
-                            group_label(group),
-                            step,
-                            len(v),
-                            f"{v.mean():.6f}",
-                            f"{standard_error(v):.6f}",
-                        ]
-                    )
+                    mean, error = f"{v.mean():.6f}", f"{standard_error(v):.6f}"
+                    writer.writerow([name, group_label(group), step, len(v), mean, error])
 
     figure, (bars, curves) = plt.subplots(1, 2, figsize=(11, 4))
     width = 0.8 / len(results)
@@ -170,13 +159,8 @@ def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
         bars.bar(positions, means, width, yerr=ses, capsize=3, label=name)
         best = groups[min(g for g in groups if g > 0)]
         steps = np.arange(1, best.shape[1] + 1)
-        curves.errorbar(
-            steps,
-            best.mean(axis=0),
-            yerr=[standard_error(c) for c in best.T],
-            label=name,
-            capsize=2,
-        )
+        errors = [standard_error(c) for c in best.T]
+        curves.errorbar(steps, best.mean(axis=0), yerr=errors, label=name, capsize=2)
     bars.set_xticks(np.arange(len(config.groups)), [group_label(g) for g in config.groups])
     bars.set_ylabel("image MSE per step (mean over the horizon)")
     bars.set_title(f"Task {config.task}: prediction error by true-cost group")

@@ -158,14 +158,12 @@ def read(
     pixel, blurred = rates["sim + pixel"], rates["sim + blurred pixel"]
     grid = scene.grid if scene is not None else None
     blind_scene = False
-    if scene is not None:
+    if grid is not None:
+        blind_scene = max(grid["pixel"], grid["blurred pixel"]) < BLIND_COST_SPEARMAN
+    elif scene is not None and max(pixel, blurred) < 0.5:
         # over random sequences the pixel cost is called blind only where no image cost
         # planned either: those sequences may barely move what the task is about
         blind_scene = max(scene.pixel_spearman, scene.blurred_pixel_spearman) < BLIND_COST_SPEARMAN
-        if grid is not None:
-            blind_scene = max(grid["pixel"], grid["blurred pixel"]) < BLIND_COST_SPEARMAN
-        elif max(pixel, blurred) >= 0.5:
-            blind_scene = False
     models = {
         label: _read_model(rates, label, probe, grid, cost) for label, probe in probes.items()
     }
@@ -222,22 +220,17 @@ def render(reading: Reading) -> list[str]:
 
 def _render_scene(scene: SceneCheck, blind: bool) -> str:
     grid = scene.grid
-    return (
+    line = (
         f"  pixel cost of the true final frames vs the task distance: rank correlation"
         f" {scene.pixel_spearman:+.2f} ({scene.blurred_pixel_spearman:+.2f} blurred)"
         " over random sequences"
-        + (
-            f", {grid['pixel']:+.2f} ({grid['blurred pixel']:+.2f} blurred) over a grid"
-            " of hand positions and door angles"
-            if grid is not None
-            else ""
-        )
-        + (
-            ": the goal image barely shows the task, no image cost can plan it here"
-            if blind
-            else ""
-        )
     )
+    if grid is not None:
+        line += f", {grid['pixel']:+.2f} ({grid['blurred pixel']:+.2f} blurred) over a grid"
+        line += " of hand positions and door angles"
+    if blind:
+        line += ": the goal image barely shows the task, no image cost can plan it here"
+    return line
 
 
 def _render_model(label: str, model: ModelReading, oracle: float) -> list[str]:
@@ -246,14 +239,10 @@ def _render_model(label: str, model: ModelReading, oracle: float) -> list[str]:
         " the true simulator"
     ]
     if "cost" in model.weak_links:
+        rho = f" (rank correlation with the task distance {model.encoder_spearman:+.2f})"
         lines.append(
             f"  weak cost: its cost on true frames loses {oracle - model.simulated:.0%}"
-            " against the oracle"
-            + (
-                ""
-                if model.image_cost
-                else f" (rank correlation with the task distance {model.encoder_spearman:+.2f})"
-            )
+            " against the oracle" + ("" if model.image_cost else rho)
         )
     if "dynamics" in model.weak_links:
         lines.append(
@@ -262,41 +251,33 @@ def _render_model(label: str, model: ModelReading, oracle: float) -> list[str]:
         )
     heldout = ""
     if model.heldout is not None:
-        heldout = (
-            f"; on its trainer's held-out windows at {model.heldout[0]}/{model.heldout[1]} steps"
-        )
+        closer, evaluated = model.heldout
+        heldout = f"; on its trainer's held-out windows at {closer}/{evaluated} steps"
     steps = model.steps
-    lines.append(
+    lines += [
         f"  rollout latents closer to the encoder than copying z_t at"
         f" {model.steps_closer}/{steps} steps from the task's starts"
         f" (step 1: {model.rollout[0]:.4f} vs {model.copy[0]:.4f};"
-        f" step {steps}: {model.rollout[1]:.4f} vs {model.copy[1]:.4f}){heldout}"
-    )
-    lines.append(
+        f" step {steps}: {model.rollout[1]:.4f} vs {model.copy[1]:.4f}){heldout}",
         f"  along its own CEM plans the rollout is {model.exploitation:.1f}x as far from the"
         f" encoder as along random sequences ({model.plan_rollout:.4f}; copying z_t:"
         f" {model.plan_copy:.4f})"
-        + (": the planner exploits the dynamics" if model.exploitation > EXPLOITED else "")
-    )
+        + (": the planner exploits the dynamics" if model.exploitation > EXPLOITED else ""),
+    ]
     if model.plans_stall:
         lines.append(
             f"  its plans barely change the true frames: {model.stalled:.1f}x less latent change"
             " than random sequences, while its rollouts along them move farther than"
             " that (the planner picks sequences whose predicted progress does not happen)"
         )
-    lines.append(
+    grid = ""
+    if model.grid_spearman is not None:
+        grid = f"; over the grid of posed frames: {model.grid_spearman:+.2f}"
+    return [
+        *lines,
         f"  shuffled actions raise its {model.action_space} error by {model.shuffled_gap:+.1%}"
-        + (" (action-blind)" if model.shuffled_gap < ACTION_BLIND_GAP else "")
-    )
-    lines.append(
+        + (" (action-blind)" if model.shuffled_gap < ACTION_BLIND_GAP else ""),
         f"  predicted cost vs true task distance: rank correlation {model.cost_spearman:+.2f}"
-        f" (its encoder on the true final frames: {model.encoder_spearman:+.2f}"
-        + (
-            f"; over the grid of posed frames: {model.grid_spearman:+.2f}"
-            if model.grid_spearman is not None
-            else ""
-        )
-        + ")"
-        + (": its cost cannot see the task" if model.blind_cost else "")
-    )
-    return lines
+        f" (its encoder on the true final frames: {model.encoder_spearman:+.2f}{grid})"
+        + (": its cost cannot see the task" if model.blind_cost else ""),
+    ]

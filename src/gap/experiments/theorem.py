@@ -238,22 +238,17 @@ def run_study(
     previous = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(threads)
-    try:
-        return _run_study(config, progress)
-    finally:
-        torch.set_num_threads(previous)
-
-
-def _run_study(config: StudyConfig, progress: bool) -> list[StudyRow]:
     settings = _settings(config)
     counts = dict.fromkeys(settings, 0)
-    n_chunks = -(-config.trials // CHUNK_TRIALS)
-    total = len(settings) * n_chunks
-    with tqdm(total=total, desc="theorem", unit="setting", disable=not progress) as bar:
-        for chunk in _chunks(config, make_generator(config.seed)):
-            for setting in settings:
-                counts[setting] += _successes(config, chunk, *setting)
-                bar.update()
+    total = len(settings) * -(-config.trials // CHUNK_TRIALS)  # settings x chunks
+    try:
+        with tqdm(total=total, desc="theorem", unit="setting", disable=not progress) as bar:
+            for chunk in _chunks(config, make_generator(config.seed)):
+                for setting in settings:
+                    counts[setting] += _successes(config, chunk, *setting)
+                    bar.update()
+    finally:
+        torch.set_num_threads(previous)
     return [StudyRow(m, e, d, config.trials, counts[(m, e, d)]) for (m, e, d) in settings]
 
 
@@ -267,18 +262,8 @@ def write_csv(rows: Sequence[StudyRow], path: Path) -> None:
         writer.writerow(CSV_FIELDS)
         for row in rows:
             low, high = row.interval
-            writer.writerow(
-                [
-                    row.mode,
-                    f"{row.eps:g}",
-                    row.decile_label,
-                    row.trials,
-                    row.successes,
-                    f"{row.rate:.4f}",
-                    f"{low:.4f}",
-                    f"{high:.4f}",
-                ]
-            )
+            cells = [row.mode, f"{row.eps:g}", row.decile_label, row.trials, row.successes]
+            writer.writerow([*cells, *(f"{value:.4f}" for value in (row.rate, low, high))])
 
 
 def plot_study(rows: Sequence[StudyRow], path: Path) -> None:

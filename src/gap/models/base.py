@@ -69,19 +69,15 @@ def images_to_tensor(
     fast layout for the convolutions on CPU and GPU alike.
     """
     tensor = torch.as_tensor(frames)
-    if tensor.dtype != torch.uint8 or tuple(tensor.shape[-3:]) != (
-        IMAGE_SIZE,
-        IMAGE_SIZE,
-        IMAGE_CHANNELS,
-    ):
+    expected = (IMAGE_SIZE, IMAGE_SIZE, IMAGE_CHANNELS)
+    if tensor.dtype != torch.uint8 or tuple(tensor.shape[-3:]) != expected:
         raise GapError(
             f"expected uint8 frames of shape (..., {IMAGE_SIZE}, {IMAGE_SIZE}, {IMAGE_CHANNELS}),"
             f" got {tensor.dtype} {tuple(tensor.shape)}"
         )
     tensor = tensor.to(device, non_blocking=True)
-    dims = list(range(tensor.dim() - 3))
-    n = len(dims)
-    tensor = tensor.permute(*dims, n + 2, n, n + 1)
+    lead = tensor.dim() - 3  # the batch dimensions before (H, W, C)
+    tensor = tensor.permute(*range(lead), lead + 2, lead, lead + 1)
     return float_images(tensor) if as_float else tensor
 
 
@@ -157,8 +153,9 @@ class LatentModel(nn.Module):
         return posterior.mean.reshape(batch, steps, -1)
 
     def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
-        """The latent a planner drives toward (mean of the encoding), shape (B, L)."""
-        raise NotImplementedError
+        """The latent a planner drives toward, shape (B, L): the mean of enc(s_g [, c]), with
+        the goal itself as a goal-conditioned model's conditioning image."""
+        return self.encode(goal, goal, start).mean
 
     def step(
         self, z: torch.Tensor, action: torch.Tensor, history: torch.Tensor | None = None
@@ -171,18 +168,13 @@ class LatentModel(nn.Module):
     @property
     def rollout_cost(self):
         """The planning cost ``rollout_cost(z, actions, target, weighting="mean",
-        history=None)``: a weighted mean over steps (``weighting``, see
-        `gap.models.blocks.step_weights`) of the mean over dims of (z_{t+h} - target)^2,
-        shape (B,); ``history`` as for `rollout` (`Dynamics.rollout_cost`)."""
+        history=None)`` -> (B,): see `Dynamics.rollout_cost`."""
         if self.dynamics is None:
             raise GapError(f"model {self.name!r} has no latent dynamics")
         return self.dynamics.rollout_cost
 
     def rollout(
-        self,
-        z: torch.Tensor,
-        actions: torch.Tensor,
-        history: torch.Tensor | None = None,
+        self, z: torch.Tensor, actions: torch.Tensor, history: torch.Tensor | None = None
     ) -> torch.Tensor:
         """Step the dynamics along actions (B, H, A): latents z_{t+1..t+H}, shape (B, H, L).
 
@@ -232,25 +224,14 @@ class LatentModel(nn.Module):
 
     # ---- helpers ---------------------------------------------------------------------------
 
-    def _conditioning_image(
-        self, goal: torch.Tensor | None, start: torch.Tensor | None
-    ) -> torch.Tensor | None:
-        if self.conditioning == "goal":
-            if goal is None:
-                raise GapError(f"model {self.name!r} needs the goal image")
-            return goal
-        if self.conditioning == "start":
-            if start is None:
-                raise GapError(f"model {self.name!r} needs the start image")
-            return start
-        return None
-
     def _encoder_input(
         self, image: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
     ) -> torch.Tensor:
-        condition = self._conditioning_image(goal, start)
-        if condition is None:
+        if self.conditioning == "none":
             return image
+        condition = goal if self.conditioning == "goal" else start
+        if condition is None:
+            raise GapError(f"model {self.name!r} needs the {self.conditioning} image")
         if condition.shape[0] != image.shape[0]:
             condition = condition.expand(image.shape[0], *condition.shape[1:])
         return torch.cat([image, condition], dim=1)

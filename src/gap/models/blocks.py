@@ -62,9 +62,8 @@ def he_init(module: nn.Module) -> None:
 
     PyTorch's default init (uniform with a = sqrt(5)) loses about half the signal's variance
     per ReLU layer: through the encoder's ten layers the latent mean hardly depends on the
-    image, the decoder sees only the posterior's unit noise, learns to ignore its input, and
-    training collapses to the mean target (measured: KL -> 0, error = predicting zero
-    residual, for every beta tried). He init keeps the variance through ReLU layers.
+    image, the decoder learns to ignore its input and training collapses to the mean target
+    (measured: KL -> 0 for every beta tried). He init keeps the variance through ReLU layers.
     """
     for layer in module.modules():
         if isinstance(layer, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
@@ -80,11 +79,9 @@ def he_init(module: nn.Module) -> None:
 def mlp(sizes: tuple[int, ...]) -> nn.Sequential:
     """Fully connected layers of the given sizes, ReLU after every layer except the last."""
     layers: list[nn.Module] = []
-    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
-        layers.append(nn.Linear(n_in, n_out))
-        if i < len(sizes) - 2:
-            layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
+    for n_in, n_out in zip(sizes[:-1], sizes[1:], strict=True):
+        layers += [nn.Linear(n_in, n_out), nn.ReLU()]
+    return nn.Sequential(*layers[:-1])
 
 
 class Encoder(nn.Module):
@@ -123,28 +120,22 @@ class Decoder(nn.Module):
 
     def __init__(self, latent_dim: int, output: str) -> None:
         super().__init__()
-        if output not in ("sigmoid", "tanh", "linear"):
+        if output not in ("sigmoid", "linear"):
             raise ValueError(f"unknown decoder output {output!r}")
         self.output = output
         self.fc = nn.Sequential(mlp((latent_dim, *DECODER_FC)), nn.ReLU())
         layers: list[nn.Module] = []
         channels = DECODER_FC[-1]
-        for i, (out_channels, kernel, stride) in enumerate(DECODER_DECONVS):
-            layers.append(nn.ConvTranspose2d(channels, out_channels, kernel, stride))
-            if i < len(DECODER_DECONVS) - 1:
-                layers.append(nn.ReLU())
+        for out_channels, kernel, stride in DECODER_DECONVS:
+            layers += [nn.ConvTranspose2d(channels, out_channels, kernel, stride), nn.ReLU()]
             channels = out_channels
-        self.deconvs = nn.Sequential(*layers)
+        self.deconvs = nn.Sequential(*layers[:-1])
         he_init(self)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         h = self.fc(z)
         x = self.deconvs(h.reshape(h.shape[0], h.shape[1], 1, 1))
-        if self.output == "sigmoid":
-            return torch.sigmoid(x)
-        if self.output == "tanh":
-            return torch.tanh(x)
-        return x
+        return torch.sigmoid(x) if self.output == "sigmoid" else x
 
 
 class Dynamics(nn.Module):
@@ -205,12 +196,12 @@ class Dynamics(nn.Module):
         history: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Weighted mean over steps (`step_weights`) and mean over dimensions of
-        (z_{t+h} - target)^2 along actions (R, H, A). ``history``: see `action_windows`.
+        (z_{t+h} - target)^2 along actions (R, H, A): (R,) in float32 whatever the network's
+        dtype. ``history``: see `action_windows`.
 
         The same numbers as stepping `forward` H times, faster: the first layer's action part
-        is applied to all H steps in one matmul, so no step concatenates (z, a), and the
-        remaining layers run as fused multiply-adds with in-place ReLUs. Returns (R,) in float32
-        whatever the network's dtype (a bf16 network accumulates its cost in float32).
+        is applied to all H steps in one matmul and the other layers run as fused
+        multiply-adds with in-place ReLUs.
         """
         first, *rest = [m for m in self.net if isinstance(m, nn.Linear)]
         latent = z.shape[-1]

@@ -93,8 +93,7 @@ class ModelConfig:
         values = refuse_removed_fields(values, MODEL_FIELDS, "model config")
         if "zero_init_dynamics" in values:  # run folders written before the scale existed
             values["dynamics_init_scale"] = 0.0 if values.pop("zero_init_dynamics") else 1.0
-        known = {f.name for f in fields(cls)}
-        unknown = set(values) - known
+        unknown = set(values) - {f.name for f in fields(cls)}
         if unknown:
             raise GapError(f"unknown model config fields: {', '.join(sorted(unknown))}")
         return cls(**values)

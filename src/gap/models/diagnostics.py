@@ -2,12 +2,9 @@
 
 Both take true sub-trajectories: frames (B, H + 1, 3, 64, 64) in [0, 1] holding s_t..s_{t+H},
 actions (B, H, A) holding a_t..a_{t+H-1}, and the goal and start images (B, 3, 64, 64).
-
-- `latent_rollout_errors`: is the rolled-out latent z_{t+h} where the encoder puts the true
-  frame s_{t+h}? Compared with copying z_t, the error of a dynamics that does nothing.
-- `shuffled_action_errors`: does the model use its actions? The same predictions with each
-  sample's action sequence replaced by another sample's; a model that ignores its actions
-  scores the same both ways.
+`latent_rollout_errors` asks whether the rolled-out z_{t+h} is where the encoder puts s_{t+h}
+(against copying z_t, a dynamics that does nothing); `shuffled_action_errors` whether the
+model uses its actions (one that ignores them scores the same with another sample's).
 """
 
 from __future__ import annotations

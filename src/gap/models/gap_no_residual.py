@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import torch
-
 from gap.models.image_model import ImageModel
 
 
@@ -16,6 +14,3 @@ class GAPNoResidual(ImageModel):
     name = "gap-no-residual"
     conditioning = "goal"
     predicts = "image s_t"
-
-    def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
-        return self.encode(goal, goal, start).mean

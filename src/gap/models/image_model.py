@@ -43,24 +43,17 @@ class ImageModel(LatentModel):
         goal: torch.Tensor | None = None,
         start: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Decoded (B, [S,] 3, 64, 64) -> image estimate in [0, 1]; goal, start (B, 3, 64, 64)."""
-        return self.undo_target(decoded, goal, start).clamp(0.0, 1.0)
+        """Decoded (B, [S,] 3, 64, 64) -> image estimate in [0, 1]; goal, start (B, 3, 64, 64).
 
-    def undo_target(
-        self, decoded: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
-    ) -> torch.Tensor:
-        """The inverse of `target`: the frame that a decoded prediction stands for (a residual
-        taken from the conditioning image undoes itself)."""
-        return self._residual(decoded, goal, start) if self.residual_target else decoded
+        `target` is its own inverse: c - (c - s) = s for a residual from the conditioning image.
+        """
+        return self.target(decoded, goal, start).clamp(0.0, 1.0)
 
     def _residual(
         self, images: torch.Tensor, goal: torch.Tensor | None, start: torch.Tensor | None
     ) -> torch.Tensor:
         """The conditioning image minus ``images`` (B, [S,] 3, 64, 64)."""
         return align(images, goal if self.conditioning == "goal" else start) - images
-
-    def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
-        return self.encode(goal, goal, start).mean
 
     def predict(
         self,
@@ -168,9 +161,9 @@ class ImageModel(LatentModel):
         """Latent consistency: mean over samples and steps of sum_d (z_h - sg(mu_h))^2.
 
         ``rolled`` (B, H, L) are rolled-out latents and ``frames`` (B, H, 3, 64, 64) the true
-        frames they stand for; mu_h is the encoder's posterior mean of frame h with the same
-        conditioning image, computed without gradient (the target does not move toward the
-        rollout, so the encoder cannot collapse to make the term small).
+        frames they stand for; mu_h, the encoder's posterior mean of frame h (with the same
+        conditioning image), has no gradient: a target that does not move toward the rollout,
+        so the encoder cannot collapse to make the term small.
         """
         with torch.no_grad():
             target = self.posterior_means(frames, goal, start)

@@ -43,9 +43,6 @@ class Inverse(LatentModel):
     def actions_needed(self, horizon: int) -> int:
         return horizon + 1
 
-    def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
-        return self.encode(goal).mean
-
     def predict_action(self, z: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:
         """The inverse head: the action that takes z to z_next, (B, A)."""
         return self.inverse_head(torch.cat([z, z_next], dim=-1)).float()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import torch
-
 from gap.models.image_model import ImageModel
 
 
@@ -13,6 +11,3 @@ class Standard(ImageModel):
     name = "standard"
     conditioning = "none"
     predicts = "image s_t"
-
-    def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
-        return self.encode(goal).mean

@@ -22,9 +22,6 @@ class VAE(ImageModel):
     def actions_needed(self, horizon: int) -> int:
         return 0
 
-    def goal_latent(self, goal: torch.Tensor, start: torch.Tensor | None = None) -> torch.Tensor:
-        return self.encode(goal).mean
-
     def sample_prior(
         self,
         count: int,

@@ -14,9 +14,8 @@ the whole batch at once, so a problem's result depends on the batch it was solve
 on the seed.
 
 The building blocks (:func:`sample_uniform`, :func:`sample_gaussian`, :func:`select_best`,
-:func:`select_elites`, :func:`gather_sequences`) are public. Studies that
-need a custom cost (the Theorem 1 study adds noise to it) can then sample and select with
-exactly the planner's code.
+:func:`select_elites`, :func:`gather_sequences`) are public, so that a study with a custom
+cost (the Theorem 1 study adds noise to it) samples and selects with the planner's code.
 """
 
 from __future__ import annotations
@@ -88,12 +87,7 @@ def make_generator(seed: int, device: torch.device | str = "cpu") -> torch.Gener
 
 
 def sample_uniform(
-    batch: int,
-    samples: int,
-    horizon: int,
-    low: Tensor,
-    high: Tensor,
-    generator: torch.Generator,
+    batch: int, samples: int, horizon: int, low: Tensor, high: Tensor, generator: torch.Generator
 ) -> Tensor:
     """``[batch, samples, horizon, A]`` sequences uniform in the box ``[low, high]``."""
     shape = (batch, samples, horizon, low.numel())
@@ -102,12 +96,7 @@ def sample_uniform(
 
 
 def sample_gaussian(
-    mean: Tensor,
-    std: Tensor,
-    samples: int,
-    low: Tensor,
-    high: Tensor,
-    generator: torch.Generator,
+    mean: Tensor, std: Tensor, samples: int, low: Tensor, high: Tensor, generator: torch.Generator
 ) -> Tensor:
     """``samples`` draws from ``N(mean, std^2)`` per problem (``mean, std: [B, H, A]``), clipped."""
     shape = (mean.shape[0], samples, *mean.shape[1:])

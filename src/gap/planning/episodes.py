@@ -78,8 +78,9 @@ def run_episodes(
         began = time.perf_counter()
         actions, _ = planner.plan(envs, observations, starts, generator, history=executed)
         planning += time.perf_counter() - began
-        step = actions[:, : min(config.replan_every, config.episode_steps - done)]
-        if step.shape[1] < min(config.replan_every, config.episode_steps - done):
+        wanted = min(config.replan_every, config.episode_steps - done)
+        step = actions[:, :wanted]
+        if step.shape[1] < wanted:
             raise ValueError(
                 f"the planner returned {actions.shape[1]} actions; replanning every "
                 f"{config.replan_every} steps needs that many"
@@ -114,12 +115,6 @@ def run_episodes(
 
 def _triple(observation, predicted: np.ndarray | None) -> np.ndarray:
     """goal | actual | predicted side by side (a grey panel when there is no prediction)."""
-    blank = np.full_like(observation["observation"], 128)
-    return np.concatenate(
-        [
-            observation["desired_goal"],
-            observation["observation"],
-            blank if predicted is None else predicted,
-        ],
-        axis=1,
-    )
+    actual = observation["observation"]
+    third = np.full_like(actual, 128) if predicted is None else predicted
+    return np.concatenate([observation["desired_goal"], actual, third], axis=1)

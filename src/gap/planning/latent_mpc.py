@@ -4,10 +4,10 @@ Works with every model through the common interface (`encode`, `goal_latent`, `s
 for predictions `decode` / `prediction_to_image`), so it never branches on a model's name.
 The cost of a candidate (``cost="latent"``, the paper's) is the mean over steps and latent
 dimensions of ``(z_{t+h} - z_g)^2`` (the authors' code; the same ranking as the paper's
-sum). Documented alternatives (see `COSTS`): the last step's latent distance only, the
-steps' latent distances weighted by their step number, and the pixel distance of the
-decoded last frame to the goal image, plain or with both images blurred
-(`gap.planning.blur`).
+sum). Documented alternatives (see `COSTS`): ``latent-final``, the last step's latent
+distance only; ``latent-ramp``, step h of H weighted by h; ``image-final``, the pixel
+distance of the decoded last frame to the goal image (models with a decoder); and
+``image-blur``, the same with both images blurred (`gap.planning.blur`).
 
 Planning precision: ``fp32`` (the default) rolls the dynamics out in float32; ``bf16`` rolls
 out a bfloat16 copy of the dynamics network, compiled with ``torch.compile`` (weights frozen,
@@ -31,14 +31,11 @@ from gap.planning.blur import BLUR_SIGMA, gaussian_blur
 from gap.planning.cem import CEMConfig, cem
 
 PRECISIONS = ("fp32", "bf16")
-# Planning costs: "latent" (the paper's: mean over the H steps of the latent distance to the
-# goal latent), "latent-final" (the last step's latent distance), "latent-ramp" (step h of
-# H weighted by h), "image-final" (the predicted last frame's pixel distance to the goal
-# image; models with a decoder) and "image-blur" (the same after a Gaussian blur of both).
-COSTS = ("latent", "latent-final", "latent-ramp", "image-final", "image-blur")
-IMAGE_COSTS = {"image-final": None, "image-blur": BLUR_SIGMA}  # cost -> blur sigma (None: none)
-# the step weighting (gap.models.blocks.step_weights) of each latent cost
+# The planning costs (see the module's docstring): each latent cost's step weighting
+# (gap.models.blocks.step_weights), and each image cost's blur sigma (None: no blur).
 LATENT_WEIGHTINGS = {"latent": "mean", "latent-final": "final", "latent-ramp": "ramp"}
+IMAGE_COSTS = {"image-final": None, "image-blur": BLUR_SIGMA}
+COSTS = (*LATENT_WEIGHTINGS, *IMAGE_COSTS)
 
 
 def latent_cost_fn(
@@ -100,31 +97,18 @@ def image_cost_fn(
     batch = z.shape[0]
 
     def cost(actions: torch.Tensor) -> torch.Tensor:
-        samples = actions.shape[1]
-        total = torch.empty(batch * samples, device=z.device, dtype=torch.float32)
-        for rows, problem, final in final_latents(model, z, actions, history, chunk_rows):
+        _, samples, horizon, action_dim = actions.shape
+        flat = actions.reshape(-1, horizon, action_dim)  # rolled out chunk_rows at a time
+        total = torch.empty(flat.shape[0], device=z.device, dtype=torch.float32)
+        for first in range(0, flat.shape[0], chunk_rows):
+            rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
+            problem = rows // samples
+            past = None if history is None else history[problem]
+            final = model.rollout(z[problem], flat[rows], past)[:, -1]
             total[rows] = image_costs(model, final, goal[problem], start[problem], blur)
         return total.reshape(batch, samples)
 
     return cost
-
-
-def final_latents(
-    model: LatentModel,
-    z: torch.Tensor,
-    actions: torch.Tensor,
-    history: torch.Tensor | None,
-    chunk_rows: int,
-):
-    """Roll candidates (B, N, H, A) out from latents ``z`` (B, L), ``chunk_rows`` at a time:
-    yields each chunk's flat candidate rows, their problem index and their last latents."""
-    _, samples, horizon, action_dim = actions.shape
-    flat = actions.reshape(-1, horizon, action_dim)
-    for first in range(0, flat.shape[0], chunk_rows):
-        rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
-        problem = rows // samples
-        past = None if history is None else history[problem]
-        yield rows, problem, model.rollout(z[problem], flat[rows], past)[:, -1]
 
 
 def image_costs(
@@ -269,11 +253,7 @@ class LatentPlanner:
 
     @torch.no_grad()
     def predict_images(
-        self,
-        observation,
-        start: np.ndarray,
-        actions: np.ndarray,
-        history: np.ndarray | None = None,
+        self, observation, start: np.ndarray, actions: np.ndarray, history: np.ndarray | None = None
     ) -> np.ndarray:
         """The model's predicted frames (H, 64, 64, 3) uint8 along a plan from one state
         (``history`` (T, 4): the actions executed before it).

@@ -10,6 +10,7 @@ frames with it instead (a pixel distance to the goal image, or a model's latent 
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Callable
 
 import numpy as np
@@ -47,9 +48,7 @@ _WORKER_ENV = None
 
 def _start_worker(task: int, env_id: str) -> None:
     global _WORKER_ENV
-    import torch as worker_torch
-
-    worker_torch.set_num_threads(1)
+    torch.set_num_threads(1)
     _WORKER_ENV = make_task_env(task, env_id)
 
 
@@ -75,27 +74,23 @@ class SimulatorPlanner:
 
     def _replay(self, envs, snapshots, candidates: np.ndarray, render: bool):
         if self.workers <= 1:
-            results = [
+            done = [
                 replay(env, snapshot, candidates[b], render)
                 for b, (env, snapshot) in enumerate(zip(envs, snapshots, strict=True))
             ]
         else:
             if self._pool is None:
-                import multiprocessing as mp
-
-                context = mp.get_context("spawn")  # no OpenGL state crosses a fork
+                context = multiprocessing.get_context("spawn")  # no OpenGL state crosses a fork
                 scene = (envs[0].task, envs[0].env_id)
                 self._pool = context.Pool(self.workers, _start_worker, scene)
             pieces = np.array_split(np.arange(candidates.shape[1]), self.workers)
             jobs = [(s, candidates[b, p], render) for b, s in enumerate(snapshots) for p in pieces]
-            done = self._pool.map(_replay_in_worker, jobs)
-            results = []
-            for b in range(len(snapshots)):
-                parts = done[b * len(pieces) : (b + 1) * len(pieces)]
-                frames = np.concatenate([f for _, f in parts]) if render else None
-                results.append((np.concatenate([c for c, _ in parts]), frames))
-        costs = np.stack([c for c, _ in results])
-        return costs, np.stack([f for _, f in results]) if render else None
+            done = self._pool.map(_replay_in_worker, jobs)  # problem by problem, in order
+        costs = np.concatenate([c for c, _ in done]).reshape(candidates.shape[:2])
+        if not render:
+            return costs, None
+        frames = np.concatenate([f for _, f in done])
+        return costs, frames.reshape(*candidates.shape[:2], *frames.shape[1:])
 
     def close(self) -> None:
         """Stop the worker processes (if any)."""

@@ -48,9 +48,7 @@ def _pooled_rate(tables: list[Path], hit) -> str | None:
     with its Wilson interval; None where a table or ``hit``'s column is missing."""
     if not tables or not all(table.is_file() for table in tables):
         return None
-    rows = []
-    for table in tables:
-        rows += read_table(table)
+    rows = [row for table in tables for row in read_table(table)]
     try:
         hits = sum(bool(hit(row)) for row in rows)
     except KeyError:  # a Door-v1 table has no success_authors column
@@ -59,35 +57,37 @@ def _pooled_rate(tables: list[Path], hit) -> str | None:
     return f"{hits / len(rows):.0%} [{low:.0%}, {high:.0%}]"
 
 
-def _model_error_rows(out: Path) -> list[str]:
-    table = ReproductionFolder(out).model_error / "model_error.csv"
-    if not table.is_file():
-        return []
-    rows = [r for r in read_table(table) if r["step"] == "all"]
-    groups = list(dict.fromkeys(r["group"] for r in rows))
-    models = list(dict.fromkeys(r["model"] for r in rows))
-    lines = ["| model | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
-    for model in models:
-        cells = [
-            f"{float(r['mse_mean']):.4f} ± {float(r['mse_se']):.4f}"
-            for g in groups
-            for r in rows
-            if r["model"] == model and r["group"] == g
-        ]
-        lines.append(f"| {model} | " + " | ".join(cells) + " |")
-    return lines
-
-
-def _diagnose_rows(out: Path, task: int) -> list[str]:
-    """The planning rows of `gap diagnose` on ``task`` as a table, and its probe figures."""
-    summary_file = ReproductionFolder(out).diagnosis(task) / "summary.json"
+def _diagnose_section(folder, task: int) -> list[str]:
+    """`gap diagnose` on ``task``: its verdict, planning rows, probes and figure."""
+    summary_file = folder.diagnosis(task) / "summary.json"
     if not summary_file.is_file():
         return []
     summary = read_json(summary_file)
-    reading = Reading.from_dict(summary["reading"])
-    lines = ["| planner: dynamics + cost | success |", "|---|---|"]
-    lines += [f"| {name} | {rate:.0%} |" for name, rate in summary["planning"].items()]
-    lines += [
+    reading, config = Reading.from_dict(summary["reading"]), summary["config"]
+    return [
+        "",
+        f"## `gap diagnose`: Task {task}",
+        "",
+        f"Task {task}, {config['trials']} trials per row, CEM with {config['samples']} samples"
+        f" and replanning {_every(config.get('replan_every', 15))} in every row; probes on"
+        f" {config['sequences']} random sequences from"
+        f" {config['starts']} starts. The verdict of `gap diagnose`:",
+        "",
+        *[f"    {line}" for line in render(reading)],
+        "",
+        "| planner: dynamics + cost | success |",
+        "|---|---|",
+        *[f"| {name} | {rate:.0%} |" for name, rate in summary["planning"].items()],
+        *_probe_rows(reading),
+        "",
+        f"![diagnose task {task}](diagnose/task{task}/diagnose.png)",
+        "",
+    ]
+
+
+def _probe_rows(reading: Reading) -> list[str]:
+    """The probes of `gap diagnose` per model as a table, then its scene check."""
+    lines = [
         "",
         "| model | latent rollout / copy MSE, step 1 | step 15 | steps nearer than copying:"
         " task starts / held-out windows | shuffled-action gap"
@@ -105,34 +105,18 @@ def _diagnose_rows(out: Path, task: int) -> list[str]:
             f" {model.cost_spearman:+.2f} / {model.encoder_spearman:+.2f} |"
         )
     scene = reading.scene
-    if scene is not None:
-        lines += [
-            "",
-            "Rank correlation of the pixel cost of the true final frames with the true task"
-            f" distance, over the probes' random sequences: {scene.pixel_spearman:+.2f}"
-            f" ({scene.blurred_pixel_spearman:+.2f} blurred)."
-            + (
-                " Over a grid of posed frames (the hand on a 7 x 7 grid, the door at 7"
-                " angles): "
-                + ", ".join(f"{name} {rho:+.2f}" for name, rho in scene.grid.items())
-                + "."
-                if scene.grid
-                else ""
-            ),
-        ]
-    config = summary["config"]
+    if scene is None:
+        return lines
+    grid = ""
+    if scene.grid:
+        grid = " Over a grid of posed frames (the hand on a 7 x 7 grid, the door at 7 angles): "
+        grid += ", ".join(f"{name} {rho:+.2f}" for name, rho in scene.grid.items()) + "."
     return [
-        f"Task {task}, {config['trials']} trials per row, CEM with {config['samples']} samples"
-        f" and replanning {_every(config.get('replan_every', 15))} in every row; probes on"
-        f" {config['sequences']} random sequences from"
-        f" {config['starts']} starts. The verdict of `gap diagnose`:",
-        "",
-        *[f"    {line}" for line in render(reading)],
-        "",
         *lines,
         "",
-        f"![diagnose task {task}](diagnose/task{task}/diagnose.png)",
-        "",
+        "Rank correlation of the pixel cost of the true final frames with the true task"
+        f" distance, over the probes' random sequences: {scene.pixel_spearman:+.2f}"
+        f" ({scene.blurred_pixel_spearman:+.2f} blurred).{grid}",
     ]
 
 
@@ -214,10 +198,10 @@ PAPER_VIDEO = (
 )
 
 
-def _video_rows(out: Path) -> list[str]:
-    """Experiment 3's table from ``video/error/video_error.csv``: per variant the best-sample
-    MSE at the first, middle and last predicted step and PSNR / SSIM averaged over steps."""
-    path = ReproductionFolder(out).video_error / "video_error.csv"
+def _video_section(folder) -> list[str]:
+    """Experiment 3 from ``video/error/video_error.csv``: per variant the best-sample MSE at
+    the first, middle and last predicted step and PSNR / SSIM averaged over steps."""
+    path = folder.video_error / "video_error.csv"
     if not path.is_file():
         return []
     table: dict[str, dict[str, list[tuple[float, float]]]] = {}
@@ -235,7 +219,20 @@ def _video_rows(out: Path) -> list[str]:
         psnr = sum(m for m, _ in metrics["psnr_best"]) / steps
         ssim = sum(m for m, _ in metrics["ssim_best"]) / steps
         lines.append(f"| {variant} | " + " | ".join(mse) + f" | {psnr:.2f} | {ssim:.3f} |")
-    return lines
+    return [
+        "",
+        "## Experiment 3: GAP inside a video model (paper §5.4, Figs. 8-9)",
+        "",
+        "Held-out goal-reaching windows (the goal is each window's last frame), best of"
+        " the prior samples by MSE: per-step error, mean ± s.e. over windows.",
+        "",
+        *lines,
+        "",
+        "![per-step error](video/error/video_error.png)",
+        "![predictions](video/error/video_predictions.png)",
+        "",
+        f"**Paper's expectation:** {PAPER_VIDEO}",
+    ]
 
 
 FOUND_DONE_SECONDS = 1.0  # a stage this quick only found its outputs already written
@@ -380,23 +377,17 @@ def versus_table(rows: list[Versus]) -> list[str]:
         "| task | rival | GAP minus rival | GAP at or above? | test |",
         "|---|---|---|---|---|",
     ]
-    for row in rows:
-        lines.append(
-            f"| {row.task} | {LABELS.get(row.rival, row.rival)} | {row.margin * 100:+.0f} points"
-            f" | {row.verdict} | {row.test()} |"
-        )
-    return lines
+    return lines + [
+        f"| {row.task} | {LABELS.get(row.rival, row.rival)} | {row.margin * 100:+.0f} points"
+        f" | {row.verdict} | {row.test()} |"
+        for row in rows
+    ]
 
 
 def claims_table(claims: list[tuple[str, str, str]]) -> list[str]:
     """Markdown: the paper's claims, each with its verdict here and the evidence."""
     lines = ["| the paper's claim | here | evidence |", "|---|---|---|"]
     return lines + [f"| {claim} | {verdict} | {evidence} |" for claim, verdict, evidence in claims]
-
-
-def _diagnose_section(folder, task: int) -> list[str]:
-    rows = _diagnose_rows(folder.root, task)
-    return ["", f"## `gap diagnose`: Task {task}", "", *rows] if rows else []
 
 
 def _rig_section(folder) -> list[str]:
@@ -417,43 +408,36 @@ def _rig_section(folder) -> list[str]:
 
 
 def _model_error_section(folder, preset, models: list[str]) -> list[str]:
-    error_rows = _model_error_rows(folder.root)
-    if not error_rows:
+    """Experiment 1 from ``model-error/model_error.csv``: each model's image MSE per group."""
+    table = folder.model_error / "model_error.csv"
+    if not table.is_file():
         return []
+    rows = [r for r in read_table(table) if r["step"] == "all"]
+    groups = list(dict.fromkeys(r["group"] for r in rows))
+    lines = ["| model | " + " | ".join(groups) + " |", "|---" * (len(groups) + 1) + "|"]
+    for model in dict.fromkeys(r["model"] for r in rows):
+        cells = [
+            f"{float(r['mse_mean']):.4f} ± {float(r['mse_se']):.4f}"
+            for g in groups
+            for r in rows
+            if r["model"] == model and r["group"] == g
+        ]
+        lines.append(f"| {model} | " + " | ".join(cells) + " |")
     no_images = "The inverse model (no image decoder) and RIG (no dynamics) predict no images."
+    starts = "one start" if preset.error_starts == 1 else f"{preset.error_starts} starts"
     return [
         "",
         "## Experiment 1: where the model error falls (paper §5.2, Fig. 5)",
         "",
-        f"Task 1, random action sequences from {_starts(preset.error_starts)}: per-step"
+        f"Task 1, random action sequences from {starts}: per-step"
         " image MSE (mean ± s.e.) over all sequences and the best by true cost.",
         "",
-        *error_rows,
+        *lines,
         "",
         *([no_images, ""] if {"inverse", "rig"} & set(models) else []),
         "![model error](model-error/model_error.png)",
         "",
         f"**Paper's expectation:** {PAPER_MODEL_ERROR}",
-    ]
-
-
-def _video_section(folder) -> list[str]:
-    video_rows = _video_rows(folder.root)
-    if not video_rows:
-        return []
-    return [
-        "",
-        "## Experiment 3: GAP inside a video model (paper §5.4, Figs. 8-9)",
-        "",
-        "Held-out goal-reaching windows (the goal is each window's last frame), best of"
-        " the prior samples by MSE: per-step error, mean ± s.e. over windows.",
-        "",
-        *video_rows,
-        "",
-        "![per-step error](video/error/video_error.png)",
-        "![predictions](video/error/video_predictions.png)",
-        "",
-        f"**Paper's expectation:** {PAPER_VIDEO}",
     ]
 
 
@@ -471,16 +455,10 @@ def _theorem_section(folder) -> list[str]:
     ]
 
 
-def _starts(count: int) -> str:
-    return "one start" if count == 1 else f"{count} starts"
-
-
 def _budgets(preset) -> str:
     """Each scene's episodes and training iterations."""
     parts = []
     for scene in ("blocks", "door"):
         iterations = train_config(preset, scene, "gap").iterations
         parts.append(f"{scene} {preset.episodes_for(scene):,} episodes, {iterations:,} iterations")
-    return f"random-policy episodes x {preset.steps} steps, training iterations: " + "; ".join(
-        parts
-    )
+    return f"random-policy episodes x {preset.steps} steps, training iterations: {'; '.join(parts)}"

@@ -147,13 +147,11 @@ def versus_all(out: Path, results: dict, models: list[str], tasks: list[int]) ->
 
 def success_claims(rows: list[Versus], tasks: list[int]) -> list[tuple[str, str, str]]:
     """The paper's Experiment 2 claims as (claim, verdict, evidence)."""
-    claims = []
     by_task = {t: [r for r in rows if r.task == t] for t in tasks}
-    by_task = {t: found for t, found in by_task.items() if found}
-    if not by_task:
-        return claims
+    best_rival = {t: min(found, key=lambda r: r.margin) for t, found in by_task.items() if found}
+    if not best_rival:
+        return []
     verdicts = [r.verdict for r in rows]
-    best_rival = {t: min(found, key=lambda r: r.margin) for t, found in by_task.items()}
     if "does not hold" in verdicts:
         losses = [
             f"Task {r.task} vs {LABELS.get(r.rival, r.rival)}"
@@ -167,44 +165,30 @@ def success_claims(rows: list[Versus], tasks: list[int]) -> list[tuple[str, str,
         unsure = sum(v == "not significant" for v in verdicts)
         verdict = "not significant"
         evidence = f"never significantly below; {unsure} of {len(rows)} comparisons not significant"
-    claims.append(("GAP at or above every comparison on every task", verdict, evidence))
+    claims = [("GAP at or above every comparison on every task", verdict, evidence)]
     wide = [t for t, r in best_rival.items() if r.margin >= 0.10 and r.verdict == "holds"]
     near = [t for t, r in best_rival.items() if r.margin >= 0.10]
     verdict = (
         "holds" if len(wide) >= 3 else ("does not hold" if len(near) < 3 else "not significant")
     )
     margins = ", ".join(f"Task {t} {r.margin * 100:+.0f}" for t, r in best_rival.items())
-    claims.append(
-        (
-            "GAP +10-20 points over the best comparison on 3 of 4 tasks",
-            verdict,
-            f"margins over the best rival (points): {margins}; significant and >= 10 on"
-            f" {len(wide)} tasks",
-        )
-    )
+    evidence = f"margins over the best rival (points): {margins}; significant and >= 10 on"
+    evidence += f" {len(wide)} tasks"
+    claims.append(("GAP +10-20 points over the best comparison on 3 of 4 tasks", verdict, evidence))
     if 2 in best_rival and len(best_rival) > 1:
         largest = max(best_rival, key=lambda t: best_rival[t].margin)
-        claims.append(
-            (
-                "the largest margin on Task 2",
-                "holds" if largest == 2 else "does not hold",
-                f"the largest margin is on Task {largest} (point estimates, no test)",
-            )
-        )
+        verdict = "holds" if largest == 2 else "does not hold"
+        evidence = f"the largest margin is on Task {largest} (point estimates, no test)"
+        claims.append(("the largest margin on Task 2", verdict, evidence))
     door = [r for r in rows if r.rival == "gap-no-goal" and r.task in (3, 4)]
     if door:
-        far_below = [r for r in door if r.verdict == "holds" and r.margin > 0.10]
-        claims.append(
-            (
-                "GAP (-Goal Cond) competitive on the door tasks",
-                "does not hold" if far_below else "holds",
-                ", ".join(
-                    f"Task {r.task}: GAP {r.margin * 100:+.0f} points, p = {r.p_value:.2g}"
-                    for r in door
-                )
-                + " (competitive: not significantly more than 10 points below GAP)",
-            )
+        far_below = any(r.verdict == "holds" and r.margin > 0.10 for r in door)
+        evidence = ", ".join(
+            f"Task {r.task}: GAP {r.margin * 100:+.0f} points, p = {r.p_value:.2g}" for r in door
         )
+        evidence += " (competitive: not significantly more than 10 points below GAP)"
+        verdict = "does not hold" if far_below else "holds"
+        claims.append(("GAP (-Goal Cond) competitive on the door tasks", verdict, evidence))
     return claims
 
 
@@ -225,41 +209,30 @@ def error_claims(table: Path) -> list[tuple[str, str, str]]:
     def z(a: tuple[float, float], b: tuple[float, float]) -> float:
         return (a[0] - b[0]) / max(math.hypot(a[1], b[1]), 1e-12)
 
-    claims = []
     lowest_all = min(models, key=lambda m: error[m, "all"][0])
-    claims.append(
-        (
-            "GAP's error is not the lowest over all sequences",
-            "holds" if lowest_all != gap else "does not hold",
-            f"lowest over all: {lowest_all}",
-        )
-    )
+    verdict = "holds" if lowest_all != gap else "does not hold"
+    evidence = f"lowest over all: {lowest_all}"
+    claims = [("GAP's error is not the lowest over all sequences", verdict, evidence)]
     others = [m for m in models if m != gap]
     runner_up = min(others, key=lambda m: error[m, best][0])
     score = z(error[runner_up, best], error[gap, best])
     lowest = all(error[gap, best][0] < error[m, best][0] for m in others)
-    claims.append(
-        (
-            f"GAP's error by far the lowest on the {best}",
-            "holds"
-            if lowest and score > 1.96
-            else ("does not hold" if not lowest else "not significant"),
-            f"GAP {error[gap, best][0]:.4f} vs the next, {runner_up},"
-            f" {error[runner_up, best][0]:.4f} (z = {score:.1f})",
-        )
+    verdict = (
+        "holds" if lowest and score > 1.96 else ("not significant" if lowest else "does not hold")
     )
+    evidence = f"GAP {error[gap, best][0]:.4f} vs the next, {runner_up},"
+    evidence += f" {error[runner_up, best][0]:.4f} (z = {score:.1f})"
+    claims.append((f"GAP's error by far the lowest on the {best}", verdict, evidence))
     no_goal = next((m for m in models if m.split(" ")[0] == "gap-no-goal"), None)
     if no_goal is not None:
         score = z(error[no_goal, best], error[no_goal, "all"])
+        verdict = (
+            "holds" if score > 1.96 else ("does not hold" if score < -1.96 else "not significant")
+        )
+        evidence = f"{error[no_goal, best][0]:.4f} on the {best} vs {error[no_goal, 'all'][0]:.4f}"
+        evidence += f" over all (z = {score:.1f})"
         claims.append(
-            (
-                f"GAP (-Goal Cond)'s error worse on the {best} than over all",
-                "holds"
-                if score > 1.96
-                else ("does not hold" if score < -1.96 else "not significant"),
-                f"{error[no_goal, best][0]:.4f} on the {best} vs {error[no_goal, 'all'][0]:.4f}"
-                f" over all (z = {score:.1f})",
-            )
+            (f"GAP (-Goal Cond)'s error worse on the {best} than over all", verdict, evidence)
         )
     return claims
 

@@ -232,17 +232,13 @@ def same_protocol(stored: dict, config) -> bool:
     if any(name in stored for name in EVAL_FIELDS):  # a removed option was on
         return False
     expected = asdict(config)
-    stored_mpc = {**asdict(MPCConfig()), **stored.get("mpc", {})}
-    stored_cem = {**asdict(CEMConfig()), **stored.get("cem", {})}
-    keys = ("task", "trials", "seed", "cost")
-    same_planner = stored_mpc == expected["mpc"] and stored_cem == expected["cem"]
     # an evaluation from before env_id was recorded played the scene's first version
-    scene = SCENE_VERSIONS[TASK_ENV[config.task]]
-    same_scene = stored.get("env_id") or scene[0]
+    played = stored.get("env_id") or SCENE_VERSIONS[TASK_ENV[config.task]][0]
     return (
-        same_planner
-        and same_scene == expected["env_id"]
-        and all(stored.get(k) == expected[k] for k in keys)
+        {**asdict(MPCConfig()), **stored.get("mpc", {})} == expected["mpc"]
+        and {**asdict(CEMConfig()), **stored.get("cem", {})} == expected["cem"]
+        and played == expected["env_id"]
+        and all(stored.get(k) == expected[k] for k in ("task", "trials", "seed", "cost"))
     )
 
 
@@ -251,15 +247,13 @@ def video_stage(preset: ReproducePreset, out: Path, video: VideoData, device: st
     folder = ReproductionFolder(out)
     configs = {v: VIDEO_PRESETS[preset.video](v, FORMAT_WINDOWS[video.format]) for v in VARIANTS}
     train, test = load_sequences(video.path, video.format, configs["svg"].window)
-    runs = []
-    for variant, config in configs.items():
+    runs = [folder.video_run(variant) for variant in configs]
+    data_path = str(video.path.resolve())
+    for config, run_dir in zip(configs.values(), runs, strict=True):
         config = with_data(replace(config, device=device), train)
-        run_dir = folder.video_run(variant)
-        data_path = str(video.path.resolve())
         VideoTrainer(
             config, train, test, run_dir, data_path=data_path, data_format=video.format
         ).run()
-        runs.append(run_dir)
     target = folder.video_error
     outputs = [target / name for name in (CSV_NAME, PLOT_NAME, GRID_NAME)]
     if _stands(target, staleness(outputs, runs)):

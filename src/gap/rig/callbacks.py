@@ -22,6 +22,7 @@ from gap.envs import make_task_env
 from gap.planning.cem import make_generator
 from gap.planning.episodes import MPCConfig, run_episodes, trial_seed
 from gap.rig.checkpoint import save_checkpoint
+from gap.rig.config import RigConfig
 from gap.rig.env import LatentGoalVecEnv
 from gap.rig.plateau import flattened
 from gap.rig.policy import RigPolicy
@@ -44,47 +45,39 @@ def read_eval_log(run: Path) -> list[dict[str, float]]:
 
 
 class RigCallback(BaseCallback):
-    """After every vectorised step the progress bar, and a stop (``_on_step`` returns
-    False) once ``should_stop()`` says so; every ``eval_every`` steps an evaluation on the
-    tasks of the scene ``env_id``; every ``checkpoint_every`` steps a checkpoint."""
+    """Progress bar, and a stop once ``should_stop()`` or the curve flattened, after every
+    vectorised step; an evaluation on the tasks of the scene ``env_id`` and a checkpoint
+    every ``config.eval_every`` and ``config.checkpoint_every`` steps."""
 
     def __init__(
         self,
         run: Path,
         latent_env: LatentGoalVecEnv,
         env_id: str,
-        total: int,
-        eval_every: int,
-        eval_trials: int,
-        checkpoint_every: int,
+        config: RigConfig,
         should_stop: Callable[[], bool],
         progress: bool = True,
-        plateau_patience: int = 0,
     ) -> None:
         super().__init__()
-        self.run, self.latent_env, self.env_id, self.total = run, latent_env, env_id, total
+        self.run, self.latent_env, self.env_id, self.config = run, latent_env, env_id, config
         self.tasks = tuple(t for t, scene in TASK_ENV.items() if scene == scene_of(env_id))
-        self.eval_every, self.eval_trials = eval_every, eval_trials
-        self.checkpoint_every = checkpoint_every
         self.should_stop = should_stop
         self.progress = progress
-        self.plateau_patience = plateau_patience
         self.history = read_eval_log(run)  # the periodic evaluations so far, resumed too
         self.flattened = False
         self.distances: deque[float] = deque(maxlen=50)
         self.success: float | None = None
         self._envs: dict[int, list] = {}
         self.bar: tqdm | None = None
-        self._began = 0.0
+        self._began = self._eval_seconds = 0.0
         self._steps_at_start = self._last_step = 0
-        self._eval_seconds = 0.0
 
     # ---- SB3 hooks ----------------------------------------------------------------------------
     def _on_training_start(self) -> None:
         self._began = time.perf_counter()
         self._steps_at_start = self._last_step = self.num_timesteps
         self.bar = tqdm(
-            total=self.total,
+            total=self.config.steps,
             initial=self.num_timesteps,
             desc="train rig",
             unit="step",
@@ -96,7 +89,14 @@ class RigCallback(BaseCallback):
         for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
             if done and "latent_distance" in info:
                 self.distances.append(info["latent_distance"])
-        self._update_bar(self.training_env.num_envs)
+        if self.bar is not None:
+            self.bar.update(self.training_env.num_envs)
+            postfix = {}
+            if self.distances:
+                postfix["dist"] = f"{np.mean(self.distances):.2f}"
+            if self.success is not None:
+                postfix["success"] = f"{self.success:.0%}"
+            self.bar.set_postfix(postfix, refresh=False)
         return not (self.flattened or self.should_stop())
 
     def _on_rollout_end(self) -> None:
@@ -104,9 +104,9 @@ class RigCallback(BaseCallback):
         ``_on_step``): evaluate and checkpoint when an interval was crossed."""
         step, last = self.model.num_timesteps, self._last_step
         self._last_step = step
-        if step // self.eval_every > last // self.eval_every:
+        if step // self.config.eval_every > last // self.config.eval_every:
             self.evaluate()
-        if step // self.checkpoint_every > last // self.checkpoint_every:
+        if step // self.config.checkpoint_every > last // self.config.checkpoint_every:
             save_checkpoint(self.run, self.model)
 
     def _on_training_end(self) -> None:
@@ -118,28 +118,17 @@ class RigCallback(BaseCallback):
                 env.close()
 
     # ---- work -------------------------------------------------------------------------------
-    def _update_bar(self, workers: int) -> None:
-        if self.bar is None:
-            return
-        self.bar.update(workers)
-        postfix = {}
-        if self.distances:
-            postfix["dist"] = f"{np.mean(self.distances):.2f}"
-        if self.success is not None:
-            postfix["success"] = f"{self.success:.0%}"
-        self.bar.set_postfix(postfix, refresh=False)
-
     def evaluate(self) -> dict[str, float]:
         """Success of the deterministic policy on each of the scene's tasks (30 steps, the
         task's goal image), logged to TensorBoard and ``eval.jsonl``."""
         began = time.perf_counter()
         policy = RigPolicy(self.latent_env.coder, self.model)
-        rates = {}
+        rates, trials = {}, self.config.eval_trials
         for task in self.tasks:
             envs = self._envs.setdefault(
-                task, [make_task_env(task, self.env_id) for _ in range(self.eval_trials)]
+                task, [make_task_env(task, self.env_id) for _ in range(trials)]
             )
-            seeds = [trial_seed(EVAL_SEED, t) for t in range(self.eval_trials)]
+            seeds = [trial_seed(EVAL_SEED, t) for t in range(trials)]
             records = run_episodes(
                 envs, policy, seeds, MPCConfig(replan_every=1), make_generator(EVAL_SEED)
             )
@@ -158,7 +147,7 @@ class RigCallback(BaseCallback):
         self.history.append({**row, "latent_distance": latent_distance})
         with open(self.run / EVAL_LOG, "a") as file:
             file.write(json.dumps(self.history[-1]) + "\n")
-        self.flattened = flattened(self.history, self.plateau_patience)
+        self.flattened = flattened(self.history, self.config.plateau_patience)
         return rates
 
     def timing(self) -> dict[str, float]:

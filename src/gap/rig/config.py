@@ -15,12 +15,8 @@ RESUMABLE_FIELDS = frozenset(
 
 @dataclass(frozen=True)
 class RigConfig:
-    """Everything that determines a RIG run: the VAE's training preset and the SAC run.
-
-    Goals of the replay samples, as in RIG's relabelling buffer: ``rollout_goals`` keep
-    the (imagined) goal of their episode, ``prior_goals`` get a fresh goal from the VAE's
-    N(0, I) prior, the rest a latent the episode reached later (HER's "future").
-    """
+    """Everything that determines a RIG run: the VAE's training preset and the SAC run
+    (``rollout_goals`` and ``prior_goals``: the replay goal shares of `ImaginedGoalBuffer`)."""
 
     preset: str
     steps: int  # environment steps over all workers
@@ -41,9 +37,8 @@ class RigConfig:
     eval_every: int = 50_000
     eval_trials: int = 20  # per task of the scene, on seeds other than `gap eval`'s
     checkpoint_every: int = 50_000
-    # Stop before `steps` once the learning curve has flattened: `plateau_patience`
-    # evaluations in a row with neither a new best success nor a new best final latent
-    # distance of the training episodes (gap.rig.plateau; 0: always run all `steps`).
+    # Stop before `steps` after this many evaluations in a row without a new best success
+    # or final latent distance (gap.rig.plateau); 0: always run all `steps`.
     plateau_patience: int = 0
     seed: int = 0
     device: str = "auto"
@@ -73,14 +68,11 @@ class RigConfig:
         return replace(self, **{k: v for k, v in overrides.items() if v is not None})
 
     def to_dict(self) -> dict[str, Any]:
-        values = asdict(self)
-        values["net"] = list(self.net)
-        return values
+        return {**asdict(self), "net": list(self.net)}
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> RigConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(values) - known
+        unknown = set(values) - {f.name for f in fields(cls)}
         if unknown:
             raise GapError(f"unknown RIG config fields: {', '.join(sorted(unknown))}")
         return cls(**{**values, "net": tuple(values.get("net", (256, 256)))})

@@ -63,8 +63,7 @@ class LatentGoalVecEnv(VecEnvWrapper):
 
     Each step encodes the workers' frames, and the last frames of finished episodes, in one
     batch. ``compute_reward`` (which HER calls through ``env_method``) runs here, on latents.
-    ``env_seconds`` and ``encode_seconds`` accumulate the time spent stepping the workers
-    (physics and rendering) and encoding.
+    ``env_seconds`` and ``encode_seconds`` accumulate the time stepping the workers and encoding.
     """
 
     def __init__(self, venv: VecEnv, coder: LatentCoder, seed: int) -> None:

@@ -24,10 +24,8 @@ RUN_MODEL = "rig"  # config.json's config.model of a RIG run
 
 def is_rig_run(run: str | Path) -> bool:
     """Whether ``run`` is a RIG run directory (its config.json says so)."""
-    config_file = Path(run) / CONFIG
-    if not config_file.is_file():
-        return False
-    return read_json(config_file).get("config", {}).get("model") == RUN_MODEL
+    path = Path(run) / CONFIG
+    return path.is_file() and read_json(path).get("config", {}).get("model") == RUN_MODEL
 
 
 class RigPolicy:
@@ -37,8 +35,7 @@ class RigPolicy:
     name = RUN_MODEL
 
     def __init__(self, coder: LatentCoder, sac) -> None:
-        self.coder = coder
-        self.sac = sac
+        self.coder, self.sac = coder, sac
 
     def act(self, frames: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """SAC's mean action (B, 4) for uint8 frames and goal images (B, 64, 64, 3)."""

@@ -2,12 +2,10 @@
 
 A RIG run directory holds ``config.json`` (the RigConfig, the VAE run, the data, the git
 commit and the history of starts), ``vae/`` (its own VAE run, unless ``--vae`` named one),
-``policy/`` (the latest checkpoint: SAC and its replay buffer, `gap.rig.checkpoint`),
-``tb/`` (TensorBoard: SAC's losses and entropy coefficient, episode rewards, evaluation
-success, the time split), ``eval.jsonl`` (periodic evaluation), ``imagined_goals.png``
-(decoded prior samples), ``latent_scale.json`` (the data's posterior means against the
-prior's scale) and ``timing.json`` (steps/s and where the time went, per session). The
-same command on the same directory resumes from the latest checkpoint.
+``policy/`` (the latest checkpoint, `gap.rig.checkpoint`), ``tb/`` (TensorBoard,
+`gap.rig.callbacks`), ``eval.jsonl`` (periodic evaluation), ``imagined_goals.png`` and
+``latent_scale.json`` (`RigTrainer._imagined_goals`) and ``timing.json`` (steps/s and where
+the time went, per session). The same command on the same directory resumes.
 """
 
 from __future__ import annotations
@@ -87,9 +85,7 @@ class RigTrainer:
         self.data_info = {
             "path": str(data_path),
             "env_id": self.env_id,
-            "fingerprint": fingerprint(
-                self.dataset.env_id, self.dataset.frames, self.dataset.actions
-            ),
+            "fingerprint": fingerprint(self.env_id, self.dataset.frames, self.dataset.actions),
         }
         self.own_vae = vae_run is None
         self.vae_run = self.run_dir / VAE_DIR if self.own_vae else Path(vae_run).resolve()
@@ -178,13 +174,9 @@ class RigTrainer:
                 self.run_dir,
                 env.venv,
                 self.env_id,
-                config.steps,
-                config.eval_every,
-                config.eval_trials,
-                config.checkpoint_every,
+                config,
                 should_stop=lambda: self._stop_reason is not None,
                 progress=self.progress,
-                plateau_patience=config.plateau_patience,
             )
             with stop_signals(
                 lambda name: setattr(self, "_stop_reason", name),

@@ -1,20 +1,18 @@
 """Hindsight-relabelled sub-trajectory batches from an in-memory dataset.
 
 A sample is an episode e, a chunk of `chunk_length` consecutive frames starting at frame c
-(the paper's 30-step sub-trajectory), and a start offset t inside the chunk. Its goal is the
-chunk's last frame s_{c + chunk_length - 1} (hindsight relabelling), its start image the
-chunk's first frame s_c, and its window the frames s_{c+t .. c+t+W} with actions
-a_{c+t .. c+t+W-1}, where W is the number of actions the model needs at the current horizon.
-Start offsets are sampled uniformly from those whose window fits in the chunk (the authors'
-code used every offset of every chunk, 30 times the compute per iteration).
+(the paper's 30-step sub-trajectory), and a start offset t drawn uniformly among those whose
+window fits in the chunk (the authors' code used every offset: 30 times the compute). Its goal
+is the chunk's last frame s_{c + chunk_length - 1} (hindsight relabelling), its start image
+s_c, and its window the frames s_{c+t .. c+t+W} with actions a_{c+t .. c+t+W-1}, where W is
+the number of actions the model needs at the current horizon.
 
 Beyond the paper, a fraction of the samples (`episode_goal_fraction`, 0 in the paper, 0.5
 for the quick preset's goal-conditioned models) take as goal a frame drawn uniformly from
-their whole episode, before or after the window. Under the chunk-end goal alone a block that
-moves inside the window nearly always moves toward its goal (96 % of the moves on the quick
-preset's block data), so a goal-conditioned model can learn "contact shrinks the residual"
-without learning the direction of the push (docs/history.md, "Hindsight goals let GAP learn
-that any push helps").
+their whole episode. Under the chunk-end goal alone a block that moves inside the window
+nearly always moves toward its goal (96 % of the moves on the quick preset's block data), so
+a goal-conditioned model can learn "contact shrinks the residual" without learning the
+direction of the push (docs/history.md, "Hindsight goals let GAP learn that any push helps").
 """
 
 from __future__ import annotations
@@ -143,7 +141,6 @@ class SubTrajectorySampler:
         steps = np.arange(window + 1)
         frame_index = (episode * self.frames_per_episode + first)[:, None] + steps
         action_index = (episode * self._action_stride + first)[:, None] + steps[:-1]
-        base = episode * self.frames_per_episode + chunk_start
         before = first[:, None] + np.arange(-self.history, 0)  # episode-relative indices
         history = self._actions[episode[:, None] * self._action_stride + np.maximum(before, 0)]
         history = np.where((before >= 0)[..., None], history, 0.0).astype(np.float32)
@@ -151,7 +148,7 @@ class SubTrajectorySampler:
             frames=self._frames[frame_index],
             actions=self._actions[action_index].astype(np.float32, copy=False),
             goal=self._frames[episode * self.frames_per_episode + goal_frame],
-            start=self._frames[base],
+            start=self._frames[episode * self.frames_per_episode + chunk_start],
             episode=episode,
             chunk_start=chunk_start,
             offset=offset,

@@ -59,17 +59,8 @@ class TrainConfig:
     model_config: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
-        positive = (
-            "iterations",
-            "batch_size",
-            "chunk_length",
-            "horizon_every",
-            "eval_every",
-            "eval_samples",
-            "checkpoint_every",
-            "log_every",
-            "image_every",
-        )
+        positive = ("iterations", "batch_size", "chunk_length", "horizon_every", "eval_every")
+        positive += ("eval_samples", "checkpoint_every", "log_every", "image_every")
         for name in positive:
             if getattr(self, name) < 1:
                 raise GapError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -112,8 +103,9 @@ class TrainConfig:
         return min(iteration // self.horizon_every, self.horizon_cap, max_horizon)
 
     def kl_scale(self, iteration: int) -> float:
-        """KL warm-up: the fraction of beta applied at this iteration (0 -> 1)."""
-        return _ramp(iteration, self.kl_warmup)
+        """KL warm-up: the fraction of beta applied at this iteration, linear from 0 at
+        iteration 0 to 1 at ``kl_warmup`` (1 throughout when that is 0)."""
+        return 1.0 if self.kl_warmup == 0 else min(1.0, iteration / self.kl_warmup)
 
     def with_overrides(self, **overrides: Any) -> TrainConfig:
         """A copy with the given non-None fields replaced."""
@@ -129,8 +121,7 @@ class TrainConfig:
         """The config a run folder stored (fields of removed options at their off values are
         dropped; `gap.removed_options`)."""
         values = refuse_removed_fields(values, TRAIN_FIELDS, "training config")
-        known = {f.name for f in fields(cls)}
-        unknown = set(values) - known
+        unknown = set(values) - {f.name for f in fields(cls)}
         if unknown:
             raise GapError(f"unknown training config fields: {', '.join(sorted(unknown))}")
         values["model_config"] = ModelConfig.from_dict(values.get("model_config", {}))
@@ -155,8 +146,3 @@ def _flatten(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             flat[f"{prefix}{key}"] = value
     return flat
-
-
-def _ramp(iteration: int, length: int) -> float:
-    """A linear warm-up from 0 at iteration 0 to 1 at ``length`` (1 throughout when 0)."""
-    return 1.0 if length == 0 else min(1.0, iteration / length)

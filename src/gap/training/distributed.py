@@ -24,6 +24,7 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 from torch.multiprocessing.spawn import ProcessException
+from torch.nn.parallel import DistributedDataParallel
 
 from gap.errors import GapError
 from gap.models.base import LossOutput
@@ -79,8 +80,6 @@ class DistributedContext:
         """A callable like ``model.loss`` whose backward averages gradients over the ranks.
 
         Unused parameters are expected: at horizon 0 the dynamics takes no part."""
-        from torch.nn.parallel import DistributedDataParallel
-
         wrapped = DistributedDataParallel(
             _Loss(model), find_unused_parameters=True, broadcast_buffers=False
         )

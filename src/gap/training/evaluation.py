@@ -10,7 +10,7 @@ model has no image decoder: it is scored by its action error and its relative la
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 import torch
@@ -51,16 +51,11 @@ class HeldOutEvaluator:
 
     @torch.no_grad()
     def evaluate(self, model: LatentModel) -> dict[str, float]:
-        was_training = model.training
-        model.eval()
-        try:
-            with self.autocast():
-                if isinstance(model, Inverse):
-                    return self._evaluate_inverse(model)
-                assert isinstance(model, ImageModel)
-                return self._evaluate_image(model)
-        finally:
-            model.train(was_training)
+        with _eval_mode(model), self.autocast():
+            if isinstance(model, Inverse):
+                return self._evaluate_inverse(model)
+            assert isinstance(model, ImageModel)
+            return self._evaluate_image(model)
 
     def _evaluate_image(self, model: ImageModel) -> dict[str, float]:
         b = self.batch
@@ -135,12 +130,8 @@ class HeldOutEvaluator:
     def _evaluate_inverse(self, model: Inverse) -> dict[str, float]:
         b = self.batch
         transitions = self.horizon + 1
-        means = []
-        for chunk in _chunks(b.frames.shape[0], 32):
-            frames = b.frames[chunk, : transitions + 1]
-            mean = model.encode(frames.flatten(0, 1)).mean
-            means.append(mean.reshape(frames.shape[0], transitions + 1, -1))
-        mean = torch.cat(means)
+        frames, chunks = b.frames[:, : transitions + 1], _chunks(b.frames.shape[0], 32)
+        mean = torch.cat([model.posterior_means(frames[chunk], None, None) for chunk in chunks])
         actions = b.actions[:, :transitions]
         predicted = model.predict_action(mean[:, :-1], mean[:, 1:])
         rolled = model.rollout(mean[:, 0], actions, b.history)
@@ -161,25 +152,20 @@ class HeldOutEvaluator:
         plus true and predicted residuals (mapped from [-1, 1]) for residual models."""
         if not isinstance(model, ImageModel):
             return None
-        was_training = model.training
-        model.eval()
-        try:
-            b = self.batch
-            n = min(GRID_SAMPLES, b.frames.shape[0])
-            steps = min(self.horizon, GRID_STEPS - 1)
-            with self.autocast():
-                decoded = model.predict(
-                    b.frames[:n, 0], b.actions[:n, :steps], b.goal[:n], b.start[:n], b.history[:n]
-                ).float()
-            truth = b.frames[:n, : steps + 1]
-            rows = [truth, model.prediction_to_image(decoded, b.goal[:n], b.start[:n])]
-            if model.residual_target:
-                target = model.target(truth, b.goal[:n], b.start[:n])
-                rows += [(target + 1) / 2, ((decoded + 1) / 2).clamp(0, 1)]
-            grid = torch.stack(rows, dim=1)  # (n, rows, steps + 1, 3, 64, 64)
-            return _tile(grid.flatten(0, 1)).cpu()
-        finally:
-            model.train(was_training)
+        b = self.batch
+        n = min(GRID_SAMPLES, b.frames.shape[0])
+        steps = min(self.horizon, GRID_STEPS - 1)
+        with _eval_mode(model), self.autocast():
+            decoded = model.predict(
+                b.frames[:n, 0], b.actions[:n, :steps], b.goal[:n], b.start[:n], b.history[:n]
+            ).float()
+        truth = b.frames[:n, : steps + 1]
+        rows = [truth, model.prediction_to_image(decoded, b.goal[:n], b.start[:n])]
+        if model.residual_target:
+            target = model.target(truth, b.goal[:n], b.start[:n])
+            rows += [(target + 1) / 2, ((decoded + 1) / 2).clamp(0, 1)]
+        grid = torch.stack(rows, dim=1)  # (n, rows, steps + 1, 3, 64, 64)
+        return _tile(grid.flatten(0, 1)).cpu()
 
 
 def on_goal_plateau(metrics: dict[str, float]) -> bool:
@@ -214,6 +200,17 @@ def collapse_warning(metrics: dict[str, float], iteration: int, final: bool) -> 
         " which the quick preset's models leave at about iteration 3,000; it will not plan"
         " only if it is still there at the end"
     )
+
+
+@contextlib.contextmanager
+def _eval_mode(model: torch.nn.Module) -> Iterator[None]:
+    """``model`` in eval mode inside, in its former mode after."""
+    was_training = model.training
+    model.eval()
+    try:
+        yield
+    finally:
+        model.train(was_training)
 
 
 def _chunks(total: int, size: int) -> list[slice]:

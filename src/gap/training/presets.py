@@ -120,13 +120,9 @@ def smoke(model: str) -> TrainConfig:
         checkpoint_every=3,
         log_every=1,
         image_every=3,
-        model_config=ModelConfig(),
     )
 
 
 PRESETS: dict[str, Callable[[str], TrainConfig]] = {
-    "paper": paper,
-    "quick": quick,
-    "authors": authors,
-    "smoke": smoke,
+    preset.__name__: preset for preset in (paper, quick, authors, smoke)
 }

@@ -73,9 +73,8 @@ def native_bf16(device: torch.device) -> bool:
     """Whether ``device`` computes bf16 matrix products in hardware."""
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
-    cpu = torch.cpu
     checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
-    return any(getattr(cpu, check, lambda: False)() for check in checks)
+    return any(getattr(torch.cpu, check, lambda: False)() for check in checks)
 
 
 def resolve_runtime(device: str, precision: str) -> Runtime:

@@ -289,13 +289,9 @@ class Trainer:
         from torch.utils.tensorboard import SummaryWriter  # slow import, only when training
 
         self._saved_iteration = self.iteration if self.resumed_from else 0
-        writer = (
-            SummaryWriter(
-                str(self.run_dir / "tb"), purge_step=self.iteration if self.resumed_from else None
-            )
-            if self.is_main
-            else NullWriter()
-        )
+        purge_step = self.iteration if self.resumed_from else None
+        tb_dir = str(self.run_dir / "tb")
+        writer = SummaryWriter(tb_dir, purge_step=purge_step) if self.is_main else NullWriter()
         bar = tqdm(
             total=config.iterations,
             initial=self.iteration,
@@ -393,9 +389,8 @@ class Trainer:
         elif self._plateau_noted and not on_goal_plateau(metrics):
             tqdm.write(f"iteration {self.iteration}: left the goal-image plateau", file=sys.stderr)
             self._plateau_noted = False
-        line = json.dumps(self.metrics, sort_keys=True)
         with open(self.run_dir / ckpt.METRICS_LOG, "a") as file:
-            file.write(line + "\n")
+            file.write(json.dumps(self.metrics, sort_keys=True) + "\n")
         ckpt.write_json(self.run_dir / ckpt.METRICS, self.metrics)
 
     def _images(self, writer: Any) -> None:

@@ -372,17 +372,12 @@ def _dataset(file: h5py.File, name: str) -> h5py.Dataset:
     return file[name]
 
 
-def _robot(file: h5py.File) -> str | None:
-    group = file.get("metadata")
-    value = group.attrs.get("robot") if isinstance(group, h5py.Group) else None
-    return None if value is None else _text(value).lower()
-
-
 def _read_robonet_file(
     file: h5py.File, camera: int, robot: str | None, action_dim: int | None
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    found = _robot(file)
-    if robot is not None and found is not None and found != robot.lower():
+    group = file.get("metadata")
+    found = group.attrs.get("robot") if isinstance(group, h5py.Group) else None
+    if robot is not None and found is not None and _text(found).lower() != robot.lower():
         return None
     actions = np.asarray(_dataset(file, "policy/actions")[()], dtype=np.float32)
     if actions.ndim != 2:
@@ -455,26 +450,3 @@ def read_robonet(
     frames = np.stack([f[:length] for _, f, _ in kept])
     actions = np.stack([a[: length - 1] for _, _, a in kept])
     return VideoSequences(frames, actions, f"robonet/cam{camera}", names)
-
-
-__all__ = [
-    "BAIR_ACTION_DIM",
-    "BAIR_FRAMES",
-    "BAIR_WINDOW",
-    "FRAME_SHAPE",
-    "Feature",
-    "ROBONET_SPLIT_SEED",
-    "ROBONET_TRAIN_FRACTION",
-    "ROBONET_WINDOW",
-    "VideoSequences",
-    "WindowSpec",
-    "bair_files",
-    "bair_sequence",
-    "decode_mp4",
-    "parse_example",
-    "read_bair",
-    "read_robonet",
-    "read_tfrecords",
-    "robonet_files",
-    "robonet_trajectory",
-]

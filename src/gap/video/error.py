@@ -1,22 +1,17 @@
 """Per-step prediction error of trained video runs on held-out goal-reaching windows.
 
-Experiment 3 of the paper (Fig. 8: per-step error with standard-error bands, one line per
-variant; Fig. 9: example predictions). For every run and every held-out window (its goal is
-its own last frame), ``samples`` rollouts from the context frames with the learned prior are
-scored on each predicted frame, all on frames in [0, 1]:
+Experiment 3 of the paper (Fig. 8: per-step error with standard-error bands; Fig. 9: example
+predictions). On every held-out window, ``samples`` learned-prior rollouts from the context
+frames (a generator seeded with ``seed`` per run) are scored on each predicted frame in [0, 1]:
 
 - ``mse``: mean squared error per pixel;
 - ``psnr``: 10 log10(1 / mse), with mse floored at 1e-10 (identical frames score 100 dB);
 - ``ssim``: ``skimage.metrics.structural_similarity`` over the three channels, Gaussian
   weights with sigma 1.5 and population covariances (Wang et al. 2004's settings).
 
-Each metric is summarised over the samples two ways, named by a suffix in the CSV:
-``_best`` is the sample with the lowest MSE over all predicted steps (the SVG papers' "best of
-N samples"; its mse, psnr and ssim), ``_mean`` the metric averaged over the samples. The CSV
-holds, per run and predicted step (1 = the first frame after the context), the mean over
-windows and its standard error. Every run draws its samples from a generator seeded with
-``seed``. The grid shows the first held-out window: the truth, then each run's best sample
-(for svg-gap, the predicted residual with the goal added back).
+CSV suffixes: ``_best`` is the sample with the lowest MSE over all predicted steps (the SVG
+papers' "best of N samples"), ``_mean`` the average over the samples; per run and predicted
+step (1 = the first after the context), the mean over windows and its standard error.
 """
 
 from __future__ import annotations
@@ -44,6 +39,13 @@ SUMMARIES = ("best", "mean")
 CSV_NAME = "video_error.csv"
 PLOT_NAME = "video_error.png"
 GRID_NAME = "video_predictions.png"
+SSIM_OPTIONS = {
+    "data_range": 1.0,
+    "channel_axis": -1,
+    "gaussian_weights": True,
+    "sigma": 1.5,
+    "use_sample_covariance": False,
+}
 
 
 @dataclass(frozen=True)
@@ -72,20 +74,8 @@ def frame_metrics(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     psnr = 10.0 * np.log10(1.0 / np.maximum(mse, 1e-10))
     frame = predicted.shape[-3:]
     pairs = zip(predicted.reshape(-1, *frame), truth.reshape(-1, *frame), strict=True)
-    ssim = np.array(
-        [
-            structural_similarity(
-                p,
-                t,
-                data_range=1.0,
-                channel_axis=-1,
-                gaussian_weights=True,
-                sigma=1.5,
-                use_sample_covariance=False,
-            )
-            for p, t in pairs
-        ]
-    ).reshape(mse.shape)
+    ssim = np.array([structural_similarity(p, t, **SSIM_OPTIONS) for p, t in pairs])
+    ssim = ssim.reshape(mse.shape)
     return np.stack([mse, psnr, ssim], axis=-1)
 
 
@@ -108,27 +98,25 @@ def run_errors(
         )
     generator = torch.Generator(device=device).manual_seed(seed)
     per_window, example = [], None
-    for start in tqdm(
-        range(0, len(test), svg.batch_size), desc=str(run_dir), disable=not progress, leave=False
-    ):
-        frames, actions = to_tensors(
-            test, np.arange(start, min(start + svg.batch_size, len(test))), device
-        )
-        rollouts = torch.stack(
-            [model.predict(frames, actions, generator) for _ in range(samples)], 1
-        )
-        predicted = rollouts.permute(0, 1, 2, 4, 5, 3).float().cpu().numpy()  # (B, S, T, H, W, 3)
+    starts = range(0, len(test), svg.batch_size)
+    for start in tqdm(starts, desc=str(run_dir), disable=not progress, leave=False):
+        indices = np.arange(start, min(start + svg.batch_size, len(test)))
+        frames, actions = to_tensors(test, indices, device)
+        rollouts = [model.predict(frames, actions, generator) for _ in range(samples)]
+        # samples on axis 1: (B, S, T, H, W, 3)
+        predicted = torch.stack(rollouts, 1).permute(0, 1, 2, 4, 5, 3).float().cpu().numpy()
         truth = frames.permute(0, 1, 3, 4, 2).cpu().numpy()[:, None]
         scores = frame_metrics(predicted[:, :, svg.context :], truth[:, :, svg.context :])
         best = scores[..., 0].mean(axis=2).argmin(axis=1)  # (B,): lowest MSE over the steps
         if example is None:
             example = predicted[0, best[0]]
         per_window.append((scores[np.arange(len(best)), best], scores.mean(axis=1)))
-    values = {}
-    for summary, index in zip(SUMMARIES, (0, 1), strict=True):
-        stacked = np.concatenate([part[index] for part in per_window])  # (N, steps, metrics)
-        for m, metric in enumerate(METRICS):
-            values[f"{metric}_{summary}"] = stacked[..., m]
+    stacked = [np.concatenate(parts) for parts in zip(*per_window, strict=True)]  # best, mean
+    values = {
+        f"{metric}_{summary}": part[..., m]  # (N, steps)
+        for summary, part in zip(SUMMARIES, stacked, strict=True)
+        for m, metric in enumerate(METRICS)
+    }
     return RunErrors(str(run_dir), svg.variant, values, example)
 
 
@@ -148,12 +136,10 @@ def write_csv(results: Sequence[RunErrors], path: Path) -> Path:
 
 def plot_per_step(results: Sequence[RunErrors], path: Path, samples: int) -> Path:
     """Fig. 8: per-step MSE (best of ``samples``) with standard-error bands, a line per run."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(figsize=(6, 4))
+    figure = Figure(figsize=(6, 4))
+    axes = figure.subplots()
     for result in results:
         values = result.values["mse_best"]
         steps = np.arange(1, values.shape[1] + 1)
@@ -163,43 +149,33 @@ def plot_per_step(results: Sequence[RunErrors], path: Path, samples: int) -> Pat
             steps, mean, marker="o", label=f"{result.variant} ({Path(result.run).name})"
         )
         axes.fill_between(steps, mean - se, mean + se, color=line.get_color(), alpha=0.25)
-    axes.set_xticks(steps)
-    axes.set_xlabel("predicted step")
-    axes.set_ylabel("MSE per pixel")
+    axes.set(xticks=steps, xlabel="predicted step", ylabel="MSE per pixel")
     axes.set_title(f"held-out prediction error (best of {samples} samples by MSE, ± s.e.)")
     axes.legend(fontsize=8)
     figure.tight_layout()
-    save_figure(figure, path, dpi=120)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path, dpi=120)
 
 
 def plot_grid(results: Sequence[RunErrors], test: VideoSequences, context: int, path: Path) -> Path:
     """Fig. 9: the first held-out window (top row), then each run's best sample of it."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     rows = [("ground truth", test.frames[0] / 255.0)]
     rows += [(_row_label(r.variant, Path(r.run).name), r.example) for r in results]
     length = len(rows[0][1])
-    figure, axes = plt.subplots(
-        len(rows), length, figsize=(1.1 * length + 1, 1.2 * len(rows)), squeeze=False
-    )
+    figure = Figure(figsize=(1.1 * length + 1, 1.2 * len(rows)))
+    axes = figure.subplots(len(rows), length, squeeze=False)
     for r, (label, frames) in enumerate(rows):
         for t in range(length):
-            axis = axes[r, t]
-            axis.imshow(np.clip(frames[t], 0.0, 1.0))
-            axis.set_xticks([])
-            axis.set_yticks([])
+            axes[r, t].imshow(np.clip(frames[t], 0.0, 1.0))
+            axes[r, t].set(xticks=[], yticks=[])
             if r == 0:
-                axis.set_title("context" if t < context else f"+{t - context + 1}", fontsize=8)
+                axes[r, t].set_title(
+                    "context" if t < context else f"+{t - context + 1}", fontsize=8
+                )
         axes[r, 0].set_ylabel(label, fontsize=8)
     figure.tight_layout()
-    save_figure(figure, path, dpi=100)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path, dpi=100)
 
 
 def per_step_errors(

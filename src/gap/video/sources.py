@@ -1,11 +1,9 @@
 """Video sequences by data format, split into training and held-out goal-reaching windows.
 
-Formats: ``gap`` (a `gap collect` dataset: every episode's frames and actions, split by episode
-80/20 with a fixed seed), ``bair`` (the folder's own train / test split) and ``robonet`` (a
-random 80/20 split with ``ROBONET_TRAIN_FRACTION`` and ``ROBONET_SPLIT_SEED``). Sequences are
-split whole, then cut back to back into windows of the model's length; a window's goal is its
-own last frame (as the models take it), so the held-out windows are the goal-reaching test
-trajectories.
+Splits: ``gap`` (a `gap collect` dataset) by episode 80/20 with a fixed seed, ``bair`` the
+folder's own train / test, ``robonet`` random 80/20 (``ROBONET_TRAIN_FRACTION``,
+``ROBONET_SPLIT_SEED``). Sequences are split whole, then cut back to back into windows of the
+model's length; a window's goal is its own last frame, as the models take it.
 """
 
 from __future__ import annotations
@@ -28,11 +26,7 @@ from gap.video.datasets import (
 GAP_TRAIN_FRACTION = 0.8
 GAP_SPLIT_SEED = 0
 # The windows of each format; `gap` episodes take BAIR's (2 context frames, 10 predicted).
-FORMAT_WINDOWS: dict[str, WindowSpec] = {
-    "gap": BAIR_WINDOW,
-    "bair": BAIR_WINDOW,
-    "robonet": ROBONET_WINDOW,
-}
+FORMAT_WINDOWS = {"gap": BAIR_WINDOW, "bair": BAIR_WINDOW, "robonet": ROBONET_WINDOW}
 FORMATS = tuple(FORMAT_WINDOWS)
 
 

@@ -15,40 +15,34 @@ Choices, following the official SVG-LP code (github edenton/svg) where the paper
 
 - Frame encoder/decoder: the official ``dcgan_64`` (4x4 stride-2 convs, 64 filters doubling
   to 512) and ``vgg_64`` (3x3 conv blocks with max-pooling / nearest upsampling) pairs, with
-  batch norm and LeakyReLU(0.2), a tanh on the g_dim encoding and U-Net skips (the four
-  encoder feature maps, concatenated into the decoder). Only the input channels (3 or 6)
-  and the output activation (sigmoid or tanh) vary. Weights as the official ``init_weights``:
-  conv weights N(0, 0.02), batch-norm scales N(1, 0.02) and shifts 0; linear and LSTM layers
-  keep PyTorch's defaults.
-- Skips (``last_frame_skip`` off): step t (predicting frame t from frame t - 1) takes its skips
-  from the encoding of frame min(t - 1, context - 1), so every predicted frame is decoded with
-  the skips of the last context frame. The official loop updates the skips while the step is
-  below n_past, which leaves them at frame n_past - 2; we use the last context frame itself.
-- LSTMs: each is a linear embedding to ``rnn_size``, stacked LSTM cells and linear heads. The
-  frame predictor (``predictor_layers``) maps concat(h_{t-1}, z_t, a_{t-1}) to the g_dim
-  encoding of frame t through a tanh: the action enters here only. The posterior
-  q(z_t | x_{<=t}) reads h_t, the learned prior p(z_t | x_{<t}) reads h_{t-1}; both output
-  a diagonal Gaussian (mean, log-variance). LSTM states are passed in and out of every call
-  and start at zero in every `SVGModel.loss` / `SVGModel.predict`: nothing is stored on the
-  modules, so a batch is self-contained.
+  batch norm, LeakyReLU(0.2), a tanh on the g_dim encoding and U-Net skips (the four encoder
+  feature maps, concatenated into the decoder); only the input channels (3 or 6) and the
+  output activation vary. Weights as the official ``init_weights`` (`official_init`); linear
+  and LSTM layers keep PyTorch's defaults.
+- Skips (``last_frame_skip`` off): every predicted frame is decoded with the skips of the last
+  context frame. The official loop updates the skips while the step is below n_past, which
+  leaves them at frame n_past - 2; we use the last context frame itself.
+- LSTMs: a linear embedding to ``rnn_size``, stacked LSTM cells and linear heads. The frame
+  predictor maps concat(h_{t-1}, z_t, a_{t-1}) to the encoding of frame t (the action enters
+  here only); the posterior q(z_t | x_{<=t}) reads h_t, the learned prior p(z_t | x_{<t})
+  h_{t-1}. States go in and out of every call and start at zero in every `SVGModel.loss` /
+  `SVGModel.predict`: nothing is stored on the modules, so a batch is self-contained.
 - Loss (``train_svg_lp.py``, teacher-forced): for t = 1..T-1, z_t ~ q (reparameterised), the
-  per-step mean squared error of the decoded prediction to its target (frame or residual),
-  summed over steps, plus ``beta`` times KL(q || p) summed over latent dimensions and steps
-  and averaged over the batch. Differences from the official loop: every frame is encoded
-  once and every prediction decoded in one batch, so batch-norm statistics (in training mode)
-  are over B * T frames rather than B per step.
+  per-step MSE of the decoded prediction to its target, summed over steps, plus ``beta``
+  times KL(q || p) summed over latent dimensions and steps and averaged over the batch.
+  Unlike the official loop, every frame is encoded once and every prediction decoded in one
+  batch, so batch-norm statistics (in training mode) are over B * T frames, not B per step.
 - Prediction (the official ``plot``): the context frames are returned as given; steps inside
   the context draw z from the posterior on the true next frame; later steps draw z from the
-  prior (or the posterior on the true frame with ``use_posterior``) and feed the predicted
-  frame back to the encoder. The prior is stepped at every step, context included, so that
-  its state matches training. Residual variants feed back goal - clamped frame.
+  prior (or the posterior with ``use_posterior``) and feed the predicted frame (residual
+  variants: goal - clamped frame) back to the encoder. The prior is stepped at every step,
+  context included, so that its state matches training.
 - Optimiser: one Adam over all parameters with betas (beta1, 0.999), the same as the
-  official five Adams with equal settings. ``batch_size`` is the training loop's.
+  official five Adams with equal settings.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -247,10 +241,7 @@ def vgg_pair(in_channels: int, g_dim: int, output: str) -> FramePair:
     return encoder, FrameDecoder(first, ups, nn.Upsample(scale_factor=2, mode="nearest"))
 
 
-FRAME_PAIRS: dict[str, Callable[[int, int, str], FramePair]] = {
-    "dcgan": dcgan_pair,
-    "vgg": vgg_pair,
-}
+FRAME_PAIRS = {"dcgan": dcgan_pair, "vgg": vgg_pair}
 
 
 def official_init(module: nn.Module) -> None:
@@ -329,18 +320,13 @@ class SVGModel(nn.Module):
         super().__init__()
         self.config = config
         self.variant = VARIANTS[config.variant]
-        make_pair = FRAME_PAIRS[config.encoder]
-        self.encoder, self.decoder = make_pair(
-            self.variant.in_channels, config.g_dim, self.variant.output
-        )
-        predictor_input = config.g_dim + config.z_dim + config.action_dim
-        self.predictor = FramePredictor(
-            predictor_input, config.rnn_size, config.g_dim, config.predictor_layers
-        )
-        self.posterior = GaussianLSTM(
-            config.g_dim, config.rnn_size, config.z_dim, config.posterior_layers
-        )
-        self.prior = GaussianLSTM(config.g_dim, config.rnn_size, config.z_dim, config.prior_layers)
+        g_dim, z_dim, rnn_size = config.g_dim, config.z_dim, config.rnn_size
+        pair = FRAME_PAIRS[config.encoder]
+        self.encoder, self.decoder = pair(self.variant.in_channels, g_dim, self.variant.output)
+        predictor_input = g_dim + z_dim + config.action_dim
+        self.predictor = FramePredictor(predictor_input, rnn_size, g_dim, config.predictor_layers)
+        self.posterior = GaussianLSTM(g_dim, rnn_size, z_dim, config.posterior_layers)
+        self.prior = GaussianLSTM(g_dim, rnn_size, z_dim, config.prior_layers)
         self.apply(official_init)
 
     def loss(

@@ -1,19 +1,16 @@
 """Training one SVG-LP variant into a resumable run directory, like `gap train` does.
 
-A run directory holds ``config.json`` (``"kind": "video"``, the full VideoTrainConfig, the git
-commit, the runtime, the data and its fingerprints, the command history), ``checkpoint.pt``
-(model, optimiser, every RNG state and the iteration, written atomically every
-``checkpoint_every`` iterations and on exit, Ctrl-C and SIGTERM included), ``metrics.json``
-(the latest held-out error) and ``tb/`` (TensorBoard scalars: each loss term, iterations/s and
-the held-out MSE).
+A run directory holds ``config.json`` (``"kind": "video"``, the VideoTrainConfig, the git
+commit, the runtime, the data fingerprints, the command history), ``checkpoint.pt`` (model,
+optimiser, every RNG state, the iteration; written atomically every ``checkpoint_every``
+iterations and on exit, Ctrl-C and SIGTERM included), ``metrics.json`` (the latest held-out
+error) and ``tb/`` (TensorBoard: each loss term, iterations/s, the held-out MSE).
 
-Rerunning on a directory with the same configuration resumes it; on CPU an interrupted and
-resumed run ends bit-identical to an uninterrupted one: batches come from a NumPy generator and
-the posterior noise from a torch generator, both checkpointed, and the held-out evaluation
-(eval mode, its own fixed-seed generator) changes neither them nor the model.
-
-Batches are ``batch_size`` training windows drawn uniformly with replacement (the official code
-shuffles an epoch at a time; the distribution of each batch is the same).
+Rerunning with the same configuration resumes; on CPU an interrupted and resumed run ends
+bit-identical to an uninterrupted one: the batch (NumPy) and posterior-noise (torch) generators
+are checkpointed, and the held-out evaluation (eval mode, its own fixed-seed generator) changes
+neither them nor the model. Batches are ``batch_size`` windows drawn uniformly with replacement
+(the official code shuffles an epoch at a time; the distribution of each batch is the same).
 """
 
 from __future__ import annotations
@@ -76,7 +73,6 @@ class VideoTrainConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> VideoTrainConfig:
-        values = dict(values)
         unknown = set(values) - {f.name for f in fields(cls)}
         svg_fields = {f.name for f in fields(SVGConfig)}
         unknown |= {f"svg.{k}" for k in set(values.get("svg", {})) - svg_fields}
@@ -149,11 +145,7 @@ def smoke(variant: str, window: WindowSpec) -> VideoTrainConfig:
     )
 
 
-PRESETS: dict[str, Callable[[str, WindowSpec], VideoTrainConfig]] = {
-    "paper": paper,
-    "quick": quick,
-    "smoke": smoke,
-}
+PRESETS = {"paper": paper, "quick": quick, "smoke": smoke}
 
 
 def with_data(config: VideoTrainConfig, train: VideoSequences) -> VideoTrainConfig:
@@ -297,8 +289,7 @@ class VideoTrainer:
         def differences(stored: dict[str, Any]) -> list[str]:
             if stored.get("kind") != RUN_KIND:
                 raise GapError(f"{self.run_dir} holds a run that is not a video run")
-            old = VideoTrainConfig.from_dict(stored["config"])
-            found = config_differences(old, self.config)
+            found = config_differences(VideoTrainConfig.from_dict(stored["config"]), self.config)
             if stored["data"]["train_fingerprint"] != self._data["train_fingerprint"]:
                 found.append(f"data: {stored['data']['path']} -> {self._data['path']}")
             return found
@@ -413,10 +404,8 @@ class VideoTrainer:
             self.save()
 
     def _evaluate(self, writer: Any) -> None:
-        config = self.config
-        mse = held_out_mse(
-            self.model, self.test, config.eval_windows, config.seed, self.runtime.device
-        )
+        config, device = self.config, self.runtime.device
+        mse = held_out_mse(self.model, self.test, config.eval_windows, config.seed, device)
         writer.add_scalar("held_out/mse", mse, self.iteration)
         writer.flush()
         self.metrics = {"iteration": self.iteration, "held_out/mse": mse}
