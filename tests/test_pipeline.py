@@ -636,6 +636,23 @@ def test_reproduce_trains_seeds_and_gives_the_close_rivals_more(smoke_reproducti
     assert (out / "fig7.png").stat().st_size > 0
 
 
+def test_each_training_seed_trains_on_its_own_collection_where_the_preset_says_so(tmp_path):
+    out = tmp_path / "own-data"
+    preset = replace(
+        SMOKE, models=("gap",), tasks=(3,), diagnose_tasks=(), seeds=2, collection_per_seed=True
+    )
+    text = reproduce(preset, out, device="cpu").read_text()
+    fingerprints = set()
+    for seed, run in ((0, "door-gap"), (1, "door-gap-seed1")):
+        data = json.loads((out / "runs" / run / "config.json").read_text())["data"]
+        assert Path(data["path"]) == out / "data" / f"door-c{seed}"
+        fingerprints.add(data["fingerprint"])
+        description = json.loads((out / "data" / f"door-c{seed}" / "metadata.json").read_text())
+        assert f"(seed {seed})" in description["description"]
+    assert len(fingerprints) == 2 and not (out / "data" / "door").exists()
+    assert "each training seed on its own collection" in text
+
+
 def test_the_report_says_why_where_gap_is_significantly_below_a_rival(smoke_reproduction):
     out, _ = smoke_reproduction  # the smoke preset diagnoses Task 1
     summary = json.loads((out / "diagnose" / "task1" / "summary.json").read_text())

@@ -56,8 +56,9 @@ class ReproductionFolder:
     def video_error(self) -> Path:
         return self.root / "video" / "error"
 
-    def data(self, scene: str) -> Path:
-        return self.root / "data" / scene
+    def data(self, scene: str, collection: int | None = None) -> Path:
+        """A scene's dataset; ``collection``: one of the per-seed collections, ``scene-cN``."""
+        return self.root / "data" / (scene if collection is None else f"{scene}-c{collection}")
 
     def run(self, scene: str, model: str, seed: int = 0) -> Path:
         return self.runs / run_name(scene, model, seed)

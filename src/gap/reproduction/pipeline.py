@@ -98,21 +98,27 @@ def _reproduce(
         record({name: seconds for name, (_, seconds) in done.items()})
         return {name: result for name, (result, _) in done.items()}
 
-    datasets = {
-        scene: timed(f"collect {scene}", lambda s=scene: collect_stage(preset, out, s, ray))
-        for scene in SCENE_TASKS
-        if any(t in preset.tasks for t in SCENE_TASKS[scene])
-    }
+    collected: dict[tuple[str, int | None], Path] = {}
+
+    def dataset(scene: str, seed: int) -> Path:
+        """The data training ``seed`` of ``scene`` trains on, collected on first use."""
+        key = (scene, preset.collection(scene, seed))
+        if key not in collected:
+            name = f"collect {scene}" + ("" if key[1] is None else f", collection {key[1]}")
+            collected[key] = timed(name, lambda: collect_stage(preset, out, key[0], ray, key[1]))
+        return collected[key]
+
+    scenes = [s for s in SCENE_TASKS if any(t in preset.tasks for t in SCENE_TASKS[s])]
     cells = [
         (scene, model, seed)
-        for scene in datasets
+        for scene in scenes
         for model in preset.models
         for seed in preset.seeds_of(model)
     ]
-    runs = _train_cells(preset, out, datasets, device, ray, cells, run_jobs)
+    runs = _train_cells(preset, out, dataset, device, ray, cells, run_jobs)
     first = {(s, m): run for (s, m, seed), run in runs.items() if seed == 0}
     studies = [Job("theorem study", theorem_stage, (preset, out))]
-    if "blocks" in datasets:
+    if "blocks" in scenes:
         error_args = (preset, out, first, device)
         studies.append(Job("experiment 1: model error", model_error_stage, error_args))
     evaluations = [
@@ -122,7 +128,7 @@ def _reproduce(
     # GAP's closest rivals get GAP's seeds too, again while the seeds change who they are
     while preset.rival_seeds and (extra := _rival_cells(preset, results)):
         cells = [cell for cell, _ in extra]
-        runs.update(_train_cells(preset, out, datasets, device, ray, cells, run_jobs))
+        runs.update(_train_cells(preset, out, dataset, device, ray, cells, run_jobs))
         more = [(model, task, seed) for (_, model, seed), task in extra]
         results = _evaluate_cells(preset, out, runs, device, more, run_jobs, [], results)
     diagnoses = {}
@@ -144,11 +150,12 @@ def _reproduce(
     return write_report(out, preset, results, timings, diagnoses, figures)
 
 
-def _train_cells(preset, out: Path, datasets: dict, device: str, ray, cells, run_jobs) -> dict:
-    """Train every (scene, model, seed) of ``cells``; their run folders by cell."""
+def _train_cells(preset, out: Path, dataset, device: str, ray, cells, run_jobs) -> dict:
+    """Train every (scene, model, seed) of ``cells`` on ``dataset(scene, seed)``; their run
+    folders by cell."""
     jobs = {_cell_name("train", m, s, seed): (s, m, seed) for s, m, seed in dict.fromkeys(cells)}
     args = {
-        n: (preset, out, s, m, datasets[s], device, ray is None, seed)
+        n: (preset, out, s, m, dataset(s, seed), device, ray is None, seed)
         for n, (s, m, seed) in jobs.items()
     }
     done = run_jobs([Job(n, train_stage, a, gpu=True) for n, a in args.items()], "trainings")

@@ -11,6 +11,8 @@ from gap.training.presets import PRESETS as TRAIN_PRESETS
 from gap.training.presets import at_budget
 
 SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
+# The collection seed of each scene's one dataset where the seeds share it
+SHARED_COLLECTION = {"blocks": 0, "door": 1}
 # The paper's six systems (Figs. 6-7), in the order its figures show them.
 ALL_MODELS = ("gap", "gap-no-goal", "gap-no-residual", "standard", "inverse", "rig")
 
@@ -52,6 +54,10 @@ class ReproducePreset:
     seeds: int = 1
     seeded: tuple[str, ...] = ("gap", "standard")
     rival_seeds: bool = False
+    # each training seed s trains on its own collection, `gap collect --seed s` (data/scene-cS),
+    # so that the spread over seeds includes the data; otherwise one per scene
+    # (SHARED_COLLECTION) serves every seed
+    collection_per_seed: bool = False
     rig: str | None = None  # RIG's preset (gap.rig.config.PRESETS); None: `train`'s name
     # the scene version collected, trained and played in, per scene (default: the current)
     env_ids: dict[str, str] = field(default_factory=lambda: dict(ENV_IDS))
@@ -66,6 +72,10 @@ class ReproducePreset:
     def task_env(self, task: int) -> str:
         """The scene version ``task`` is played in."""
         return self.env_ids[self.scene_of_task(task)]
+
+    def collection(self, scene: str, seed: int) -> int | None:
+        """The collection seed training ``seed`` trains on; None: the scene's shared one."""
+        return seed if self.collection_per_seed else None
 
     def budget(self, scene: str) -> tuple[int, int | None]:
         """(episodes, iterations) of ``scene``; iterations None: the training preset's own."""
@@ -104,6 +114,7 @@ PRESETS = {
         error_starts=3,
         seeds=3,
         rival_seeds=True,
+        collection_per_seed=True,
         rig="plateau",
     ),
     "paper": ReproducePreset(

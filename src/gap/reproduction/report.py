@@ -461,4 +461,6 @@ def _budgets(preset) -> str:
     for scene in ("blocks", "door"):
         iterations = train_config(preset, scene, "gap").iterations
         parts.append(f"{scene} {preset.episodes_for(scene):,} episodes, {iterations:,} iterations")
-    return f"random-policy episodes x {preset.steps} steps, training iterations: {'; '.join(parts)}"
+    own = ", each training seed on its own collection" if preset.collection_per_seed else ""
+    budgets = "; ".join(parts)
+    return f"random-policy episodes x {preset.steps} steps{own}, training iterations: {budgets}"

@@ -32,7 +32,7 @@ from gap.planning.cem import CEMConfig
 from gap.planning.episodes import MPCConfig
 from gap.removed_options import DIAGNOSE_FIELDS, EVAL_FIELDS, drop_fields_left_off
 from gap.reproduction.folder import ReproductionFolder, staleness
-from gap.reproduction.presets import ReproducePreset, train_config
+from gap.reproduction.presets import SHARED_COLLECTION, ReproducePreset, train_config
 from gap.reproduction.seed_analysis import FIGURES, plot_success
 from gap.rig.config import PRESETS as RIG_PRESETS
 from gap.rig.policy import is_rig_run
@@ -63,9 +63,16 @@ def _stands(target: Path, reason: str | None) -> bool:
     return reason is None
 
 
-def collect_stage(preset: ReproducePreset, out: Path, scene: str, ray: str | None = None) -> Path:
-    """The scene's random-policy dataset; data of another scene or size is refused."""
-    path = ReproductionFolder(out).data(scene)
+def collect_stage(
+    preset: ReproducePreset,
+    out: Path,
+    scene: str,
+    ray: str | None = None,
+    collection: int | None = None,
+) -> Path:
+    """The scene's random-policy dataset (``collection``: that seed's own, else the shared
+    one); data of another scene or size is refused."""
+    path = ReproductionFolder(out).data(scene, collection)
     if (path / "metadata.json").is_file():
         stored = read_json(path / "metadata.json")
         episodes = preset.episodes_for(scene)
@@ -88,7 +95,7 @@ def collect_stage(preset: ReproducePreset, out: Path, scene: str, ray: str | Non
         episodes=preset.episodes_for(scene),
         steps=preset.steps,
         workers=preset.workers,
-        seed={"blocks": 0, "door": 1}[scene],
+        seed=SHARED_COLLECTION[scene] if collection is None else collection,
     )
     return collect(config, path, ray=ray)
 
