@@ -29,21 +29,17 @@ from gap.runs import model_file
 from gap.training.config import DEVICES
 
 
-def default_output(run: str | None, oracle: bool, task: int, iteration: int | None = None) -> Path:
-    """RUN_DIR/eval/taskN for a model (taskN-iterI for its snapshot of iteration I),
-    .../taskN-oracle or out/oracle/taskN for the oracle."""
-    if run is None:
-        return Path("out") / "oracle" / f"task{task}"
-    suffix = "-oracle" if oracle else "" if iteration is None else f"-iter{iteration}"
-    return Path(run) / "eval" / f"task{task}{suffix}"
-
-
 def output_folder(args: argparse.Namespace, iteration: int | None) -> Path:
-    """--out, or OUT/iterI when several iterations are evaluated, or the default."""
-    if not args.out:
-        return default_output(args.run, args.oracle, args.task, iteration)
-    several = args.iteration is not None and len(args.iteration) > 1
-    return Path(args.out) / f"iter{iteration}" if several else Path(args.out)
+    """--out (OUT/iterI when several iterations are evaluated), else RUN_DIR/eval/taskN for a
+    model (taskN-iterI for its snapshot of iteration I), .../taskN-oracle or out/oracle/taskN
+    for the oracle."""
+    if args.out:
+        several = args.iteration is not None and len(args.iteration) > 1
+        return Path(args.out) / f"iter{iteration}" if several else Path(args.out)
+    if args.run is None:
+        return Path("out") / "oracle" / f"task{args.task}"
+    suffix = "-oracle" if args.oracle else "" if iteration is None else f"-iter{iteration}"
+    return Path(args.run) / "eval" / f"task{args.task}{suffix}"
 
 
 def add_planning_options(

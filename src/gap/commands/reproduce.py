@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         if not video.path.exists():
             raise GapError(f"video data {video.path} does not exist")
     elif not args.no_video:
-        video = VideoData(folder.data("blocks", preset.collection("blocks", 0)), "gap")
+        video = VideoData(folder.data("blocks", preset.collection(0)), "gap")
     report = reproduce(preset, out, args.device, video, args.ray)
     print(f"\nreport: {report}")
     return 0

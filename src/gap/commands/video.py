@@ -85,10 +85,8 @@ def run_error(args: argparse.Namespace) -> int:
     if path is None or data_format is None:
         raise GapError(f"{args.runs[0]} does not record where its data is")
     test = load_held_out(path, data_format, window)
-    if any(
-        s["data"]["test_fingerprint"] != fingerprint(test.source, test.frames, test.actions)
-        for s in stored
-    ):
+    held_out = fingerprint(test.source, test.frames, test.actions)
+    if any(s["data"]["test_fingerprint"] != held_out for s in stored):
         raise GapError(f"the held-out data at {path} changed since the runs were trained")
     report = per_step_errors(args.runs, test, args.out, samples=args.samples, progress=True)
     for result in report.runs:

@@ -97,11 +97,10 @@ def _start_worker(workers: int) -> None:
     share_threads(workers)
 
 
-def _collect_shard(job: tuple) -> tuple[int, int]:
+def _collect_shard(job: tuple) -> int:
     env_id, seed, start, stop, steps, shard_dir = job
-    arrays = collect_shard(env_id, seed, start, stop, steps)
-    write_shard(Path(shard_dir), start, arrays)
-    return start, (stop - start) * (steps + 1)
+    write_shard(Path(shard_dir), start, collect_shard(env_id, seed, start, stop, steps))
+    return (stop - start) * (steps + 1)  # the frames written
 
 
 def collect_shard(env_id: str, seed: int, start: int, stop: int, steps: int):
@@ -204,11 +203,11 @@ def collect(
                 bar.update(len(arrays["seed"]) * (config.steps + 1))
         elif jobs and workers == 1:  # here, without a pool to start
             for job in jobs:
-                bar.update(_collect_shard(job)[1])
+                bar.update(_collect_shard(job))
         elif jobs:
             context = mp.get_context("spawn")  # no OpenGL state crosses a fork
             with context.Pool(workers, initializer=_start_worker, initargs=(workers,)) as pool:
-                for _, frames in pool.imap_unordered(_collect_shard, jobs):
+                for frames in pool.imap_unordered(_collect_shard, jobs):
                     bar.update(frames)
 
     shards = sorted(partial.glob("shard_*.npz"))

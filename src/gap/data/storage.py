@@ -87,36 +87,33 @@ def load(path: str | Path) -> Dataset:
     if not (path / METADATA_FILE).is_file():
         raise GapError(f"{path} is not a dataset (no {METADATA_FILE}); run `gap collect` first")
     try:
+        import h5py
+
         metadata = json.loads((path / METADATA_FILE).read_text())
-        return _read_episodes(path, metadata["env_id"], int(metadata["total_episodes"]))
+        env_id, total = metadata["env_id"], int(metadata["total_episodes"])
+        with h5py.File(path / "main_data.hdf5", "r") as file:
+            if total == 0 or len(file.keys()) != total:
+                raise GapError(f"{path} lists {total} episodes but holds {len(file.keys())}")
+            first = file["episode_0"]
+            steps = first["actions"].shape[0]
+            frames = np.empty((total, steps + 1, IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
+            actions = np.empty((total, steps, 4), np.float32)
+            reset_seeds = np.empty(total, np.int64)
+            infos = first["infos"]
+            states = {k: np.empty((total, *infos[k].shape), infos[k].dtype) for k in infos}
+            for e in range(total):
+                group = file[f"episode_{e}"]
+                if group["actions"].shape[0] != steps:
+                    raise GapError(f"{path}: episode {e} has a different length from episode 0")
+                group["observations"].read_direct(frames[e])
+                group["actions"].read_direct(actions[e])
+                reset_seeds[e] = int(group.attrs["seed"])
+                for k in states:
+                    group["infos"][k].read_direct(states[k][e])
+        return Dataset(env_id, frames, actions, states, reset_seeds)
     except GapError:
         raise
     except Exception as error:  # h5py, json and key errors all mean the same to a user
         raise GapError(
             f"{path} is corrupt or incomplete ({type(error).__name__}: {error})"
         ) from None
-
-
-def _read_episodes(path: Path, env_id: str, total: int) -> Dataset:
-    import h5py
-
-    with h5py.File(path / "main_data.hdf5", "r") as file:
-        if total == 0 or len(file.keys()) != total:
-            raise GapError(f"{path} lists {total} episodes but holds {len(file.keys())}")
-        first = file["episode_0"]
-        steps = first["actions"].shape[0]
-        frames = np.empty((total, steps + 1, IMAGE_SIZE, IMAGE_SIZE, 3), np.uint8)
-        actions = np.empty((total, steps, 4), np.float32)
-        reset_seeds = np.empty(total, np.int64)
-        infos = first["infos"]
-        states = {k: np.empty((total, *infos[k].shape), infos[k].dtype) for k in infos}
-        for e in range(total):
-            group = file[f"episode_{e}"]
-            if group["actions"].shape[0] != steps:
-                raise GapError(f"{path}: episode {e} has a different length from episode 0")
-            group["observations"].read_direct(frames[e])
-            group["actions"].read_direct(actions[e])
-            reset_seeds[e] = int(group.attrs["seed"])
-            for k in states:
-                group["infos"][k].read_direct(states[k][e])
-    return Dataset(env_id, frames, actions, states, reset_seeds)

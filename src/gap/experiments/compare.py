@@ -1,15 +1,12 @@
 """`gap compare`: planners evaluated on the same trials, side by side, with a paired test.
 
-Two `gap eval` runs with the same task, ``--trials`` and ``--seed`` plan from the same start
-states and goals, so they are compared trial by trial: the exact McNemar test on the trials
-that only one of them solved says whether a difference in success rate is more than chance.
-
-That test sees the trials' noise only. Two trainings of one configuration with other seeds
-plan differently too, so ``--against`` compares two configurations over several training
-runs each: every run's success rate is one observation, with an exact permutation test and
-a bootstrap interval over the runs. Evaluations of several weight snapshots of one run
-(`gap eval --iteration`) count as that run's one observation, the mean of their rates:
-one checkpoint's success rate moves by up to 20 points from the next one's.
+Two `gap eval` runs with the same task, ``--trials`` and ``--seed`` plan from the same starts
+and goals, so the exact McNemar test on the trials only one of them solved says whether their
+difference is more than chance. That test sees the trials' noise only; ``--against`` compares
+two configurations over several training runs each, with an exact permutation test and a
+bootstrap interval over the runs: every run's success rate is one observation (the mean over
+its weight snapshots, `gap eval --iteration`, where several are given: one checkpoint's rate
+moves by up to 20 points from the next one's).
 """
 
 from __future__ import annotations

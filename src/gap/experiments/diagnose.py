@@ -1,26 +1,16 @@
 """`gap diagnose`: which link of a trained model's planning loop is the weakest?
 
 Latent MPC needs two things of a model: a cost that ranks final states like the task does,
-and dynamics that predict where a plan leads. This command separates them on one task,
-with the same trial seeds and the same CEM settings in every planning row:
-
-- ``oracle``: the true simulator scored by the true task distance (what the planner can do);
-- ``sim + pixel``: the true simulator scored by the pixel distance of the final frame to
-  the goal image (what an image-space cost can do);
-- ``sim + blurred pixel``: the same after a Gaussian blur of both images (`gap.planning.blur`;
-  the true-simulator row of the ``image-blur`` cost);
-- ``sim + <model> cost``: the true simulator scored by the model's encoder on the rendered
-  final frame (``|mu(s_H) - z_g|^2``): the model's cost with perfect dynamics;
-- ``<model>``: the model's own dynamics and planning cost (what `gap eval` does).
-
-Beside the rows it probes the dynamics on random action sequences from the task's start states:
-per-step latent error of rollouts against the encoder's posterior means of the true frames (and
-against copying z_t), the prediction error with true against shuffled actions, and the rank
-correlation of the predicted planning cost (and of the encoder's cost on the true final frames)
-with the true final task distance. The same sequences give the pixel cost's rank correlation
-with the task distance: a scene whose goal image does not show the task is named as such.
-Without ``--run`` only the simulator rows and that scene check run. Writes ``diagnose.csv``,
-``summary.json``, ``diagnose.png`` and ``verdict.txt`` (a few lines on the weakest link).
+and dynamics that predict where a plan leads. On one task, with the same trial seeds and CEM
+settings in every row, this plans with the true simulator scored by the task distance
+(``oracle``), by the pixel distance to the goal image (``sim + pixel`` and, after a blur,
+``sim + blurred pixel``) and by the model's encoder (``sim + <model> cost``: its cost with
+perfect dynamics), and with the model's own dynamics and cost (``<model>``, as `gap eval`).
+Beside the rows it probes the dynamics on random action sequences from the task's starts,
+and checks on those sequences whether the pixel cost sees the task at all; without ``--run``
+only the simulator rows and that check run. Writes ``diagnose.csv``, ``summary.json``,
+``diagnose.png`` and ``verdict.txt`` (a few lines on the weakest link); docs/diagnose.md
+describes every row and probe.
 """
 
 from __future__ import annotations
@@ -134,9 +124,6 @@ def scene_grid(models: dict, config: DiagnoseConfig, device) -> dict[str, float]
     return {name: float(np.mean(values)) for name, values in rhos.items()}
 
 
-# ---- planning rows ------------------------------------------------------------------------
-
-
 def _latent_frame_cost(model, device):
     """A `FrameCost`: the model's latent distance of each final frame to its goal latent."""
 
@@ -210,9 +197,6 @@ def planning_rows(models: dict, config: DiagnoseConfig, out: Path, device) -> di
     return rows
 
 
-# ---- dynamics probes ----------------------------------------------------------------------
-
-
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     from scipy.stats import spearmanr
 
@@ -247,8 +231,7 @@ def probe_models(
             snapshot = env.get_sim_state()
             actions = rng.uniform(-1, 1, (config.sequences, horizon, 4)).astype(np.float32)
             frames, true_costs = true_rollouts(env, snapshot, actions)
-            start = observation["observation"]
-            goal = observation["desired_goal"]
+            start, goal = observation["observation"], observation["desired_goal"]
             finals = frames[None, :, -1]
             for cost_of_frames, rhos in (
                 (pixel_frame_cost, pixel_rho),
@@ -340,9 +323,6 @@ def heldout_closeness(run: Path, model) -> dict[str, int]:
     return {"heldout_steps_closer": int(closer), "heldout_steps": steps}
 
 
-# ---- verdict and outputs ------------------------------------------------------------------
-
-
 def write_outputs(
     rows, probes: dict[str, Probes], scene: SceneCheck, config: DiagnoseConfig, out: Path
 ) -> list[str]:
@@ -396,12 +376,10 @@ def write_outputs(
 
 
 def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, (bars, latent, action) = plt.subplots(1, 3, figsize=(15, 4.2))
+    figure = Figure(figsize=(15, 4.2))
+    bars, latent, action = figure.subplots(1, 3)
     names = list(rows)
     rates = [rows[n]["rate"] for n in names]
     # Wilson bounds can sit a hair past the rate at 0 or N successes: clip to zero
@@ -427,7 +405,6 @@ def _plot(rows, probes: dict[str, Probes], config: DiagnoseConfig, path: Path) -
     action.legend(fontsize=7)
     figure.tight_layout()
     save_figure(figure, path, dpi=110)
-    plt.close(figure)
 
 
 def diagnose(runs: list[str], config: DiagnoseConfig, out: Path, device: str = "auto") -> list:

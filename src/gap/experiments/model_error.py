@@ -133,10 +133,7 @@ def group_label(group: int) -> str:
 
 def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
     """CSV (model, group, step, mean, s.e.; step 'all' is the mean over steps) and a PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     out.mkdir(parents=True, exist_ok=True)
     with atomic_open(out / "model_error.csv") as file:
@@ -150,7 +147,8 @@ def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
                     mean, error = f"{v.mean():.6f}", f"{standard_error(v):.6f}"
                     writer.writerow([name, group_label(group), step, len(v), mean, error])
 
-    figure, (bars, curves) = plt.subplots(1, 2, figsize=(11, 4))
+    figure = Figure(figsize=(11, 4))
+    bars, curves = figure.subplots(1, 2)
     width = 0.8 / len(results)
     for i, (name, groups) in enumerate(results.items()):
         means = [v.mean(axis=1).mean() for v in groups.values()]
@@ -165,9 +163,7 @@ def write_outputs(results, config: ModelErrorConfig, out: Path) -> None:
     bars.set_ylabel("image MSE per step (mean over the horizon)")
     bars.set_title(f"Task {config.task}: prediction error by true-cost group")
     bars.legend(fontsize=8)
-    curves.set_xlabel("prediction step")
-    curves.set_ylabel("image MSE")
+    curves.set(xlabel="prediction step", ylabel="image MSE")
     curves.set_title(f"best {min(g for g in config.groups if g > 0)} sequences, per step")
     figure.tight_layout()
     save_figure(figure, out / "model_error.png", dpi=120)
-    plt.close(figure)

@@ -51,10 +51,7 @@ class SceneCheck:
 # positions and door angles; Door-v2's +0.81 and +0.68; docs/envs.md)
 BLIND_COST_SPEARMAN = 0.3
 # the true-simulator row that scores final frames as an image planning cost scores predictions
-SIMULATED_IMAGE_COST_ROWS = {
-    "image-final": "sim + pixel",
-    "image-blur": "sim + blurred pixel",
-}
+SIMULATED_IMAGE_COST_ROWS = {"image-final": "sim + pixel", "image-blur": "sim + blurred pixel"}
 # a link is weak where planning with it loses more than this share of the trials
 WEAK_LINK_LOSS = 0.2
 # along its own CEM plans a rollout this many times as far from the encoder as along random
@@ -124,18 +121,11 @@ class Reading:
     @classmethod
     def from_dict(cls, values: dict) -> Reading:
         """The reading a summary.json stores (`dataclasses.asdict` of one)."""
+        models = {}
+        for label, model in values["models"].items():  # JSON holds the tuples as lists
+            pairs = {k: tuple(model[k]) for k in ("rollout", "copy", "heldout") if model[k]}
+            models[label] = ModelReading(**{**model, **pairs})
         scene = values["scene"]
-        models = {
-            label: ModelReading(
-                **{
-                    **model,
-                    "rollout": tuple(model["rollout"]),
-                    "copy": tuple(model["copy"]),
-                    "heldout": None if model["heldout"] is None else tuple(model["heldout"]),
-                }
-            )
-            for label, model in values["models"].items()
-        }
         return cls(
             oracle=values["oracle"],
             pixel=values["pixel"],

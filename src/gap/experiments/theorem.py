@@ -1,28 +1,21 @@
 """The Theorem 1 study (paper §3.3, Fig. 2): where model error hurts a planner.
 
-The world is a point in the walled unit square. It starts at ``(0.5, 0.5)``, the goal is
-uniform in ``[0, 1]^2``, and the true dynamics are ``s' = clip(s + a, 0, 1)`` with
-``a in [-0.2, 0.2]^2`` over a horizon of 10 steps. The planner is the library's random shooting,
-CEM with one iteration (:func:`gap.planning.cem.random_shooting`). It draws N = 100 sequences
-uniformly in the action box and picks the lowest predicted cost with the planner's
-:func:`~gap.planning.cem.select_best`. The chosen sequence runs in the true dynamics, and a
-trial succeeds when the final state is within 0.1 of the goal. With no noise this succeeds in
-93.8 % of trials (seed 0, 500 trials): the reference. ``docs/theorem.md`` has the measurements.
-
-The true cost of a sequence is the paper's final-state distance ``||s_T - s_g||``. The
-candidates are ranked by true cost into deciles. For one decile at a time, noise
-``U(-eps, eps)`` is added in one of two modes:
-
-* ``cost``: to the predicted cost, ``c_hat = c* + alpha`` (this is Theorem 1's setting);
-* ``state``: to every predicted state of the rollout, ``s_hat' = clip(s_hat + a, 0, 1) + alpha``,
-  per step and coordinate. The noise feeds into the next prediction, as it would in a noisy
-  learned model, and the predicted cost is the distance of the noisy final state to the goal.
+A point in the walled unit square starts at ``(0.5, 0.5)``, the goal is uniform in
+``[0, 1]^2``, and the true dynamics are ``s' = clip(s + a, 0, 1)`` with ``a in [-0.2, 0.2]^2``
+over 10 steps. The planner is random shooting (:func:`gap.planning.cem.random_shooting`):
+N = 100 uniform sequences, the lowest predicted cost picked by the planner's
+:func:`~gap.planning.cem.select_best`; a trial succeeds when the chosen sequence, run in the
+true dynamics, ends within 0.1 of the goal. The candidates are ranked by the true cost
+``||s_T - s_g||`` into deciles, and for one decile at a time noise ``U(-eps, eps)`` goes on
+the predicted cost (mode ``cost``, ``c_hat = c* + alpha``: Theorem 1's setting) or on every
+predicted state (mode ``state``, ``s_hat' = clip(s_hat + a, 0, 1) + alpha`` per step and
+coordinate, fed into the next prediction as in a noisy learned model).
 
 Noise is drawn with common random numbers: one ``U(-1, 1)`` draw per trial and candidate
-(per step and coordinate for states), scaled by ``eps`` and masked to the decile. Every setting
-therefore sees the same goals, candidates and noise pattern, so the curves differ only in the
-setting. The theorem itself is checked by :func:`theorem_bounds` and :func:`is_eps_optimal`
-(see ``tests/test_theorem.py``).
+(per step and coordinate for states), scaled by ``eps`` and masked to the decile, so every
+setting sees the same goals, candidates and noise pattern. :func:`theorem_bounds` and
+:func:`is_eps_optimal` check the theorem itself (``tests/test_theorem.py``); docs/theorem.md
+has the set-up and the measurements.
 """
 
 from __future__ import annotations
@@ -40,6 +33,7 @@ from tqdm import tqdm
 from gap.files import atomic_open
 from gap.planning.cem import make_generator, random_shooting, select_best
 from gap.stats import wilson_interval
+from gap.viz.files import save_figure
 
 MODES = ("cost", "state")
 REFERENCE = "reference"
@@ -176,14 +170,6 @@ class _Chunk:
     state_noise: Tensor  # [T, N, H, 2] in U(-1, 1)
 
 
-def _settings(config: StudyConfig) -> list[tuple[str, float, int | None]]:
-    settings: list[tuple[str, float, int | None]] = [(REFERENCE, 0.0, None)]
-    for mode in MODES:
-        for eps in config.eps:
-            settings.extend((mode, eps, d) for d in range(DECILES))
-    return settings
-
-
 def _chunks(config: StudyConfig, generator: torch.Generator) -> Iterator[_Chunk]:
     n, h = config.candidates, config.task.horizon
     for first in range(0, config.trials, CHUNK_TRIALS):
@@ -238,7 +224,8 @@ def run_study(
     previous = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(threads)
-    settings = _settings(config)
+    settings: list[tuple[str, float, int | None]] = [(REFERENCE, 0.0, None)]
+    settings += [(mode, eps, d) for mode in MODES for eps in config.eps for d in range(DECILES)]
     counts = dict.fromkeys(settings, 0)
     total = len(settings) * -(-config.trials // CHUNK_TRIALS)  # settings x chunks
     try:
@@ -296,8 +283,7 @@ def plot_study(rows: Sequence[StudyRow], path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel(f"success rate ({reference.trials} trials, 95 % Wilson)")
     axes[1].legend(loc="lower right", fontsize=8)
-    with atomic_open(path, binary=True) as handle:
-        figure.savefig(handle, format="png", dpi=120)
+    save_figure(figure, path, dpi=120)
 
 
 def summary(rows: Sequence[StudyRow]) -> str:

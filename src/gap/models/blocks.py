@@ -89,8 +89,6 @@ class Encoder(nn.Module):
 
     def __init__(self, in_channels: int, latent_dim: int, init_log_var: float = 0.0) -> None:
         super().__init__()
-        self.in_channels = in_channels
-        self.latent_dim = latent_dim
         layers: list[nn.Module] = []
         channels = in_channels
         for out_channels, kernel, stride in ENCODER_CONVS:
@@ -160,7 +158,6 @@ class Dynamics(nn.Module):
         super().__init__()
         self.residual = residual
         self.history = history
-        self.action_dim = action_dim
         self.net = mlp((latent_dim + action_dim * (history + 1), *DYNAMICS_FC, latent_dim))
         if init == "he":  # else PyTorch's default, the authors'
             he_init(self)

@@ -81,9 +81,7 @@ def action_box(
 
 def make_generator(seed: int, device: torch.device | str = "cpu") -> torch.Generator:
     """A fresh generator on ``device`` seeded with ``seed``."""
-    generator = torch.Generator(device=device)
-    generator.manual_seed(int(seed))
-    return generator
+    return torch.Generator(device=device).manual_seed(int(seed))
 
 
 def sample_uniform(

@@ -38,6 +38,31 @@ IMAGE_COSTS = {"image-final": None, "image-blur": BLUR_SIGMA}
 COSTS = (*LATENT_WEIGHTINGS, *IMAGE_COSTS)
 
 
+def _chunked_cost(row_cost, z: torch.Tensor, chunk_rows: int, pad_chunks: bool, dtype):
+    """A cost over candidates (B, N, H, A) from ``row_cost(problem, actions)``: the costs
+    (R,) of flattened candidates (R, H, A) of the problems ``problem`` (R,), scored
+    ``chunk_rows`` at a time so that a chunk's latents stay in cache, whatever B and N are.
+    With ``pad_chunks`` every chunk has the same number of rows (the last one is padded), so
+    a compiled cost sees one shape."""
+    batch = z.shape[0]
+
+    def cost(actions: torch.Tensor) -> torch.Tensor:
+        _, samples, horizon, action_dim = actions.shape
+        flat = actions.reshape(-1, horizon, action_dim)
+        count = flat.shape[0]
+        chunk = min(chunk_rows, count)
+        total = torch.empty(count, device=z.device, dtype=dtype)
+        for first in range(0, count, chunk):
+            size = min(chunk, count - first)
+            rows = torch.arange(first, first + chunk, device=z.device).clamp_(max=count - 1)
+            if not pad_chunks:
+                rows = rows[:size]
+            total[first : first + size] = row_cost(rows // samples, flat[rows])[:size]
+        return total.reshape(batch, samples)
+
+    return cost
+
+
 def latent_cost_fn(
     rollout_cost,
     z: torch.Tensor,
@@ -48,33 +73,14 @@ def latent_cost_fn(
 ):
     """The planning cost over candidates (B, N, H, A) from latents z, z_goal (B, L) and,
     for a model that takes them, the actions executed before, ``history`` (B, K, A).
+    ``rollout_cost(z, actions, target, history=...)`` is a model's `rollout_cost`; for
+    ``chunk_rows`` and ``pad_chunks`` see `_chunked_cost`."""
 
-    ``rollout_cost(z, actions, target, history=...)`` is a model's `rollout_cost`. Candidates
-    are scored in chunks of ``chunk_rows`` so that a chunk's latents stay in cache, whatever
-    B and N are.
-    With ``pad_chunks`` every chunk has the same number of rows (the last one is padded), so a
-    compiled ``rollout_cost`` sees one shape.
-    """
-    batch = z.shape[0]
+    def row_cost(problem: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        past = None if history is None else history[problem]
+        return rollout_cost(z[problem], actions, z_goal[problem], history=past)
 
-    def cost(actions: torch.Tensor) -> torch.Tensor:
-        _, samples, horizon, action_dim = actions.shape
-        flat = actions.reshape(-1, horizon, action_dim)
-        count = flat.shape[0]
-        chunk = min(chunk_rows, count)
-        total = torch.empty(count, device=z.device, dtype=z.dtype)
-        for first in range(0, count, chunk):
-            size = min(chunk, count - first)
-            rows = torch.arange(first, first + chunk, device=z.device).clamp_(max=count - 1)
-            if not pad_chunks:
-                rows = rows[:size]
-            problem = rows // samples  # each chunk gathers only its own rows' latents
-            past = None if history is None else history[problem]
-            costs = rollout_cost(z[problem], flat[rows], z_goal[problem], history=past)
-            total[first : first + size] = costs[:size]
-        return total.reshape(batch, samples)
-
-    return cost
+    return _chunked_cost(row_cost, z, chunk_rows, pad_chunks, z.dtype)
 
 
 def image_cost_fn(
@@ -94,21 +100,13 @@ def image_cost_fn(
     For GAP this is the norm of the predicted goal residual. ``z`` (B, L) are the current
     latents, ``goal`` and ``start`` (B, 3, 64, 64) the images the predictions are undone with.
     """
-    batch = z.shape[0]
 
-    def cost(actions: torch.Tensor) -> torch.Tensor:
-        _, samples, horizon, action_dim = actions.shape
-        flat = actions.reshape(-1, horizon, action_dim)  # rolled out chunk_rows at a time
-        total = torch.empty(flat.shape[0], device=z.device, dtype=torch.float32)
-        for first in range(0, flat.shape[0], chunk_rows):
-            rows = torch.arange(first, min(first + chunk_rows, flat.shape[0]), device=z.device)
-            problem = rows // samples
-            past = None if history is None else history[problem]
-            final = model.rollout(z[problem], flat[rows], past)[:, -1]
-            total[rows] = image_costs(model, final, goal[problem], start[problem], blur)
-        return total.reshape(batch, samples)
+    def row_cost(problem: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        past = None if history is None else history[problem]
+        final = model.rollout(z[problem], actions, past)[:, -1]
+        return image_costs(model, final, goal[problem], start[problem], blur)
 
-    return cost
+    return _chunked_cost(row_cost, z, chunk_rows, False, torch.float32)
 
 
 def image_costs(

@@ -22,39 +22,23 @@ def eval_name(model: str, seed: int) -> str:
     return model + (f"-seed{seed}" if seed else "")
 
 
+def _below(*parts: str) -> property:
+    """A `ReproductionFolder` path: ``root`` joined with ``parts``."""
+    return property(lambda self: self.root.joinpath(*parts))
+
+
 @dataclass(frozen=True)
 class ReproductionFolder:
     """Every path of a reproduction below ``root``."""
 
     root: Path
-
-    @property
-    def preset(self) -> Path:
-        return self.root / "preset.json"
-
-    @property
-    def timings(self) -> Path:
-        return self.root / "timings.json"
-
-    @property
-    def report(self) -> Path:
-        return self.root / "report.md"
-
-    @property
-    def runs(self) -> Path:
-        return self.root / "runs"
-
-    @property
-    def theorem(self) -> Path:
-        return self.root / "theorem"
-
-    @property
-    def model_error(self) -> Path:
-        return self.root / "model-error"
-
-    @property
-    def video_error(self) -> Path:
-        return self.root / "video" / "error"
+    preset = _below("preset.json")
+    timings = _below("timings.json")
+    report = _below("report.md")
+    runs = _below("runs")
+    theorem = _below("theorem")
+    model_error = _below("model-error")
+    video_error = _below("video", "error")
 
     def data(self, scene: str, collection: int | None = None) -> Path:
         """A scene's dataset; ``collection``: one of the per-seed collections, ``scene-cN``."""

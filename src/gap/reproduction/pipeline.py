@@ -1,13 +1,11 @@
 """`gap reproduce`: the paper's pipeline in one resumable command, ending in a report.
 
-Stages (`gap.reproduction.stages`): collect the two datasets, train every model of the
-preset on each scene, the Theorem 1 study, Experiment 1 (model error on Task 1),
-Experiment 2 (success on Tasks 1-4; optionally the oracle), the diagnosis, Experiment 3,
-the figures, then ``report.md``. Each is skipped where its outputs stand
-(`gap.reproduction.folder.staleness`), so a rerun resumes where it stopped. With ``--ray
-ADDRESS`` the collections run on the cluster, every training is a task of its own, and
-then the theorem study, Experiment 1 and every evaluation run side by side
-(`gap.scaleout.ray_cluster`); the diagnosis, Experiment 3 and the report run here.
+The stages (`gap.reproduction.stages`: the data, the trainings, the Theorem 1 study,
+Experiments 1-3, the diagnosis, the figures, then ``report.md``) are each skipped where
+their outputs stand (`gap.reproduction.folder.staleness`), so a rerun resumes where it
+stopped. With ``--ray ADDRESS`` the collections, every training, the theorem study,
+Experiment 1 and every evaluation run on the cluster (`gap.scaleout.ray_cluster`); the
+diagnosis, Experiment 3 and the report run here.
 """
 
 from __future__ import annotations
@@ -102,7 +100,7 @@ def _reproduce(
 
     def dataset(scene: str, seed: int) -> Path:
         """The data training ``seed`` of ``scene`` trains on, collected on first use."""
-        key = (scene, preset.collection(scene, seed))
+        key = (scene, preset.collection(seed))
         if key not in collected:
             name = f"collect {scene}" + ("" if key[1] is None else f", collection {key[1]}")
             collected[key] = timed(name, lambda: collect_stage(preset, out, key[0], ray, key[1]))
@@ -131,14 +129,10 @@ def _reproduce(
         runs.update(_train_cells(preset, out, dataset, device, ray, cells, run_jobs))
         more = [(model, task, seed) for (_, model, seed), task in extra]
         results = _evaluate_cells(preset, out, runs, device, more, run_jobs, [], results)
+    diagnosed = [m for m in preset.models if m in MODELS and MODELS[m].has_dynamics]
     diagnoses = {}
-    for task in preset.diagnose_tasks:
-        scene = preset.scene_of_task(task)
-        scene_runs = [
-            first[scene, m] for m in preset.models if m in MODELS and MODELS[m].has_dynamics
-        ]
-        if not scene_runs:  # only RIG: no model to diagnose
-            continue
+    for task in preset.diagnose_tasks if diagnosed else ():  # only RIG: none to diagnose
+        scene_runs = [first[preset.scene_of_task(task), m] for m in diagnosed]
         diagnoses[task] = timed(
             f"diagnose task {task}",
             lambda t=task, r=scene_runs: diagnose_stage(preset, out, r, t, device),

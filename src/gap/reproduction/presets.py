@@ -73,7 +73,7 @@ class ReproducePreset:
         """The scene version ``task`` is played in."""
         return self.env_ids[self.scene_of_task(task)]
 
-    def collection(self, scene: str, seed: int) -> int | None:
+    def collection(self, seed: int) -> int | None:
         """The collection seed training ``seed`` trains on; None: the scene's shared one."""
         return seed if self.collection_per_seed else None
 

@@ -30,12 +30,7 @@ PAPER_MODEL_ERROR = (
     "GAP's error is not the lowest over all 1,000 sequences but is by far the lowest on the "
     "best 10; GAP (-Goal Cond) gets worse on the best 10."
 )
-TASK_NAMES = {
-    1: "1: push one block",
-    2: "2: push two blocks",
-    3: "3: close door",
-    4: "4: open door",
-}
+TASK_NAMES = {1: "push one block", 2: "push two blocks", 3: "close door", 4: "open door"}
 
 
 def _every(steps: int) -> str:
@@ -308,7 +303,7 @@ def _success_table(folder, preset, results: dict, planners: list[str]) -> list[s
         f" replanning {_every(preset.replan_every)} (`gap eval --replan-every`;"
         " the paper's: 15).",
         "",
-        "| model | objective | " + " | ".join(f"Task {TASK_NAMES[t]}" for t in tasks) + " |",
+        "| model | objective | " + " | ".join(f"Task {t}: {TASK_NAMES[t]}" for t in tasks) + " |",
         "|---" * (len(tasks) + 2) + "|",
     ]
     for planner in planners:

@@ -135,14 +135,13 @@ def versus(out: Path, results: dict, rival: str, task: int) -> Versus | None:
 
 def versus_all(out: Path, results: dict, models: list[str], tasks: list[int]) -> list[Versus]:
     """GAP against every other system on every task where both were evaluated."""
-    rows = []
-    for task in tasks:
-        for rival in models:
-            if rival != "gap" and ("gap", task) in results and (rival, task) in results:
-                row = versus(out, results, rival, task)
-                if row is not None:
-                    rows.append(row)
-    return rows
+    rows = (
+        versus(out, results, rival, task)
+        for task in tasks
+        for rival in models
+        if rival != "gap" and ("gap", task) in results and (rival, task) in results
+    )
+    return [row for row in rows if row is not None]
 
 
 def success_claims(rows: list[Versus], tasks: list[int]) -> list[tuple[str, str, str]]:

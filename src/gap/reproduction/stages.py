@@ -73,9 +73,9 @@ def collect_stage(
     """The scene's random-policy dataset (``collection``: that seed's own, else the shared
     one); data of another scene or size is refused."""
     path = ReproductionFolder(out).data(scene, collection)
+    episodes = preset.episodes_for(scene)
     if (path / "metadata.json").is_file():
         stored = read_json(path / "metadata.json")
-        episodes = preset.episodes_for(scene)
         expected = episodes * preset.steps
         if stored.get("env_id") != preset.env_ids[scene]:
             raise GapError(
@@ -92,7 +92,7 @@ def collect_stage(
         return path
     config = CollectConfig(
         env=preset.env_ids[scene],
-        episodes=preset.episodes_for(scene),
+        episodes=episodes,
         steps=preset.steps,
         workers=preset.workers,
         seed=SHARED_COLLECTION[scene] if collection is None else collection,
@@ -160,7 +160,9 @@ def model_error_stage(preset: ReproducePreset, out: Path, runs: dict, device: st
     if not labels:  # no model that predicts images (the inverse model, RIG)
         return
     table = target / "model_error.csv"
-    differs = None if _table_models(table) >= labels else "other models"
+    rows = stored_table(table)  # a damaged table is said in one line and made again
+    held = set() if rows is None else {row["model"] for row in rows}  # an extra model reruns it
+    differs = None if held >= labels else "other models"
     if _stands(target, staleness([table], blocks_runs.values(), differs)):
         return
     config = ModelErrorConfig(
@@ -173,12 +175,6 @@ def model_error_stage(preset: ReproducePreset, out: Path, runs: dict, device: st
     write_outputs(
         run_experiment([str(r) for r in blocks_runs.values()], config, device), config, target
     )
-
-
-def _table_models(table: Path) -> set[str]:
-    """The models an earlier Experiment 1 table holds (an extra model reruns it)."""
-    rows = stored_table(table)  # a damaged table is said in one line and made again
-    return set() if rows is None else {row["model"] for row in rows}
 
 
 def diagnose_stage(preset, out: Path, runs: list[Path], task: int, device: str) -> list[str]:

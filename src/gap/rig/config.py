@@ -44,14 +44,12 @@ class RigConfig:
     device: str = "auto"
 
     def __post_init__(self) -> None:
-        for name in ("steps", "workers", "episode_steps", "batch_size", "buffer_size"):
+        positive = ("steps", "workers", "episode_steps", "batch_size", "buffer_size")
+        for name in (*positive, "eval_every", "checkpoint_every", "eval_trials"):
             if getattr(self, name) < 1:
                 raise GapError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.plateau_patience < 0:
             raise GapError(f"plateau_patience must be at least 0, got {self.plateau_patience}")
-        for name in ("eval_every", "checkpoint_every", "eval_trials"):
-            if getattr(self, name) < 1:
-                raise GapError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.rollout_goals <= 0 or self.prior_goals < 0:
             raise GapError("rollout_goals must be positive and prior_goals non-negative")
         if self.rollout_goals + self.prior_goals > 1:
@@ -76,16 +74,6 @@ class RigConfig:
         if unknown:
             raise GapError(f"unknown RIG config fields: {', '.join(sorted(unknown))}")
         return cls(**{**values, "net": tuple(values.get("net", (256, 256)))})
-
-
-def config_differences(old: RigConfig, new: RigConfig) -> list[str]:
-    """Fields (outside RESUMABLE_FIELDS) whose values differ, as 'name: old -> new'."""
-    a, b = old.to_dict(), new.to_dict()
-    return [
-        f"{key}: {a[key]!r} -> {b[key]!r}"
-        for key in sorted(a)
-        if key not in RESUMABLE_FIELDS and a[key] != b[key]
-    ]
 
 
 def paper() -> RigConfig:

@@ -25,16 +25,17 @@ from gap.errors import GapError
 from gap.models.registry import load_model
 from gap.rig.callbacks import RigCallback, read_eval_log
 from gap.rig.checkpoint import latest_checkpoint, save_checkpoint
-from gap.rig.config import RigConfig, config_differences
+from gap.rig.config import RESUMABLE_FIELDS, RigConfig
 from gap.rig.curve import plot_learning_curve
 from gap.rig.env import make_training_env
 from gap.rig.latent import LatentCoder
 from gap.rig.plateau import flattened
 from gap.rig.sac import build_sac, load_sac
+from gap.training.config import config_differences
 from gap.training.presets import PRESETS
 from gap.training.runtime import resolve_device
-from gap.training.signals import stop_signals
-from gap.training.trainer import Trainer, TrainingInterrupted, check_env
+from gap.training.signals import stop_signals, stopped
+from gap.training.trainer import Trainer, check_env
 
 VAE_DIR = "vae"
 TIMING = "timing.json"
@@ -103,7 +104,7 @@ class RigTrainer:
             if stored.get("config", {}).get("model") != "rig":
                 raise GapError(f"{self.run_dir} holds a run of another model; use another --out")
             old = RigConfig.from_dict({k: v for k, v in stored["config"].items() if k != "model"})
-            found = config_differences(old, self.config)
+            found = config_differences(old, self.config, RESUMABLE_FIELDS)
             if stored["vae"]["run"] != vae:
                 found.append(f"vae: {stored['vae']['run']} -> {vae}")
             if stored["data"]["fingerprint"] != self.data_info["fingerprint"]:
@@ -186,16 +187,12 @@ class RigTrainer:
             saved = latest_checkpoint(self.run_dir)
             if saved is None or saved.step != sac.num_timesteps:
                 save_checkpoint(self.run_dir, sac)
-            timing = callback.timing()
-            self._write_timing(timing)
+            timing, path = callback.timing(), self.run_dir / TIMING
+            sessions = ckpt.read_json(path)["sessions"] if path.is_file() else []
+            ckpt.write_json(path, {"sessions": [*sessions, timing]})
             plot_learning_curve(self.run_dir)
             if self._stop_reason is not None:
-                print(
-                    f"stopped ({self._stop_reason}) at step {sac.num_timesteps}; checkpoint"
-                    " saved. Re-run the same command to resume.",
-                    file=sys.stderr,
-                )
-                raise TrainingInterrupted
+                raise stopped(self._stop_reason, f"step {sac.num_timesteps}")
             if callback.flattened:
                 print(
                     f"{self.run_dir}: the learning curve flattened at step {sac.num_timesteps}"
@@ -225,8 +222,3 @@ class RigTrainer:
                 "prior_norm": float(np.sqrt(coder.latent_dim)),
             },
         )
-
-    def _write_timing(self, timing: dict[str, float]) -> None:
-        path = self.run_dir / TIMING
-        sessions = ckpt.read_json(path)["sessions"] if path.is_file() else []
-        ckpt.write_json(path, {"sessions": [*sessions, timing]})

@@ -1,16 +1,11 @@
 """Ray for `--ray ADDRESS`: connecting to a cluster and running jobs on it.
 
 ADDRESS is ``auto`` (the cluster this node belongs to, after ``ray start``), ``local`` (a
-cluster started inside this process) or ``host:port`` of a head node. Ray is imported on the
-first call only, so the library works without the ``gap[ray]`` extra. Every task sets its
-torch and OpenMP threads to the one CPU it asks for.
-
-`fan_out` runs any list of jobs, each as a task: `gap reproduce` runs each training,
-Experiment 1 and each evaluation so; a training asks for a GPU when the cluster has them. A
-task whose worker dies is retried (3 times) and a training then resumes from its checkpoint.
-These tasks read and write the run folder, which must be on a filesystem every node sees.
-The collection's shards (`gap.data.collect`) and the evaluation's actors
-(`gap.experiments.evaluate_ray`) use `cluster` and `get` directly.
+cluster started inside this process) or ``host:port`` of a head node; Ray is imported on the
+first call only. `fan_out` runs each job (`gap reproduce`'s trainings, Experiment 1 and
+evaluations) as a task of one CPU, a training with a GPU where the cluster has them; a task
+whose worker dies is retried, and a training resumes from its checkpoint. They share the run
+folder, which must be on a filesystem every node sees (docs/benchmarks.md, "Scale-out").
 """
 
 from __future__ import annotations
@@ -31,16 +26,6 @@ RETRIES = 3  # reruns of a task whose worker or node died
 WORKER_ENV = {"OMP_NUM_THREADS": "1"}  # every task asks for one CPU
 
 
-def _import_ray():
-    try:
-        import ray
-    except ImportError:
-        raise GapError(
-            "--ray needs the ray package: pip install 'goal-aware-prediction[ray]'"
-        ) from None
-    return ray
-
-
 def _check_reachable(address: str) -> None:
     """Fail fast, in one line, on a host:port that nothing listens on."""
     host, _, port = address.rpartition(":")
@@ -56,7 +41,12 @@ def _check_reachable(address: str) -> None:
 def cluster(address: str) -> Iterator[Any]:
     """Ray, connected to the cluster at ``address`` for the block (stopping a ``local`` one
     after); a connection that is already open is used as it is."""
-    ray = _import_ray()
+    try:
+        import ray
+    except ImportError:
+        raise GapError(
+            "--ray needs the ray package: pip install 'goal-aware-prediction[ray]'"
+        ) from None
     if ray.is_initialized():
         yield ray
         return

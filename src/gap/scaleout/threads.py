@@ -10,13 +10,6 @@ import os
 import sys
 
 
-def available_cores() -> int:
-    """The cores this process may run on."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
 def set_threads(threads: int) -> int:
     """Use ``threads`` threads in torch (when imported) and in OpenMP pools started later."""
     threads = max(1, int(threads))
@@ -27,5 +20,7 @@ def set_threads(threads: int) -> int:
 
 
 def share_threads(processes: int) -> int:
-    """One of ``processes`` workers on this machine: its share of the cores (at least 1)."""
-    return set_threads(available_cores() // max(1, processes))
+    """One of ``processes`` workers on this machine: its share of the cores this process may
+    run on (at least 1)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return set_threads((cores or 1) // max(1, processes))

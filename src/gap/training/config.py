@@ -128,13 +128,16 @@ class TrainConfig:
         return cls(**values)
 
 
-def config_differences(old: TrainConfig, new: TrainConfig) -> list[str]:
-    """Fields (outside RESUMABLE_FIELDS) whose values differ, as 'name: old -> new'."""
+def config_differences(
+    old: Any, new: Any, resumable: frozenset[str] = RESUMABLE_FIELDS
+) -> list[str]:
+    """The fields (outside ``resumable``) of two configs' ``to_dict()`` whose values differ,
+    as 'name: old -> new' (nested fields as 'outer.inner')."""
     a, b = _flatten(old.to_dict()), _flatten(new.to_dict())
     return [
         f"{key}: {a.get(key)!r} -> {b.get(key)!r}"
         for key in sorted(set(a) | set(b))
-        if key not in RESUMABLE_FIELDS and a.get(key) != b.get(key)
+        if key not in resumable and a.get(key) != b.get(key)
     ]
 
 

@@ -43,16 +43,6 @@ def check_nproc(nproc: int, device: str) -> None:
         )
 
 
-class NullWriter:
-    """Stands in for TensorBoard's SummaryWriter on ranks other than 0."""
-
-    def add_scalar(self, *args: Any, **kwargs: Any) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
 class _Loss(torch.nn.Module):
     """``model.loss`` as a forward pass, so that DistributedDataParallel can wrap it."""
 

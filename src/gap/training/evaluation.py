@@ -51,19 +51,35 @@ class HeldOutEvaluator:
 
     @torch.no_grad()
     def evaluate(self, model: LatentModel) -> dict[str, float]:
-        with _eval_mode(model), self.autocast():
+        with eval_mode(model), self.autocast():
             if isinstance(model, Inverse):
                 return self._evaluate_inverse(model)
             assert isinstance(model, ImageModel)
             return self._evaluate_image(model)
 
     def _evaluate_image(self, model: ImageModel) -> dict[str, float]:
-        b = self.batch
-        per_step = self._image_errors(model, b)  # (H + 1,)
+        b, errors = self.batch, []
+        for chunk in _chunks(b.frames.shape[0], 32):
+            decoded = model.predict(
+                b.frames[chunk, 0],
+                b.actions[chunk, : self.horizon],
+                b.goal[chunk],
+                b.start[chunk],
+                b.history[chunk],
+            ).float()
+            images = model.prediction_to_image(decoded, b.goal[chunk], b.start[chunk])
+            truth = b.frames[chunk, : self.horizon + 1]
+            errors.append((images - truth).square().mean(dim=(2, 3, 4)))
+        per_step = torch.cat(errors).mean(0).cpu()  # (H + 1,)
         metrics = {"heldout/image_mse_h0": float(per_step[0])}
         if self.horizon > 0:
             metrics["heldout/image_mse"] = float(per_step[1:].mean())
-            metrics.update(self._baselines())
+            # two trivial predictors over steps 1..H: copy s_t, or output the goal
+            future = b.frames[:, 1 : self.horizon + 1]
+            copy = (future - b.frames[:, :1]).square().mean()
+            goal = (future - b.goal.unsqueeze(1)).square().mean()
+            metrics["heldout/baseline_copy_mse"] = float(copy)
+            metrics["heldout/baseline_goal_mse"] = float(goal)
             for h in REPORT_STEPS:
                 if h <= self.horizon:
                     metrics[f"heldout/image_mse_h{h}"] = float(per_step[h])
@@ -104,29 +120,6 @@ class HeldOutEvaluator:
                 metrics[f"heldout/latent_copy_mse_h{h}"] = float(copy[h - 1])
         return metrics
 
-    def _baselines(self) -> dict[str, float]:
-        """Errors of two trivial predictors over steps 1..H: copy s_t, or output the goal."""
-        b = self.batch
-        future = b.frames[:, 1 : self.horizon + 1]
-        copy = (future - b.frames[:, :1]).square().mean()
-        goal = (future - b.goal.unsqueeze(1)).square().mean()
-        return {"heldout/baseline_copy_mse": float(copy), "heldout/baseline_goal_mse": float(goal)}
-
-    def _image_errors(self, model: ImageModel, b: TensorBatch) -> torch.Tensor:
-        errors = []
-        for chunk in _chunks(b.frames.shape[0], 32):
-            decoded = model.predict(
-                b.frames[chunk, 0],
-                b.actions[chunk, : self.horizon],
-                b.goal[chunk],
-                b.start[chunk],
-                b.history[chunk],
-            ).float()
-            images = model.prediction_to_image(decoded, b.goal[chunk], b.start[chunk])
-            truth = b.frames[chunk, : self.horizon + 1]
-            errors.append((images - truth).square().mean(dim=(2, 3, 4)))
-        return torch.cat(errors).mean(0).cpu()
-
     def _evaluate_inverse(self, model: Inverse) -> dict[str, float]:
         b = self.batch
         transitions = self.horizon + 1
@@ -155,7 +148,7 @@ class HeldOutEvaluator:
         b = self.batch
         n = min(GRID_SAMPLES, b.frames.shape[0])
         steps = min(self.horizon, GRID_STEPS - 1)
-        with _eval_mode(model), self.autocast():
+        with eval_mode(model), self.autocast():
             decoded = model.predict(
                 b.frames[:n, 0], b.actions[:n, :steps], b.goal[:n], b.start[:n], b.history[:n]
             ).float()
@@ -203,7 +196,7 @@ def collapse_warning(metrics: dict[str, float], iteration: int, final: bool) -> 
 
 
 @contextlib.contextmanager
-def _eval_mode(model: torch.nn.Module) -> Iterator[None]:
+def eval_mode(model: torch.nn.Module) -> Iterator[None]:
     """``model`` in eval mode inside, in its former mode after."""
     was_training = model.training
     model.eval()

@@ -72,7 +72,6 @@ def quick(model: str) -> TrainConfig:
     )
 
 
-AUTHORS_ITERATIONS = 5_000
 AUTHORS_HORIZON_CAP = 5  # the authors' 300,000 iterations end at H = 5
 
 
@@ -83,14 +82,14 @@ def authors(model: str) -> TrainConfig:
     The quick budget's schedule otherwise: lr 3e-4, 400 episodes, batch 32 with one random
     start offset per chunk (every offset would be 26-30 x the compute: docs/departures.md).
     """
-    return replace(
+    config = replace(
         quick(model),
         preset="authors",
-        horizon_every=AUTHORS_ITERATIONS // (AUTHORS_HORIZON_CAP + 1),
         horizon_cap=AUTHORS_HORIZON_CAP,
         episode_goal_fraction=0.0,
         model_config=AUTHORS_MODEL,
     )
+    return at_budget(config, config.iterations)
 
 
 def at_budget(config: TrainConfig, iterations: int) -> TrainConfig:

@@ -22,10 +22,6 @@ class Runtime:
     device: torch.device
     precision: str  # "fp32" or "bf16"
 
-    @property
-    def dtype(self) -> torch.dtype | None:
-        return torch.bfloat16 if self.precision == "bf16" else None
-
     def autocast(self) -> contextlib.AbstractContextManager:
         if self.precision == "bf16":
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)

@@ -4,9 +4,24 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator
 from typing import Any
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """Raised after a stop request (Ctrl-C, SIGTERM) once the checkpoint is safely written."""
+
+
+def stopped(reason: str | None, where: str) -> TrainingInterrupted:
+    """Say on stderr that a run stopped at ``where`` ("iteration N", "step N") with its
+    checkpoint saved; returns the exception to raise."""
+    print(
+        f"stopped ({reason}) at {where}; checkpoint saved. Re-run the same command to resume.",
+        file=sys.stderr,
+    )
+    return TrainingInterrupted()
 
 
 @contextlib.contextmanager

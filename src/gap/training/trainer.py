@@ -1,29 +1,18 @@
-"""The resumable training loop: relabelled batches, the horizon curriculum, Adam, logging.
+"""The resumable training loop of `gap train`: relabelled batches, the horizon curriculum, Adam.
 
-A run directory holds:
-
-- ``config.json``: the resolved TrainConfig, the git commit, the runtime and the data;
-- ``checkpoint.pt``: model, optimiser and every RNG state, written atomically every
-  ``checkpoint_every`` iterations and on exit (Ctrl-C and SIGTERM included);
-- ``snapshots/iter-NNNNNNN.pt``: with ``snapshot_every``, the weights a planner uses at
-  every multiple of it, each file written once and kept (`gap eval --iteration`);
-- ``tb/``: TensorBoard scalars (each loss term, iterations/s, the horizon, held-out errors)
-  and image grids (true vs predicted frames, and residuals, over the horizon);
-- ``metrics.jsonl``: one line per held-out evaluation; ``metrics.json`` the latest.
-
-Constructing a Trainer on a directory that already holds a run with the same configuration
-resumes it. On CPU with a fixed seed an interrupted-and-resumed run ends with parameters
-bit-identical to an uninterrupted one: all randomness (batch sampling, posterior noise)
-comes from generators whose states the checkpoint stores, and evaluation consumes none.
+A run directory (docs/models.md) holds ``config.json``, ``checkpoint.pt`` (model, optimiser
+and every RNG state, written atomically every ``checkpoint_every`` iterations and on exit),
+``snapshots/`` (weights only, with ``snapshot_every``), ``tb/``, ``metrics.jsonl`` (one line
+per held-out evaluation) and ``metrics.json`` (the latest). A Trainer on a directory holding
+a run of the same configuration resumes it; on CPU an interrupted-and-resumed run ends
+bit-identical to an uninterrupted one: every random draw comes from generators the
+checkpoint stores, and evaluation consumes none.
 """
 
 from __future__ import annotations
 
 import json
 import sys
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -39,24 +28,13 @@ from gap.models.base import LatentModel, LossInputs
 from gap.models.registry import build_model
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
 from gap.training.config import TrainConfig, config_differences
-from gap.training.distributed import DistributedContext, NullWriter
+from gap.training.distributed import DistributedContext
 from gap.training.evaluation import HeldOutEvaluator, collapse_warning, on_goal_plateau
+from gap.training.loop import TrainingLoop
 from gap.training.runtime import Runtime, resolve_runtime
-from gap.training.signals import stop_signals
+from gap.training.signals import TrainingInterrupted as TrainingInterrupted  # re-exported
 
 HELD_OUT_SPLIT_SEED = 0  # one split for every model and seed, so their errors compare
-
-
-class TrainingInterrupted(KeyboardInterrupt):
-    """Raised after a stop request (Ctrl-C, SIGTERM) once the checkpoint is safely written."""
-
-
-@dataclass
-class TrainResult:
-    run_dir: Path
-    iteration: int
-    metrics: dict[str, float] = field(default_factory=dict)
-    resumed_from: int = 0
 
 
 def check_env(dataset: Dataset, expected_env: str | None) -> None:
@@ -79,7 +57,7 @@ def make_adam(model: torch.nn.Module, lr: float, eps: float) -> torch.optim.Adam
         return torch.optim.Adam(model.parameters(), lr=lr, eps=eps, foreach=True)
 
 
-class Trainer:
+class Trainer(TrainingLoop):
     """Trains one model on one dataset into one run directory (resuming what is there)."""
 
     def __init__(
@@ -98,6 +76,7 @@ class Trainer:
         self.is_main = distributed is None or distributed.is_main
         self.run_dir = Path(run_dir)
         self.progress = progress
+        self.label = config.model
         check_env(dataset, expected_env)
         validate_dataset(dataset, config.chunk_length)
         if config.episodes is not None and config.episodes < dataset.num_episodes:
@@ -116,8 +95,7 @@ class Trainer:
         self._parallel_loss = None if distributed is None else distributed.data_parallel(model)
         self.optimizer = make_adam(self.model, config.lr, config.adam_eps)
         self.rng = np.random.default_rng(config.seed)
-        self.noise = torch.Generator(device=device)
-        self.noise.manual_seed(config.seed)
+        self.noise = torch.Generator(device=device).manual_seed(config.seed)
         history = config.model_config.action_history
         self.sampler = SubTrajectorySampler(
             train, config.chunk_length, history, config.episode_goal_fraction
@@ -135,8 +113,6 @@ class Trainer:
         self.iteration = 0
         self.metrics: dict[str, float] = {}
         self._plateau_noted = False
-        self._stop_requested = False
-        self._stop_reason: str | None = None
         self._data_info = {
             "path": data_path,
             "env_id": dataset.env_id,
@@ -168,32 +144,17 @@ class Trainer:
             "runtime": self.runtime.describe(),
             "data": self._data_info,
         }
-        stored = ckpt.prepare_run_dir(self.run_dir, differences, record, {}, write=False)
-        resumed_from = 0
-        if stored is not None and (self.run_dir / ckpt.CHECKPOINT).exists():
-            self._load(self.run_dir / ckpt.CHECKPOINT)
-            resumed_from = self.iteration
-        if not self.is_main:  # rank 0 writes the run directory
-            return resumed_from
-        entry = {"from_iteration": resumed_from, "iterations": self.config.iterations}
-        ckpt.prepare_run_dir(self.run_dir, differences, record, entry)
-        self._truncate_metrics_log(resumed_from)
+        resumed_from = self._resume(differences, record)
+        log = self.run_dir / ckpt.METRICS_LOG
+        if self.is_main and log.exists():  # drop held-out lines after the resumed checkpoint
+            rows = [line for line in log.read_text().splitlines() if line.strip()]
+            kept = [row for row in rows if json.loads(row)["iteration"] <= resumed_from]
+            log.write_text("".join(row + "\n" for row in kept))
         return resumed_from
 
-    def _truncate_metrics_log(self, iteration: int) -> None:
-        """Drop held-out lines written after the checkpoint that the run resumes from."""
-        path = self.run_dir / ckpt.METRICS_LOG
-        if not path.exists():
-            return
-        kept = [
-            line
-            for line in path.read_text().splitlines()
-            if line.strip() and json.loads(line)["iteration"] <= iteration
-        ]
-        path.write_text("".join(line + "\n" for line in kept))
-
-    def _state(self) -> dict[str, Any]:
-        return {
+    def save(self) -> None:
+        """Write the checkpoint (atomically) at the current iteration."""
+        state = {
             **self._model_header(),
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -201,9 +162,8 @@ class Trainer:
             "metrics": self.metrics,
             "train_config": self.config.to_dict(),
         }
-
-    def save(self) -> None:
-        ckpt.save_checkpoint(self.run_dir / ckpt.CHECKPOINT, self._state())
+        ckpt.save_checkpoint(self.run_dir / ckpt.CHECKPOINT, state)
+        self._saved_iteration = self.iteration
 
     def save_snapshot(self) -> None:
         """The planning weights of this iteration, alone: what `registry.load_model` reads."""
@@ -217,26 +177,6 @@ class Trainer:
             "model_name": self.config.model,
             "model_config": self.config.model_config.to_dict(),
         }
-
-    def _load(self, path: Path) -> None:
-        state = ckpt.load_checkpoint(path, self.runtime.device)
-        self.model.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        ckpt.restore_rng_state(state["rng"], self.rng, self.noise)
-        self.iteration = int(state["iteration"])
-        self.metrics = dict(state.get("metrics", {}))
-
-    # ---- stopping ----------------------------------------------------------------------------
-
-    def request_stop(self) -> None:
-        """Stop at the next iteration boundary: save the checkpoint, then raise
-        TrainingInterrupted. Safe to call from a signal handler or a callback."""
-        self._stop_requested = True
-        self._stop_reason = getattr(self, "_stop_reason", None) or "requested"
-
-    def _signal_stop(self, name: str) -> None:
-        self._stop_reason = name
-        self.request_stop()
 
     # ---- training ----------------------------------------------------------------------------
 
@@ -267,9 +207,12 @@ class Trainer:
             )
         total = out.total.detach()
         if not bool(torch.isfinite(total)):
+            saved, path = "none written yet", self.run_dir / ckpt.CHECKPOINT
+            if path.exists():
+                saved = f"{path}, iteration {self._saved_iteration}"
             raise GapError(
                 f"the loss became {float(total)} at iteration {self.iteration + 1}; training"
-                f" stopped and the last good checkpoint ({self._last_saved_description()})"
+                f" stopped and the last good checkpoint ({saved})"
                 " is kept. Try a lower --lr."
             )
         self.optimizer.zero_grad(set_to_none=True)
@@ -277,78 +220,14 @@ class Trainer:
         self.optimizer.step()
         return {"total": total, **out.terms}
 
-    def _last_saved_description(self) -> str:
-        path = self.run_dir / ckpt.CHECKPOINT
-        if not path.exists():
-            return "none written yet"
-        return f"{path}, iteration {self._saved_iteration}"
-
-    def run(self, on_iteration: Callable[[Trainer], None] | None = None) -> TrainResult:
-        """Train to ``config.iterations``; ``on_iteration(self)`` runs after every step."""
-        config = self.config
-        from torch.utils.tensorboard import SummaryWriter  # slow import, only when training
-
-        self._saved_iteration = self.iteration if self.resumed_from else 0
-        purge_step = self.iteration if self.resumed_from else None
-        tb_dir = str(self.run_dir / "tb")
-        writer = SummaryWriter(tb_dir, purge_step=purge_step) if self.is_main else NullWriter()
-        bar = tqdm(
-            total=config.iterations,
-            initial=self.iteration,
-            desc=f"train {config.model}",
-            disable=not (self.progress and self.is_main),
-            dynamic_ncols=True,
-            unit="it",
-        )
-        sums: dict[str, torch.Tensor] = {}
-        count, train_seconds = 0, 0.0
-        self.model.train()
-        try:
-            with stop_signals(self._signal_stop, lambda: self._stop_requested):
-                while self.iteration < config.iterations:
-                    if self._stop_now():
-                        self._finish(writer)
-                        bar.close()
-                        print(
-                            f"stopped ({self._stop_reason}) at iteration {self.iteration};"
-                            " checkpoint saved. Re-run the same command to resume.",
-                            file=sys.stderr,
-                        )
-                        raise TrainingInterrupted
-                    horizon = config.horizon(self.iteration, self.max_horizon)
-                    started = time.perf_counter()
-                    terms = self.train_step(horizon)
-                    train_seconds += time.perf_counter() - started
-                    self.iteration += 1
-                    for key, value in terms.items():
-                        sums[key] = sums[key] + value if key in sums else value
-                    count += 1
-                    bar.update(1)
-                    if (
-                        self.iteration % config.log_every == 0
-                        or self.iteration == config.iterations
-                    ):
-                        means = {k: float(v) / count for k, v in sums.items()}
-                        for key, value in means.items():
-                            writer.add_scalar(f"loss/{key}", value, self.iteration)
-                        rate = count / max(train_seconds, 1e-9)
-                        writer.add_scalar("perf/iterations_per_s", rate, self.iteration)
-                        writer.add_scalar("curriculum/horizon", horizon, self.iteration)
-                        bar.set_postfix(loss=f"{means['total']:.4g}", H=horizon, refresh=False)
-                        sums, count, train_seconds = {}, 0, 0.0
-                    self._periodic(writer)
-                    if on_iteration is not None:
-                        on_iteration(self)
-                self._finish(writer)
-        finally:
-            bar.close()
-            writer.close()
-        return TrainResult(self.run_dir, self.iteration, dict(self.metrics), self.resumed_from)
+    def _step(self) -> tuple[dict[str, torch.Tensor], int]:
+        horizon = self.config.horizon(self.iteration, self.max_horizon)
+        return self.train_step(horizon), horizon
 
     def _stop_now(self) -> bool:
         if self.distributed is None:
-            return self._stop_requested
-        return self.distributed.any_stop(self._stop_requested, self.runtime.device)
+            return super()._stop_now()
+        return self.distributed.any_stop(super()._stop_now(), self.runtime.device)
 
     def _periodic(self, writer: Any) -> None:
         config, it = self.config, self.iteration
@@ -362,18 +241,6 @@ class Trainer:
             self.save_snapshot()
         if it % config.checkpoint_every == 0:
             self.save()
-            self._saved_iteration = it
-
-    def _finish(self, writer: Any) -> None:
-        """Final evaluation, images and checkpoint at the current iteration."""
-        if not self.is_main:
-            return
-        if self.metrics.get("iteration") != self.iteration:
-            self._evaluate(writer)
-            self._images(writer)
-        if self._saved_iteration != self.iteration or not (self.run_dir / ckpt.CHECKPOINT).exists():
-            self.save()
-            self._saved_iteration = self.iteration
 
     def _evaluate(self, writer: Any) -> None:
         metrics = self.evaluator.evaluate(self.model)

@@ -161,7 +161,10 @@ def plot_grid(results: Sequence[RunErrors], test: VideoSequences, context: int, 
     from matplotlib.figure import Figure
 
     rows = [("ground truth", test.frames[0] / 255.0)]
-    rows += [(_row_label(r.variant, Path(r.run).name), r.example) for r in results]
+    for result in results:  # the variant, and the run's folder name where it says more
+        name = Path(result.run).name
+        label = result.variant if name == result.variant else f"{result.variant}\n{name}"
+        rows.append((label, result.example))
     length = len(rows[0][1])
     figure = Figure(figsize=(1.1 * length + 1, 1.2 * len(rows)))
     axes = figure.subplots(len(rows), length, squeeze=False)
@@ -206,8 +209,3 @@ def per_step_errors(
         plot=plot_per_step(results, out / PLOT_NAME, samples),
         grid=plot_grid(results, test, context, out / GRID_NAME),
     )
-
-
-def _row_label(variant: str, run_name: str) -> str:
-    """The variant, and the run's folder name where it says more (not "svg / svg")."""
-    return variant if run_name == variant else f"{variant}\n{run_name}"

@@ -1,12 +1,8 @@
 """Action-conditioned SVG-LP (Denton & Fergus 2018) and the paper's two goal-aware variants.
 
-Experiment 3 of the paper compares three models that share everything but what the frame
-encoder sees and what the decoder predicts (the goal of a sequence is its last frame):
-
-- ``svg``: encoder input x_t (3 channels); target x_{t+1}, decoder through a sigmoid.
-- ``svg-gap``: encoder input concat(goal, goal - x_t) (6 channels); target the residual
-  r_{t+1} = goal - x_{t+1}, decoder through a tanh; predicted frame clamp(goal - r, 0, 1).
-- ``svg-gap-no-residual``: encoder input concat(x_t, goal) (6 channels); target x_{t+1}.
+Experiment 3 of the paper compares three models (`VARIANTS`, tabulated in docs/video.md)
+that share everything but what the frame encoder sees and what the decoder predicts (the
+goal of a sequence is its last frame; ``svg-gap`` predicts the residual goal - x_{t+1}).
 
 Frames are float (B, T, 3, 64, 64) in [0, 1]; actions (B, T - 1, A), action i taken between
 frames i and i + 1 (as in `gap.video.datasets`).

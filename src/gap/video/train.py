@@ -15,24 +15,20 @@ neither them nor the model. Batches are ``batch_size`` windows drawn uniformly w
 
 from __future__ import annotations
 
-import sys
-import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 import gap.runs as ckpt
 from gap.data.dataset import fingerprint
 from gap.errors import GapError
 from gap.training.config import DEVICES, PRECISIONS, config_differences
-from gap.training.runtime import Runtime, resolve_runtime
-from gap.training.signals import stop_signals
-from gap.training.trainer import TrainingInterrupted
+from gap.training.evaluation import eval_mode
+from gap.training.loop import TrainingLoop
+from gap.training.runtime import resolve_runtime
 from gap.video.datasets import VideoSequences, WindowSpec
 from gap.video.svg import SVGConfig, SVGModel, build_svg, make_optimizer
 
@@ -108,7 +104,7 @@ def quick(variant: str, window: WindowSpec) -> VideoTrainConfig:
     return VideoTrainConfig(
         svg=svg,
         preset="quick",
-        # Measured on the idle 2-core CPU (`seconds_per_iteration`, BAIR's 12-frame window):
+        # Measured on the idle 2-core CPU (BAIR's 12-frame window):
         # 0.63 s an iteration with this DCGAN pair, 3.0 s with the VGG pair at these sizes.
         # 900 iterations took 10-11 minutes a variant in `gap reproduce` and scoring 3.6 with
         # 10 samples a window: 42 minutes for the three. 600 iterations and 5 samples fit 30.
@@ -121,20 +117,20 @@ def quick(variant: str, window: WindowSpec) -> VideoTrainConfig:
 
 
 def smoke(variant: str, window: WindowSpec) -> VideoTrainConfig:
-    """A few iterations of a tiny model predicting 2 frames after the format's context."""
-    svg = SVGConfig(
-        variant=variant,
-        encoder="dcgan",
+    """A few iterations of a tiny `quick` model predicting 2 frames after the format's context."""
+    config = quick(variant, window)
+    svg = replace(
+        config.svg,
         g_dim=8,
         z_dim=2,
         rnn_size=8,
         predictor_layers=1,
-        context=window.context,
         predict=2,
         lr=1e-3,
         batch_size=2,
     )
-    return VideoTrainConfig(
+    return replace(
+        config,
         svg=svg,
         preset="smoke",
         iterations=4,
@@ -153,7 +149,7 @@ def with_data(config: VideoTrainConfig, train: VideoSequences) -> VideoTrainConf
     return replace(config, svg=replace(config.svg, action_dim=int(train.actions.shape[2])))
 
 
-# --- batches and steps ----------------------------------------------------------------------
+# --- batches and the held-out error ---------------------------------------------------------
 
 
 def to_tensors(
@@ -165,43 +161,22 @@ def to_tensors(
     return frames.permute(0, 1, 4, 2, 3).float().div_(255.0), actions
 
 
-def train_step(
-    model: SVGModel,
-    optimizer: torch.optim.Optimizer,
-    frames: torch.Tensor,
-    actions: torch.Tensor,
-    noise: torch.Generator,
-    runtime: Runtime,
-) -> dict[str, torch.Tensor]:
-    """One Adam step on the negative ELBO; returns the detached loss terms."""
-    with runtime.autocast():
-        total, terms = model.loss(frames, actions, noise)
-    if not bool(torch.isfinite(total)):
-        raise GapError(f"the loss became {float(total)}; the last checkpoint is kept")
-    optimizer.zero_grad(set_to_none=True)
-    total.backward()
-    optimizer.step()
-    return {"total": total.detach(), **terms}
-
-
 @torch.no_grad()
 def held_out_mse(
     model: SVGModel, test: VideoSequences, windows: int, seed: int, device: torch.device
 ) -> float:
     """Mean per-pixel MSE of the predicted frames of the first ``windows`` held-out windows,
     one learned-prior sample each from a generator seeded with ``seed`` (eval mode)."""
-    was_training = model.training
-    model.eval()
     generator = torch.Generator(device=device).manual_seed(seed)
     context, total, count = model.config.context, 0.0, 0
     batch = model.config.batch_size
-    for start in range(0, min(windows, len(test)), batch):
-        indices = np.arange(start, min(start + batch, windows, len(test)))
-        frames, actions = to_tensors(test, indices, device)
-        predicted = model.predict(frames, actions, generator)
-        error = (predicted[:, context:] - frames[:, context:]).square().mean(dim=(1, 2, 3, 4))
-        total, count = total + float(error.sum()), count + len(indices)
-    model.train(was_training)
+    with eval_mode(model):
+        for start in range(0, min(windows, len(test)), batch):
+            indices = np.arange(start, min(start + batch, windows, len(test)))
+            frames, actions = to_tensors(test, indices, device)
+            predicted = model.predict(frames, actions, generator)
+            error = (predicted[:, context:] - frames[:, context:]).square().mean(dim=(1, 2, 3, 4))
+            total, count = total + float(error.sum()), count + len(indices)
     return total / count
 
 
@@ -230,16 +205,10 @@ def load_model(run_dir: str | Path, device: torch.device) -> tuple[dict[str, Any
     return stored, model.eval()
 
 
-@dataclass
-class VideoTrainResult:
-    run_dir: Path
-    iteration: int
-    metrics: dict[str, float] = field(default_factory=dict)
-    resumed_from: int = 0
-
-
-class VideoTrainer:
+class VideoTrainer(TrainingLoop):
     """Trains one SVG-LP variant on training windows into one run directory (resuming it)."""
+
+    wall_rate = True
 
     def __init__(
         self,
@@ -263,6 +232,7 @@ class VideoTrainer:
         self.config, self.train, self.test = config, train, test
         self.run_dir = Path(run_dir)
         self.progress = progress
+        self.label = config.svg.variant
         self.runtime = resolve_runtime(config.device, config.precision)
         device = self.runtime.device
         torch.manual_seed(config.seed)
@@ -272,7 +242,6 @@ class VideoTrainer:
         self.noise = torch.Generator(device=device).manual_seed(config.seed)
         self.iteration = 0
         self.metrics: dict[str, float] = {}
-        self.stop_reason: str | None = None
         self._data = {
             "path": data_path,
             "format": data_format,
@@ -282,31 +251,22 @@ class VideoTrainer:
             "train_fingerprint": fingerprint(train.source, train.frames, train.actions),
             "test_fingerprint": fingerprint(test.source, test.frames, test.actions),
         }
-        self.resumed_from = self._prepare_run_dir()
-        self._saved_iteration = self.resumed_from
 
-    def _prepare_run_dir(self) -> int:
         def differences(stored: dict[str, Any]) -> list[str]:
             if stored.get("kind") != RUN_KIND:
                 raise GapError(f"{self.run_dir} holds a run that is not a video run")
-            found = config_differences(VideoTrainConfig.from_dict(stored["config"]), self.config)
+            found = config_differences(VideoTrainConfig.from_dict(stored["config"]), config)
             if stored["data"]["train_fingerprint"] != self._data["train_fingerprint"]:
                 found.append(f"data: {stored['data']['path']} -> {self._data['path']}")
             return found
 
         record = {
             "kind": RUN_KIND,
-            "config": self.config.to_dict(),
+            "config": config.to_dict(),
             "runtime": self.runtime.describe(),
             "data": self._data,
         }
-        stored = ckpt.prepare_run_dir(self.run_dir, differences, record, {}, write=False)
-        checkpoint = self.run_dir / ckpt.CHECKPOINT
-        if stored is not None and checkpoint.exists():
-            self._load(checkpoint)
-        entry = {"from_iteration": self.iteration, "iterations": self.config.iterations}
-        ckpt.prepare_run_dir(self.run_dir, differences, record, entry)
-        return self.iteration
+        self.resumed_from = self._resume(differences, record)
 
     def save(self) -> None:
         """Write the checkpoint (atomically) at the current iteration."""
@@ -321,86 +281,23 @@ class VideoTrainer:
         ckpt.save_checkpoint(self.run_dir / ckpt.CHECKPOINT, state)
         self._saved_iteration = self.iteration
 
-    def _load(self, path: Path) -> None:
-        state = ckpt.load_checkpoint(path, self.runtime.device)
-        self.model.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        ckpt.restore_rng_state(state["rng"], self.rng, self.noise)
-        self.iteration = int(state["iteration"])
-        self.metrics = dict(state["metrics"])
-
-    def step(self) -> dict[str, torch.Tensor]:
-        """One training iteration on a uniformly drawn batch of training windows."""
+    def _step(self) -> tuple[dict[str, float], None]:
+        """One Adam step on the negative ELBO of a uniformly drawn batch of training windows."""
         indices = self.rng.integers(len(self.train), size=self.config.svg.batch_size)
         frames, actions = to_tensors(self.train, indices, self.runtime.device)
-        return train_step(self.model, self.optimizer, frames, actions, self.noise, self.runtime)
+        with self.runtime.autocast():
+            total, terms = self.model.loss(frames, actions, self.noise)
+        if not bool(torch.isfinite(total)):
+            raise GapError(f"the loss became {float(total)}; the last checkpoint is kept")
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        return {key: float(value) for key, value in {"total": total, **terms}.items()}, None
 
-    def run(self, on_iteration: Callable[[VideoTrainer], None] | None = None) -> VideoTrainResult:
-        """Train to ``config.iterations``; ``on_iteration(self)`` runs after every step."""
-        from torch.utils.tensorboard import SummaryWriter  # slow import, only when training
-
-        config = self.config
-        purge = self.iteration if self.resumed_from else None
-        writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=purge)
-        bar = tqdm(
-            total=config.iterations,
-            initial=self.iteration,
-            desc=f"train {config.svg.variant}",
-            disable=not self.progress,
-            dynamic_ncols=True,
-            unit="it",
-        )
-        sums: dict[str, float] = {}
-        count, started = 0, time.perf_counter()
-        self.model.train()
-        try:
-            with stop_signals(
-                lambda name: setattr(self, "stop_reason", name),
-                lambda: self.stop_reason is not None,
-            ):
-                while self.iteration < config.iterations:
-                    if self.stop_reason is not None:
-                        self._finish(writer)
-                        bar.close()
-                        print(
-                            f"stopped ({self.stop_reason}) at iteration {self.iteration};"
-                            " checkpoint saved. Re-run the same command to resume.",
-                            file=sys.stderr,
-                        )
-                        raise TrainingInterrupted
-                    terms = self.step()
-                    self.iteration += 1
-                    bar.update(1)
-                    for key, value in terms.items():
-                        sums[key] = sums.get(key, 0.0) + float(value)
-                    count += 1
-                    if (
-                        self.iteration % config.log_every == 0
-                        or self.iteration == config.iterations
-                    ):
-                        for key, value in sums.items():
-                            writer.add_scalar(f"loss/{key}", value / count, self.iteration)
-                        rate = count / max(time.perf_counter() - started, 1e-9)
-                        writer.add_scalar("perf/iterations_per_s", rate, self.iteration)
-                        bar.set_postfix(loss=f"{sums['total'] / count:.4g}", refresh=False)
-                        sums, count, started = {}, 0, time.perf_counter()
-                    if self.iteration % config.eval_every == 0:
-                        self._evaluate(writer)
-                    if self.iteration % config.checkpoint_every == 0:
-                        self.save()
-                    if on_iteration is not None:
-                        on_iteration(self)
-                self._finish(writer)
-        finally:
-            bar.close()
-            writer.close()
-        return VideoTrainResult(self.run_dir, self.iteration, dict(self.metrics), self.resumed_from)
-
-    def _finish(self, writer: Any) -> None:
-        """The held-out error and the checkpoint at the current iteration, unless done."""
-        if self.metrics.get("iteration") != self.iteration:
+    def _periodic(self, writer: Any) -> None:
+        if self.iteration % self.config.eval_every == 0:
             self._evaluate(writer)
-        if self._saved_iteration != self.iteration or not (self.run_dir / ckpt.CHECKPOINT).exists():
+        if self.iteration % self.config.checkpoint_every == 0:
             self.save()
 
     def _evaluate(self, writer: Any) -> None:

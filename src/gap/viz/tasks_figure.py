@@ -36,26 +36,19 @@ def task_frames(task: int, seed: int) -> list[tuple[str, np.ndarray]]:
 
 def draw_tasks(out: str | Path, seed: int = 0, scale: int = 4) -> Path:
     """Write the task picture (each 64x64 frame upscaled ``scale`` times, nearest)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     rows = {task: task_frames(task, seed) for task in TASK_TITLES}
     columns = len(next(iter(rows.values())))
     inches = 64 * scale / 100
-    figure, axes = plt.subplots(
-        len(rows), columns, figsize=(columns * inches, len(rows) * (inches + 0.35)), squeeze=False
-    )
+    figure = Figure(figsize=(columns * inches, len(rows) * (inches + 0.35)))
+    axes = figure.subplots(len(rows), columns, squeeze=False)
     for row, (task, frames) in enumerate(rows.items()):
         for column, (label, image) in enumerate(frames):
             axis = axes[row, column]
             axis.imshow(np.kron(image, np.ones((scale, scale, 1), np.uint8)))
-            axis.set_xticks([])
-            axis.set_yticks([])
+            axis.set(xticks=[], yticks=[])
             axis.set_title(label, fontsize=9)
         axes[row, 0].set_ylabel(TASK_TITLES[task], fontsize=9)
     figure.tight_layout()
-    path = save_figure(figure, out, dpi=100)
-    plt.close(figure)
-    return path
+    return save_figure(figure, out, dpi=100)
