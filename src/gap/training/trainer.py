@@ -24,6 +24,7 @@ import gap.runs as ckpt
 from gap.data.dataset import Dataset, fingerprint
 from gap.env_ids import KNOWN_ENV_IDS
 from gap.errors import GapError
+from gap.files import write_text
 from gap.models.base import LatentModel, LossInputs
 from gap.models.registry import build_model
 from gap.training.batches import SubTrajectorySampler, to_device, validate_dataset
@@ -149,7 +150,7 @@ class Trainer(TrainingLoop):
         if self.is_main and log.exists():  # drop held-out lines after the resumed checkpoint
             rows = [line for line in log.read_text().splitlines() if line.strip()]
             kept = [row for row in rows if json.loads(row)["iteration"] <= resumed_from]
-            log.write_text("".join(row + "\n" for row in kept))
+            write_text(log, "".join(row + "\n" for row in kept))  # atomically
         return resumed_from
 
     def save(self) -> None:
