@@ -1,9 +1,10 @@
 """Split the ladder's step from the old scene versions to the new into its two differences:
-a planner plays the new version (Door-v3, Blocks-v1) and the same version with the old
-version's goal images (Door-v2's hand against the panel where the push ends, Blocks-v0's
-hand at its start), on the same trial seeds. The old version to the second is the action
-repeat; the second to the new is the goal image alone (data collection's reset is the same
-in both, so a run trained on the new version's data plays both).
+a planner plays the authors' goal images with their action repeat (Door-v3, Blocks-v1) and
+the same scene with the old version's goal images (Door-v2's hand against the panel where
+the push ends; Blocks-v0's hand at its start, which is Blocks-v2), on the same trial seeds.
+The old version to the second is the action repeat; the second to the first is the goal
+image alone (data collection's reset is the same in both, so a run trained on either's data
+plays both).
 
 The planner is a run's latent MPC with the ladder's protocol (`gap eval --trials 100 --cost
 latent-ramp --replan-every 3`), or with ``--pixel`` the true simulator scored by the pixel
@@ -20,7 +21,7 @@ import argparse
 import sys
 from functools import partial
 
-from gap.envs import BlocksEnv, BlocksV1Env, DoorV2Env, DoorV3Env
+from gap.envs import BlocksV1Env, BlocksV2Env, DoorV2Env, DoorV3Env
 from gap.errors import GapError
 from gap.experiments.evaluate import EvalConfig, batch_seeds, build_planner, run_env_id
 from gap.planning.cem import CEMConfig, make_generator
@@ -36,18 +37,11 @@ class DoorV3PanelGoal(DoorV3Env):
     _pose_goal = DoorV2Env._pose_goal
 
 
-class BlocksV1StartHandGoal(BlocksV1Env):
-    """Blocks-v1 with Blocks-v0's goal images."""
-
-    _reset_layout = BlocksEnv._reset_layout
-    _pose_goal = BlocksEnv._pose_goal
-
-
 SCENES = {
     "door": {"Door-v3": DoorV3Env, "Door-v3, Door-v2's goal image": DoorV3PanelGoal},
     "blocks": {
         "Blocks-v1": BlocksV1Env,
-        "Blocks-v1, Blocks-v0's goal images": BlocksV1StartHandGoal,
+        "Blocks-v2 (Blocks-v1 with Blocks-v0's goal images)": BlocksV2Env,
     },
 }
 SCENE_TASKS = {"blocks": (1, 2), "door": (3, 4)}
@@ -102,11 +96,11 @@ def main() -> int:
         print("error: --tasks must be of one scene: 1 2 or 3 4", file=sys.stderr)
         return 2
     scenes = list(SCENES[scene].items())[1 if args.variant_only else 0 :]
-    new_version = next(iter(SCENES[scene].values())).env_id
+    versions = sorted({env.env_id for env in SCENES[scene].values()})
     try:
         for run in args.runs:
-            if run_env_id(run, args.tasks[0]) != new_version:
-                raise GapError(f"{run} was not trained on {new_version} data")
+            if run_env_id(run, args.tasks[0]) not in versions:
+                raise GapError(f"{run} was not trained on {' or '.join(versions)} data")
     except GapError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

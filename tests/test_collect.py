@@ -128,7 +128,7 @@ def test_cli_refuses_unknown_env(tmp_path):
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
         "gap collect: error: unknown env 'kitchen'; choose one of blocks, door,"
-        " gap/Blocks-v0, gap/Blocks-v1, gap/Door-v1, gap/Door-v2, gap/Door-v3"
+        " gap/Blocks-v0, gap/Blocks-v1, gap/Blocks-v2, gap/Door-v1, gap/Door-v2, gap/Door-v3"
     ]
     assert not (tmp_path / "x").exists()
 
@@ -186,7 +186,7 @@ def _moving_dataset(door: bool) -> Dataset:
     if door:
         states["door_angle"] = np.linspace(0, 1, 41)[None] * np.array([[0.0], [0.3], [1.2]])
     frames = np.zeros((3, 41, 64, 64, 3), np.uint8)
-    return Dataset("gap/Door-v3" if door else "gap/Blocks-v1", frames, actions, states)
+    return Dataset("gap/Door-v3" if door else "gap/Blocks-v2", frames, actions, states)
 
 
 def test_data_statistics_read_the_stored_states():

@@ -273,8 +273,9 @@ def test_door_goal_image_shows_the_hand_against_the_door_at_the_goal_angle(env_i
     env.close()
 
 
-def test_the_current_scenes_are_blocks_v1_and_door_v3_with_action_repeat_2():
-    assert make_task_env(1).env_id == "gap/Blocks-v1"
+def test_the_current_scenes_are_blocks_v2_and_door_v3_with_action_repeat_2():
+    assert make_task_env(1).env_id == "gap/Blocks-v2"
+    assert make_task_env(2).action_repeat == 2
     assert make_task_env(4).env_id == "gap/Door-v3"
     assert make_task_env(1, "gap/Blocks-v0").action_repeat == 1
     with pytest.raises(ValueError, match="action_repeat"):
@@ -362,6 +363,29 @@ def test_blocks_v1_goal_images_pose_the_hand_where_the_authors_do(task, hands):
         assert not np.array_equal(old_observation["desired_goal"], observation["desired_goal"])
     assert task == 2 or seen == {0, 1, 2}
     env.close()
+
+
+def test_blocks_v2_has_blocks_v1_data_and_blocks_v0_task_goal_images():
+    data = {version: gym.make(f"gap/Blocks-{version}").unwrapped for version in ("v1", "v2")}
+    for seed in range(3):
+        v1, _ = data["v1"].reset(seed=seed)
+        v2, _ = data["v2"].reset(seed=seed)
+        assert np.array_equal(v1["observation"], v2["observation"])
+        assert np.array_equal(v1["desired_goal"], v2["desired_goal"])
+    action = np.random.default_rng(seed).uniform(-1, 1, 4)
+    v1, *_ = data["v1"].step(action)
+    v2, *_ = data["v2"].step(action)
+    assert np.array_equal(v1["observation"], v2["observation"])
+    for task in (1, 2):
+        env, old = make_task_env(task, "gap/Blocks-v2"), make_task_env(task, "gap/Blocks-v0")
+        for seed in range(4):
+            observation, _ = env.reset(seed=seed)
+            old_observation, _ = old.reset(seed=seed)
+            assert np.array_equal(observation["desired_goal"], old_observation["desired_goal"])
+            start_hand = env.hand_pos
+            env._pose_goal()
+            assert np.allclose(env.hand_pos, start_hand, atol=1e-6)
+        env.close()
 
 
 @pytest.mark.parametrize("bad", [np.zeros(3), np.zeros((2, 4)), np.array([0.0, np.nan, 0.0, 0.0])])

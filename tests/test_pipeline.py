@@ -33,7 +33,7 @@ SMOKE = replace(PRESETS["smoke"], env_ids=OLD_SCENES)
 
 
 def test_the_smoke_preset_plays_the_current_scenes_by_default():
-    assert PRESETS["smoke"].env_ids == ENV_IDS == {"blocks": "gap/Blocks-v1", "door": "gap/Door-v3"}
+    assert PRESETS["smoke"].env_ids == ENV_IDS == {"blocks": "gap/Blocks-v2", "door": "gap/Door-v3"}
     assert SMOKE.task_env(2) == "gap/Blocks-v0" and SMOKE.task_env(3) == "gap/Door-v2"
 
 
@@ -197,7 +197,7 @@ def test_diagnose_refuses_a_run_of_the_other_scene(smoke_reproduction, capsys):
     out, _ = smoke_reproduction
     code = main(["diagnose", "--run", str(out / "runs" / "door-gap"), "--task", "1"])
     assert code == 2
-    assert "task 1 needs gap/Blocks-v1" in capsys.readouterr().err
+    assert "task 1 needs gap/Blocks-v2" in capsys.readouterr().err
 
 
 def test_diagnose_replans_every_row_as_asked(smoke_reproduction, tmp_path):

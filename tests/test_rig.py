@@ -205,7 +205,7 @@ def test_bad_inputs_are_refused_with_one_line(rig_run, tiny_blocks_path, tmp_pat
     stored["data"]["env_id"] = ENV_IDS["door"]
     (door_vae / "config.json").write_text(json.dumps(stored))
     wrong = train(*data, "--vae", str(door_vae), "--out", str(tmp_path / "b"))
-    assert "trained on gap/Door-v3 data, not gap/Blocks-v1" in wrong
+    assert "trained on gap/Door-v3 data, not gap/Blocks-v2" in wrong
     unknown = tmp_path / "unknown-data"
     shutil.copytree(tiny_blocks_path, unknown)
     metadata = json.loads((unknown / "metadata.json").read_text())

@@ -328,7 +328,7 @@ def test_cli_train_writes_a_complete_run_dir_and_resumes(tmp_path, tiny_blocks_p
     info = json.loads((run_dir / "config.json").read_text())
     assert info["config"]["iterations"] == 4 and info["config"]["seed"] == 3
     assert info["config"]["model_config"]["latent_dim"] == 256
-    assert info["git_commit"] and info["data"]["env_id"] == "gap/Blocks-v1"
+    assert info["git_commit"] and info["data"]["env_id"] == "gap/Blocks-v2"
     capability = torch.backends.cpu.get_cpu_capability()
     assert info["runtime"]["cpu"] and info["runtime"]["cpu_capability"] == capability
     assert (run_dir / "checkpoint.pt").exists() and list((run_dir / "tb").glob("events.*"))

@@ -3,10 +3,10 @@ MuJoCo (a training node need not render)."""
 
 # The current version of each scene: what `gap collect`, `gap eval`, `gap diagnose` and
 # `gap reproduce` use unless a dataset or run names another.
-ENV_IDS = {"blocks": "gap/Blocks-v1", "door": "gap/Door-v3"}
+ENV_IDS = {"blocks": "gap/Blocks-v2", "door": "gap/Door-v3"}
 # Every registered version of each scene, oldest first; old datasets and runs keep theirs.
 SCENE_VERSIONS = {
-    "blocks": ("gap/Blocks-v0", "gap/Blocks-v1"),
+    "blocks": ("gap/Blocks-v0", "gap/Blocks-v1", "gap/Blocks-v2"),
     "door": ("gap/Door-v1", "gap/Door-v2", "gap/Door-v3"),
 }
 KNOWN_ENV_IDS = tuple(env_id for versions in SCENE_VERSIONS.values() for env_id in versions)

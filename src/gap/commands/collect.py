@@ -6,14 +6,15 @@ import argparse
 
 from gap.commands import config_from_args
 from gap.data.collect import CollectConfig, collect
+from gap.env_ids import ENV_IDS
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     defaults = CollectConfig()
     parser.add_argument(
         "env",
-        help="scene to collect in: blocks (gap/Blocks-v1) or door (gap/Door-v3), or a"
-        " registered env id such as gap/Door-v2 (an older version)",
+        help=f"scene to collect in: blocks ({ENV_IDS['blocks']}) or door ({ENV_IDS['door']}),"
+        " or a registered env id such as gap/Door-v2 (an older version)",
     )
     parser.add_argument("--episodes", type=int, default=defaults.episodes)
     parser.add_argument("--steps", type=int, default=defaults.steps, help="actions per episode")

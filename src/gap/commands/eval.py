@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from gap.commands import config_from_args
-from gap.env_ids import KNOWN_ENV_IDS
+from gap.env_ids import ENV_IDS, KNOWN_ENV_IDS
 from gap.errors import GapError
 from gap.experiments import evaluate_ray
 from gap.experiments.evaluate import (
@@ -82,7 +82,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "--env",
         choices=KNOWN_ENV_IDS,
         help="the scene version to play the task in (default: the run's, else the current"
-        " one: gap/Blocks-v1 for Tasks 1 and 2, gap/Door-v3 for Tasks 3 and 4)",
+        f" one: {ENV_IDS['blocks']} for Tasks 1 and 2, {ENV_IDS['door']} for Tasks 3 and 4)",
     )
     parser.add_argument("--batch", type=int, default=50, help="episodes planned together")
     parser.add_argument(

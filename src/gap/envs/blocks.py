@@ -89,6 +89,18 @@ class BlocksEnv(SawyerGoalEnv):
         return distances["block_distance"] < SUCCESS_THRESHOLD[self.task]
 
 
+class BlocksV2Env(BlocksEnv):
+    """``gap/Blocks-v2``, the current block scene: `BlocksEnv` with the authors' action repeat
+    (each action applied twice) and Blocks-v0's goal images, the hand at its start. Its data
+    is Blocks-v1's; only the task goal images differ (docs/envs.md: the authors' hand pose
+    fails the pixel-cost scene check, 13/20 and 2/20, where the hand at its start plans
+    20/20 and 20/20).
+    """
+
+    env_id = "gap/Blocks-v2"
+    action_repeat = 2
+
+
 class BlocksV1Env(BlocksEnv):
     """``gap/Blocks-v1``: the block tasks of `BlocksEnv` with the authors' action repeat and
     task goal images. Each action is applied twice, and the goal images of Tasks 1 and 2

@@ -50,7 +50,8 @@ class SawyerGoalEnv(gym.Env):
     hand_start: np.ndarray
     tasks: tuple[int | None, ...]
     # physics steps (of FRAME_SKIP substeps, each moving the mocap by action * action_scale)
-    # per agent action: 1 up to Blocks-v0 and Door-v2, the authors' 2 from Blocks-v1 and Door-v3
+    # per agent action: 1 up to Blocks-v0 and Door-v2, the authors' 2 from Blocks-v1 and
+    # Door-v3
     action_repeat: int = 1
 
     def __init__(
