@@ -173,7 +173,6 @@ def test_paper_preset_keeps_the_papers_objective_and_planner():
         assert widths == [128, 128, 128]  # the appendix's FC 128, 128, 128
         assert (config.iterations, config.batch_size, config.lr) == (300_000, 32, 1e-4)
         assert (config.horizon_every, config.horizon_cap, config.chunk_length) == (50_000, 10, 30)
-        assert config.episode_goal_fraction == 0.0  # hindsight goals: the chunk's last frame
     preset = REPRODUCE["paper"]
     assert preset.cost == "latent" and preset.cem == CEMConfig() and preset.replan_every == 15
     assert (preset.cem.samples, preset.cem.elites, preset.cem.iterations) == (1000, 10, 3)

@@ -38,7 +38,7 @@ def test_a_short_quick_training_gives_the_held_out_metrics_recorded_before_the_c
 ):
     skip_on_another_kind_of_host()
     # 12 iterations with the horizon growing every iteration: the quick objective's
-    # consistency steps, action history, residual zero-initialised dynamics, episode goals
+    # consistency steps, action history, residual zero-initialised dynamics
     config = replace(
         quick("gap"),
         iterations=12,

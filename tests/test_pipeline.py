@@ -776,11 +776,6 @@ def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(t
         run.mkdir(parents=True)
         (run / "config.json").write_text(json.dumps({"config": {"model_config": model_config}}))
         assert _objective(tmp_path, model) == expected
-    run = tmp_path / "runs" / "blocks-e"
-    run.mkdir()
-    config = {"model_config": {}, "episode_goal_fraction": 0.5}
-    (run / "config.json").write_text(json.dumps({"config": config}))
-    assert _objective(tmp_path, "e") == "paper's + 0.5 of the goals from the whole episode"
 
 
 def test_rerun_with_a_larger_budget_resumes_training_and_redoes_what_used_the_model(

@@ -25,7 +25,7 @@ from gap.training.presets import PRESETS, at_budget
 NOT_RIG_S = (
     "--consistency 1 --consistency-steps 1 --prediction-weight 1 --action-history 1"
     " --residual-dynamics on --dynamics-init-scale 1 --dynamics-init he --start-offsets random"
-    " --horizon-every 1 --horizon-cap 3 --beta 1 --episode-goals 0 --snapshot-every 1"
+    " --horizon-every 1 --horizon-cap 3 --beta 1 --snapshot-every 1"
     " --precision fp32 --nproc 1"
 )
 
@@ -49,10 +49,10 @@ def run_main(capsys, tmp_path, line: str) -> tuple[int, list[str]]:
 
 def test_the_issue_s_gap_command_line_builds_the_config_it_built_before():
     args = parse(
-        "--model gap --preset quick --iterations 5000 --episode-goals 0 --residual-dynamics off"
+        "--model gap --preset quick --iterations 5000 --residual-dynamics off"
         " --dynamics-init default --dynamics-init-scale 1 --action-history 0 --beta 0.5"
     )
-    expected = replace(at_budget(PRESETS["quick"]("gap"), 5000), episode_goal_fraction=0.0)
+    expected = at_budget(PRESETS["quick"]("gap"), 5000)
     model_config = replace(
         expected.model_config,
         residual_dynamics=False,
@@ -75,7 +75,7 @@ def test_every_train_config_flag_sets_its_field():
     args = parse(
         "--model standard --preset authors --iterations 600 --batch-size 8 --lr 0.01 --seed 3"
         " --device cpu --precision fp32 --horizon-every 7 --horizon-cap 4 --episodes 20"
-        " --episode-goals 0.25 --snapshot-every 5 --consistency 2 --consistency-steps 1"
+        " --snapshot-every 5 --consistency 2 --consistency-steps 1"
         " --prediction-weight 0.5 --residual-dynamics on"
     )
     # at_budget first (authors rescales its curriculum), then the explicit --horizon-every
@@ -89,7 +89,6 @@ def test_every_train_config_flag_sets_its_field():
         horizon_every=7,
         horizon_cap=4,
         episodes=20,
-        episode_goal_fraction=0.25,
         snapshot_every=5,
     )
     model_config = replace(

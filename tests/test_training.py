@@ -62,30 +62,6 @@ def test_goal_is_the_last_frame_of_the_chunk(window, seed):
     assert np.all(t + window <= 29) and np.all(c + 29 <= 34)
 
 
-def test_episode_goals_come_from_the_whole_episode_and_zero_keeps_the_papers_stream():
-    dataset = labelled_dataset(steps=49)
-    paper_batch = SubTrajectorySampler(dataset, 30).sample(4000, 15, np.random.default_rng(3))
-    off = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.0)
-    off_batch = off.sample(4000, 15, np.random.default_rng(3))
-    for name in ("frames", "actions", "goal", "start", "offset"):
-        assert np.array_equal(getattr(paper_batch, name), getattr(off_batch, name))
-    mixed = SubTrajectorySampler(dataset, 30, episode_goal_fraction=0.5)
-    batch = mixed.sample(4000, 15, np.random.default_rng(3))
-    goal_frame = batch.goal[:, 0, 0, 0].astype(int)
-    assert np.array_equal(batch.goal[:, 0, 0, 1], batch.episode)  # the same episode
-    at_chunk_end = goal_frame == batch.chunk_start + 29
-    # half the goals are drawn anywhere (1 in 50 of those lands on the chunk end by chance)
-    assert 0.45 < 1 - at_chunk_end.mean() < 0.54
-    before_window = goal_frame < batch.chunk_start + batch.offset
-    assert before_window.mean() > 0.1 and goal_frame.max() == 49 and goal_frame.min() == 0
-    # the window, start and actions do not depend on where the goal comes from
-    assert np.array_equal(batch.start[:, 0, 0, 0], batch.chunk_start)
-    with pytest.raises(GapError, match="episode_goal_fraction"):
-        SubTrajectorySampler(dataset, 30, episode_goal_fraction=1.5)
-    with pytest.raises(GapError, match="episode_goal_fraction"):
-        replace(smoke("gap"), episode_goal_fraction=-0.1)
-
-
 def test_device_batch_is_float_in_unit_range():
     sampler = SubTrajectorySampler(labelled_dataset(), chunk_length=30)
     batch = to_device(sampler.sample(4, 3, np.random.default_rng(0)), torch.device("cpu"))
@@ -117,14 +93,9 @@ def test_presets():
     assert set(PRESETS) == {"paper", "quick", "authors", "smoke"}
     # where the paper is silent, the authors' code: every start offset, a plain MLP
     # dynamics with PyTorch's init, chunk-end goals
-    assert p.start_offsets == "every" and p.episode_goal_fraction == 0.0
+    assert p.start_offsets == "every"
     assert p.model_config.dynamics_init == "default" and not p.model_config.residual_dynamics
     assert quick("gap").iterations < p.iterations
-    # episode goals only where a goal image is seen; the others keep the paper's batches
-    assert quick("gap").episode_goal_fraction == quick("gap-no-residual").episode_goal_fraction
-    assert quick("gap").episode_goal_fraction == 0.5
-    for name in ("standard", "gap-no-goal", "inverse", "vae"):
-        assert quick(name).episode_goal_fraction == 0.0
     for preset in PRESETS.values():
         config = preset("gap")
         assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
@@ -136,7 +107,7 @@ def test_the_authors_preset_is_their_objective_with_their_curriculum_scaled(name
     model = config.model_config
     assert (model.consistency_weight, model.prediction_weight, model.action_history) == (0, 1, 0)
     assert not model.residual_dynamics and model.dynamics_init == "default"
-    assert model.dynamics_init_scale == 1.0 and config.episode_goal_fraction == 0.0
+    assert model.dynamics_init_scale == 1.0
     for budget in (5_000, 10_000):
         scaled = at_budget(config, budget)
         horizons = [scaled.horizon(i, 29) for i in range(budget)]
@@ -362,11 +333,9 @@ def test_cli_options_beyond_the_paper_reach_the_model_config(tmp_path, tiny_bloc
     args = ["train", "--data", str(tiny_blocks_path), "--model", "standard", "--preset", "smoke"]
     args += ["--out", str(run_dir), "--no-progress", "--iterations", "3", "--consistency", "2.5"]
     args += ["--prediction-weight", "0", "--residual-dynamics", "on", "--action-history", "2"]
-    args += ["--episode-goals", "0.25", "--consistency-steps", "1", "--dynamics-init-scale", "0"]
+    args += ["--consistency-steps", "1", "--dynamics-init-scale", "0"]
     assert main(args) == 0
-    config = json.loads((run_dir / "config.json").read_text())["config"]
-    assert config["episode_goal_fraction"] == pytest.approx(0.25)
-    stored = config["model_config"]
+    stored = json.loads((run_dir / "config.json").read_text())["config"]["model_config"]
     assert stored["consistency_weight"] == 2.5 and stored["prediction_weight"] == 0.0
     assert stored["residual_dynamics"] is True and stored["action_history"] == 2
     assert stored["consistency_steps"] == 1 and stored["dynamics_init_scale"] == 0.0
@@ -437,6 +406,13 @@ def test_a_run_with_removed_options_off_resumes_and_one_with_them_on_is_refused(
     torch.save(payload, checkpoint_file)
     with pytest.raises(GapError, match="rollout_noise = 0.2 .* commit 92fc029"):
         load_model(run_dir)
+    # one removed later names the commit before its own removal
+    stored["config"].pop("push_window_fraction")
+    stored["config"]["episode_goal_fraction"] = 0.5
+    config_file.write_text(json.dumps(stored))
+    assert main([*args, "--iterations", "5"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert "episode_goal_fraction = 0.5" in line and "commit aa4e6c8" in line
 
 
 def test_damaged_run_folder_files_are_named_in_one_line(tmp_path, tiny_blocks_path, capsys):

@@ -1,5 +1,6 @@
 """Options removed from gap after they measured no gain (docs/history.md, "Options removed,
-and what they measured"); the code that had them is at commit 92fc029.
+and what they measured"); the code that had them is at commit 92fc029 (`LATER_ARCHIVES`:
+the ones removed since).
 
 Each table maps a removed field to the value that meant its option was off. Run folders
 and checkpoints drop a field at that value and refuse any other (`refuse_removed_fields`);
@@ -14,6 +15,8 @@ from typing import Any
 from gap.errors import GapError
 
 ARCHIVE_COMMIT = "92fc029"  # the parent of the commit that removed them
+# options removed later, each with the parent of its removal
+LATER_ARCHIVES = {"episode_goal_fraction": "aa4e6c8"}
 
 MODEL_FIELDS = {  # ModelConfig
     "dynamics_width": 128,
@@ -34,6 +37,7 @@ TRAIN_FIELDS = {  # TrainConfig
     "consistency_warmup": 0,
     "ema_decay": 0.0,
     "lr_decay_iterations": 0,
+    "episode_goal_fraction": 0.0,
 }
 EVAL_FIELDS = {"disagreement": 0.0, "dynamics": "model", "warm_start": False}  # EvalConfig
 CEM_FIELDS = {"noise_beta": 0.0}  # CEMConfig, inside a stored EvalConfig
@@ -50,7 +54,8 @@ def refuse_removed_fields(values: dict[str, Any], removed: dict[str, Any], kind:
         if name in kept and kept.pop(name) != off:
             raise GapError(
                 f"{kind} field {name} = {values[name]!r} belongs to an option removed from gap"
-                f" (it measured no gain); the code that used it is at commit {ARCHIVE_COMMIT}"
+                f" (it measured no gain); the code that used it is at commit"
+                f" {LATER_ARCHIVES.get(name, ARCHIVE_COMMIT)}"
             )
     return kept
 

@@ -120,15 +120,6 @@ OPTIONS: tuple[Option, ...] = (
     ),
     Option("--beta", "KL weight (see docs/models.md)", LATENT, model_config="beta", type=float),
     Option(
-        "--episode-goals",
-        "fraction of samples whose goal is any frame of their episode instead of the"
-        " chunk's last (0: the paper's hindsight relabelling; docs/models.md)",
-        LATENT,
-        train="episode_goal_fraction",
-        type=float,
-        metavar="P",
-    ),
-    Option(
         "--snapshot-every",
         "also keep the planning weights of every N-th iteration in RUN/snapshots/, for"
         " `gap eval --iteration` (0: none); may change when a run resumes",

@@ -38,7 +38,7 @@ def r_squared(inputs: np.ndarray, target: np.ndarray) -> float:
 def data_statistics(dataset: Dataset, chunk_length: int = 30, history: int = 8) -> DataStatistics:
     """The statistics of ``dataset`` (it must store ``hand_pos``; ``door_angle`` for the
     door's). Pairs are every (frame, chunk-end frame) of every chunk start, as the hindsight
-    relabelling draws them without episode goals."""
+    relabelling draws them."""
     if "hand_pos" not in dataset.states:
         raise GapError("the dataset stores no hand positions (collect it with `gap collect`)")
     if dataset.steps <= history or dataset.steps + 1 < chunk_length:

@@ -181,9 +181,6 @@ def _objective(out: Path, model: str) -> str:
         parts.append(f"dynamics' last layer initialised at {scale:g} x He")
     if model_config.action_history > 0:
         parts.append(f"action history {model_config.action_history}")
-    episode_goals = config.get("episode_goal_fraction", 0.0)  # absent in older run folders
-    if episode_goals > 0:
-        parts.append(f"{episode_goals:g} of the goals from the whole episode")
     return "paper's + " + ", ".join(parts) if parts else "paper's"
 
 

@@ -6,13 +6,6 @@ window fits in the chunk (the authors' code used every offset: 30 times the comp
 is the chunk's last frame s_{c + chunk_length - 1} (hindsight relabelling), its start image
 s_c, and its window the frames s_{c+t .. c+t+W} with actions a_{c+t .. c+t+W-1}, where W is
 the number of actions the model needs at the current horizon.
-
-Beyond the paper, a fraction of the samples (`episode_goal_fraction`, 0 in the paper, 0.5
-for the quick preset's goal-conditioned models) take as goal a frame drawn uniformly from
-their whole episode. Under the chunk-end goal alone a block that moves inside the window
-nearly always moves toward its goal (96 % of the moves on the quick preset's block data), so
-a goal-conditioned model can learn "contact shrinks the residual" without learning the
-direction of the push (docs/history.md, "Hindsight goals let GAP learn that any push helps").
 """
 
 from __future__ import annotations
@@ -34,7 +27,7 @@ class Batch:
 
     frames: np.ndarray  # (B, W + 1, 64, 64, 3) uint8: s_{c+t .. c+t+W}
     actions: np.ndarray  # (B, W, 4) float32
-    goal: np.ndarray  # (B, 64, 64, 3) uint8: s_{c + chunk_length - 1} (or an episode frame)
+    goal: np.ndarray  # (B, 64, 64, 3) uint8: s_{c + chunk_length - 1}
     start: np.ndarray  # (B, 64, 64, 3) uint8: s_c
     episode: np.ndarray  # (B,) int
     chunk_start: np.ndarray  # (B,) int: c
@@ -89,14 +82,10 @@ class SubTrajectorySampler:
         dataset: Dataset,
         chunk_length: int,
         history: int = 0,
-        episode_goal_fraction: float = 0.0,
     ) -> None:
         validate_dataset(dataset, chunk_length)
-        if not 0.0 <= episode_goal_fraction <= 1.0:
-            raise GapError(f"episode_goal_fraction must be in [0, 1], got {episode_goal_fraction}")
         self.chunk_length = chunk_length
         self.history = history  # actions before the window that each sample also carries
-        self.episode_goal_fraction = episode_goal_fraction
         self.episodes = dataset.num_episodes
         self.frames_per_episode = dataset.steps + 1
         # Flat views (no copy for contiguous arrays): frame index e * (steps + 1) + i.
@@ -121,12 +110,7 @@ class SubTrajectorySampler:
         episode = rng.integers(0, self.episodes, size=batch_size)
         chunk_start = rng.integers(0, self.chunks_per_episode, size=batch_size)
         offset = rng.integers(0, self.chunk_length - window, size=batch_size)
-        goal_frame = chunk_start + self.chunk_length - 1
-        if self.episode_goal_fraction > 0:  # no extra draws otherwise: the paper's stream
-            anywhere = rng.random(batch_size) < self.episode_goal_fraction
-            drawn = rng.integers(0, self.frames_per_episode, size=batch_size)
-            goal_frame = np.where(anywhere, drawn, goal_frame)
-        return episode, chunk_start, offset, goal_frame
+        return episode, chunk_start, offset, chunk_start + self.chunk_length - 1
 
     def gather(
         self,

@@ -36,9 +36,6 @@ class TrainConfig:
     device: str = "auto"
     precision: str = "auto"  # auto: bf16 autocast where the hardware has bf16, else fp32
     chunk_length: int = 30  # sub-trajectory length; its last frame is the relabelled goal
-    # Beyond the paper (0): the fraction of samples whose goal is a frame drawn uniformly from
-    # the whole episode instead of the chunk's last (training/batches.py; docs/models.md)
-    episode_goal_fraction: float = 0.0
     # "every": each sample is a whole chunk and every start offset a rollout, 30 - H per
     # chunk (the authors'); "random": one offset per sample (training/batches.py)
     start_offsets: str = "random"
@@ -72,10 +69,6 @@ class TrainConfig:
             raise GapError("horizon_cap, eval_horizon and kl_warmup must be non-negative")
         if self.chunk_length < 2:
             raise GapError("chunk_length must be at least 2")
-        if not 0.0 <= self.episode_goal_fraction <= 1.0:
-            raise GapError(
-                f"episode_goal_fraction must be in [0, 1], got {self.episode_goal_fraction}"
-            )
         if not 0 < self.held_out_fraction < 1:
             raise GapError("held_out_fraction must be between 0 and 1")
         if self.episodes is not None and self.episodes < 2:

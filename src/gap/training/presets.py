@@ -6,7 +6,6 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from gap.models.config import ModelConfig
-from gap.models.registry import MODELS
 from gap.training.config import TrainConfig
 
 # The authors' objective (train_gap.py, model.py): every rolled latent decoded against its
@@ -22,7 +21,8 @@ def paper(model: str) -> TrainConfig:
     episodes; every start offset of each chunk is a rollout, every rolled latent decoded
     (32 x (30 - H) rollouts an iteration); the horizon starts at 0 and grows by one every
     K = 50,000 iterations (so it reaches 5; the cap of 10 is the authors' code's); a plain
-    MLP dynamics with PyTorch's default init; goals the chunk's last frame. Beyond the
+    MLP dynamics with PyTorch's default init; goals the chunk's last frame (every preset's).
+    Beyond the
     authors', as in every preset: He init of the encoder and decoder, a posterior starting
     at std 0.05, beta = 1e-3 reached by a 1,000-iteration KL warm-up (docs/models.md:
     without them training stalls on the mean target), and bf16 autocast where the hardware
@@ -49,12 +49,10 @@ QUICK_MODEL = ModelConfig(
 def quick(model: str) -> TrainConfig:
     """The quick reproduction's schedule, every model alike: 5,000 iterations at batch 32,
     lr 3e-4, on the first 400 episodes, the horizon growing by one every 150 iterations to
-    15 (the planning horizon), with the objective `QUICK_MODEL`; the models that condition
-    on the goal image take half their goals from anywhere in the episode. `gap reproduce
-    --preset quick` sets its own budget per scene. Each choice's measurement:
-    docs/models.md, "Why the quick preset is what it is".
+    15 (the planning horizon), with the objective `QUICK_MODEL` and the chunk-end goals.
+    `gap reproduce --preset quick` sets its own budget per scene. Each choice's
+    measurement: docs/models.md, "Why the quick preset is what it is".
     """
-    goal_conditioned = model in MODELS and MODELS[model].conditioning == "goal"
     return TrainConfig(
         model=model,
         preset="quick",
@@ -67,7 +65,6 @@ def quick(model: str) -> TrainConfig:
         checkpoint_every=500,
         log_every=25,
         image_every=1_000,
-        episode_goal_fraction=0.5 if goal_conditioned else 0.0,
         model_config=QUICK_MODEL,
     )
 
@@ -76,9 +73,9 @@ AUTHORS_HORIZON_CAP = 5  # the authors' 300,000 iterations end at H = 5
 
 
 def authors(model: str) -> TrainConfig:
-    """The authors' objective at the quick budget: `AUTHORS_MODEL`, chunk-end goals only,
-    and their curriculum scaled to the budget (H = 0 for the first sixth of the iterations,
-    then one more step each sixth, to 5; `at_budget` keeps the scaling for other budgets).
+    """The authors' objective at the quick budget: `AUTHORS_MODEL` and their curriculum
+    scaled to the budget (H = 0 for the first sixth of the iterations, then one more step
+    each sixth, to 5; `at_budget` keeps the scaling for other budgets).
     The quick budget's schedule otherwise: lr 3e-4, 400 episodes, batch 32 with one random
     start offset per chunk (every offset would be 26-30 x the compute: docs/departures.md).
     """
@@ -86,7 +83,6 @@ def authors(model: str) -> TrainConfig:
         quick(model),
         preset="authors",
         horizon_cap=AUTHORS_HORIZON_CAP,
-        episode_goal_fraction=0.0,
         model_config=AUTHORS_MODEL,
     )
     return at_budget(config, config.iterations)

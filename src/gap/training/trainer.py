@@ -98,9 +98,7 @@ class Trainer(TrainingLoop):
         self.rng = np.random.default_rng(config.seed)
         self.noise = torch.Generator(device=device).manual_seed(config.seed)
         history = config.model_config.action_history
-        self.sampler = SubTrajectorySampler(
-            train, config.chunk_length, history, config.episode_goal_fraction
-        )
+        self.sampler = SubTrajectorySampler(train, config.chunk_length, history)
         self.max_horizon = self.model.max_horizon(config.chunk_length)
         self.evaluator = HeldOutEvaluator(
             held_out,
