@@ -116,7 +116,10 @@ def test_quick_and_paper_training_budgets():
     door = train_config(quick, "door", "standard")
     assert (blocks.episodes, blocks.iterations) == (1600, 10_000)
     assert (door.episodes, door.iterations) == (1600, 5000)
-    assert blocks.model_config == door.model_config  # one objective for every scene
+    # one objective for every scene, but for the door's action history (issue 55's rule)
+    assert (blocks.model_config.action_history, door.model_config.action_history) == (8, 0)
+    assert replace(blocks.model_config, action_history=0) == door.model_config
+    assert train_config(PRESETS["compare"], "door", "gap").model_config == door.model_config
     assert blocks.model_config.dynamics_init_scale == 0  # rollouts start as copies of z_t
     assert paper.cost == "latent" and quick.cost == "latent-ramp"  # the paper's: the mean
     for scene in ("blocks", "door"):

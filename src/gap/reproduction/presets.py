@@ -49,6 +49,9 @@ class ReproducePreset:
     # Scenes whose data and training budget differ from `episodes` and `iterations`:
     # scene -> (episodes, iterations); every model of the scene gets the same budget.
     scene_budgets: dict[str, tuple[int, int | None]] = field(default_factory=dict)
+    # Scenes whose models' action history differs from the training preset's: scene -> K
+    # (issue 55's 10-point rule: docs/departures.md, row 8)
+    scene_action_history: dict[str, int] = field(default_factory=dict)
     # Training seeds: the models in `seeded` train with seeds 0..seeds-1, the rest with 0;
     # `rival_seeds`: GAP's best comparison on a task (by its first seed) gets `seeds` too.
     seeds: int = 1
@@ -99,6 +102,9 @@ QUICK = ReproducePreset(
     diagnose_tasks=(1, 2, 3, 4),
     diagnose=DiagnoseConfig(trials=10, samples=300, sequences=200, starts=2),
     scene_budgets={"blocks": (1600, 10_000), "door": (1600, 5000)},
+    # the 8-action history is worth +17.25 points of the two models' block mean and +3 of
+    # their door mean: the door takes the authors' none (docs/departures.md)
+    scene_action_history={"door": 0},
 )
 
 PRESETS = {
@@ -150,8 +156,12 @@ PRESETS = {
 def train_config(
     preset: ReproducePreset, scene: str, model: str, device: str = "auto", seed: int = 0
 ):
-    """The TrainConfig of ``model`` in ``scene``: the training preset with the scene's budget."""
+    """The TrainConfig of ``model`` in ``scene``: the training preset with the scene's budget
+    and action history."""
     config = TRAIN_PRESETS[preset.train](model)
     episodes, iterations = preset.budget(scene)
     config = replace(config, device=device, episodes=episodes, seed=seed)
+    if scene in preset.scene_action_history:
+        history = preset.scene_action_history[scene]
+        config = replace(config, model_config=replace(config.model_config, action_history=history))
     return config if iterations is None else at_budget(config, iterations)
