@@ -22,11 +22,10 @@ def paper(model: str) -> TrainConfig:
     (32 x (30 - H) rollouts an iteration); the horizon starts at 0 and grows by one every
     K = 50,000 iterations (so it reaches 5; the cap of 10 is the authors' code's); a plain
     MLP dynamics with PyTorch's default init; goals the chunk's last frame (every preset's).
-    Beyond the
-    authors', as in every preset: He init of the encoder and decoder, a posterior starting
-    at std 0.05, beta = 1e-3 reached by a 1,000-iteration KL warm-up (docs/models.md:
-    without them training stalls on the mean target), and bf16 autocast where the hardware
-    has it.
+    Beyond the authors', as in every preset: He init of the encoder and decoder, a posterior
+    starting at std 0.05, beta = 1e-3 reached by a 1,000-iteration KL warm-up
+    (docs/models.md: without them training stalls on the mean target), and bf16 autocast
+    where the hardware has it.
     """
     return TrainConfig(model, "paper", start_offsets="every", model_config=AUTHORS_MODEL)
 
