@@ -761,7 +761,7 @@ def test_fast_rollout_cost_equals_stepping_the_dynamics(residual):
     torch.testing.assert_close(fast, expected, rtol=1e-5, atol=1e-6)
 
 
-def test_report_names_the_dynamics_init_and_goals_of_new_and_older_run_folders(tmp_path):
+def test_report_names_the_dynamics_init_of_new_and_older_run_folders(tmp_path):
     from gap.reproduction.report import _objective
 
     cases = {

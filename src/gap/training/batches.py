@@ -77,12 +77,7 @@ def validate_dataset(dataset: Dataset, chunk_length: int) -> None:
 class SubTrajectorySampler:
     """Draws relabelled sub-trajectory batches; all randomness comes from the given generator."""
 
-    def __init__(
-        self,
-        dataset: Dataset,
-        chunk_length: int,
-        history: int = 0,
-    ) -> None:
+    def __init__(self, dataset: Dataset, chunk_length: int, history: int = 0) -> None:
         validate_dataset(dataset, chunk_length)
         self.chunk_length = chunk_length
         self.history = history  # actions before the window that each sample also carries
