@@ -7,6 +7,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -321,6 +322,48 @@ def test_a_killed_reproduction_keeps_the_times_of_the_stages_it_finished(
     assert "train standard on blocks" in times and "collect door" in times
     assert (out / "runs" / "blocks-standard" / "checkpoint.pt").is_file()
     assert not any(name.startswith("experiment 2") for name in times)
+
+
+def test_a_stage_cut_off_keeps_its_time_and_its_resumed_run_adds_to_it(
+    smoke_reproduction, tmp_path, monkeypatch
+):
+    from gap.reproduction import pipeline as module
+    from gap.reproduction import stage_clock
+
+    source, _ = smoke_reproduction
+    out = tmp_path / "cut"
+    shutil.copytree(source, out)
+    shutil.rmtree(out / "runs" / "blocks-standard")
+    monkeypatch.setattr(stage_clock, "HEARTBEAT_SECONDS", 0.05)
+    train = module.train_stage
+
+    def cut_off(preset, folder, scene, model, *args, **kwargs):
+        if model == "standard":
+            time.sleep(0.5)
+            raise KeyboardInterrupt
+        return train(preset, folder, scene, model, *args, **kwargs)
+
+    monkeypatch.setattr(module, "train_stage", cut_off)
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(SMOKE, out, device="cpu")
+    name = "train standard on blocks"
+    spent = json.loads((out / "timings-running.json").read_text())[name]
+    assert spent >= 0.5
+    resumed = {}
+
+    def timed_train(preset, folder, scene, model, *args, **kwargs):
+        began = time.perf_counter()
+        run = train(preset, folder, scene, model, *args, **kwargs)
+        resumed.setdefault((scene, model), time.perf_counter() - began)
+        return run
+
+    monkeypatch.setattr(module, "train_stage", timed_train)
+    reproduce(SMOKE, out, device="cpu")
+    times = json.loads((out / "timings.json").read_text())
+    trained = resumed["blocks", "standard"]
+    assert spent + trained <= times[name] <= spent + trained + 0.2
+    assert not (out / "timings-running.json").exists()
+    assert "a stage cut off by a kill keeps" in (out / "report.md").read_text()
 
 
 def test_rerun_with_other_replanning_evaluates_again(smoke_reproduction, tmp_path):

@@ -34,6 +34,7 @@ class ReproductionFolder:
     root: Path
     preset = _below("preset.json")
     timings = _below("timings.json")
+    timings_running = _below("timings-running.json")
     report = _below("report.md")
     runs = _below("runs")
     theorem = _below("theorem")

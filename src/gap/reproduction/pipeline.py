@@ -21,7 +21,8 @@ from gap.files import write_text
 from gap.models.registry import MODELS
 from gap.reproduction.folder import ReproductionFolder
 from gap.reproduction.presets import SCENE_TASKS, ReproducePreset
-from gap.reproduction.report import FOUND_DONE_SECONDS, write_report
+from gap.reproduction.report import write_report
+from gap.reproduction.stage_clock import StageClock
 from gap.reproduction.stages import (
     VideoData,
     collect_stage,
@@ -33,7 +34,6 @@ from gap.reproduction.stages import (
     train_stage,
     video_stage,
 )
-from gap.runs import stored_json
 from gap.scaleout.ray_cluster import Job, cluster, fan_out
 
 # A rival whose first seed's rate lies this close to GAP's gets GAP's seeds: one training
@@ -69,23 +69,11 @@ def _reproduce(
     folder = ReproductionFolder(out)
     out.mkdir(parents=True, exist_ok=True)
     write_text(folder.preset, json.dumps(asdict(preset), indent=2))
-    log = folder.timings
-    timings: dict[str, float] = stored_json(log) or {}
-
-    def record(times: dict[str, float]) -> None:
-        """Keep each finished stage's minutes on disk at once, so that a run killed later
-        keeps them; a stage found done keeps the time of the run that did it."""
-        for name, seconds in times.items():
-            if seconds > FOUND_DONE_SECONDS or name not in timings:
-                timings[name] = seconds
-        write_text(log, json.dumps(timings, indent=2))
+    clock = StageClock(folder.timings, folder.timings_running)
 
     def timed(name, fn):
-        began = time.perf_counter()
         _stage(name)
-        result = fn()
-        record({name: time.perf_counter() - began})
-        return result
+        return clock.timed(name, fn)
 
     def run_jobs(jobs: list[Job], desc: str) -> dict:
         """Each job here, one after another, or all of them side by side on the cluster."""
@@ -93,7 +81,7 @@ def _reproduce(
             return {job.name: timed(job.name, lambda j=job: j.fn(*j.args)) for job in jobs}
         _stage(f"{len(jobs)} {desc} on the Ray cluster")
         done = fan_out(ray, jobs, desc)
-        record({name: seconds for name, (_, seconds) in done.items()})
+        clock.record({name: seconds for name, (_, seconds) in done.items()})
         return {name: result for name, (result, _) in done.items()}
 
     collected: dict[tuple[str, int | None], Path] = {}
@@ -141,7 +129,7 @@ def _reproduce(
         timed("experiment 3: video models", lambda: video_stage(preset, out, video, device))
     _stage("figures and report")
     figures = figures_stage(out, results, list(preset.tasks))
-    return write_report(out, preset, results, timings, diagnoses, figures)
+    return write_report(out, preset, results, clock.finished, diagnoses, figures)
 
 
 def _train_cells(preset, out: Path, dataset, device: str, ray, cells, run_jobs) -> dict:

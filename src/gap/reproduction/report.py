@@ -18,6 +18,7 @@ from gap.reproduction.seed_analysis import (
     success_claims,
     versus_all,
 )
+from gap.reproduction.stage_clock import FOUND_DONE_SECONDS, HEARTBEAT_SECONDS
 from gap.rig.callbacks import read_eval_log
 from gap.runs import read_json, read_table
 from gap.stats import wilson_interval
@@ -227,7 +228,10 @@ def _video_section(folder) -> list[str]:
     ]
 
 
-FOUND_DONE_SECONDS = 1.0  # a stage this quick only found its outputs already written
+STAGE_TIMES = (
+    "The wall time of each stage over all its runs: a stage cut off by a kill keeps the time"
+    f" it had spent to within {HEARTBEAT_SECONDS:.0f} s, and the run that resumed it adds its own."
+)
 
 
 def _stage_minutes(seconds: float) -> str:
@@ -264,7 +268,7 @@ def write_report(
         _model_error_section(folder, preset, models),
         _video_section(folder),
         _theorem_section(folder),
-        ["", "## Time per stage", "", "| stage | minutes |", "|---|---|"],
+        ["", "## Time per stage", "", STAGE_TIMES, "", "| stage | minutes |", "|---|---|"],
         [f"| {name} | {_stage_minutes(seconds)} |" for name, seconds in timings.items()],
     ]
     write_text(folder.report, "\n".join(line for section in sections for line in section) + "\n")
