@@ -119,7 +119,7 @@ def test_the_best_rival_and_the_close_ones_get_gap_s_seeds():
         ("inverse", 4): [summary(0.08)],  # close, and it plans
         ("rig", 4): [summary(0.01)],  # close, but both fail: no seeds
     }
-    cells = _rival_cells(preset, results)
+    cells = _rival_cells(preset, results, [1, 3, 4])
     assert cells == [
         (("blocks", "gap-no-goal", 1), 1),
         (("blocks", "gap-no-goal", 2), 1),
@@ -128,3 +128,4 @@ def test_the_best_rival_and_the_close_ones_get_gap_s_seeds():
         (("door", "inverse", 1), 4),
         (("door", "inverse", 2), 4),
     ]
+    assert _rival_cells(preset, results, [3]) == []  # only the tasks asked about

@@ -297,7 +297,8 @@ def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     (out / "timings.json").unlink()  # outputs there, but no times: the stages are not timed
     reproduce(SMOKE, out, device="cpu", video=video)
     table = (out / "report.md").read_text().split("## Time per stage")[1]
-    assert "| train gap on blocks | found done, not timed |" in table
+    assert "| experiment 2: gap on task 1 | found done, not timed |" in table
+    assert "train gap on blocks" not in table  # nothing needed the model: not even visited
     assert "| 0.0 |" not in table
 
 
@@ -311,17 +312,21 @@ def test_a_killed_reproduction_keeps_the_times_of_the_stages_it_finished(
     shutil.copytree(source, out)
     (out / "timings.json").unlink()
     shutil.rmtree(out / "runs" / "blocks-standard")
+    shutil.rmtree(out / "eval" / "standard" / "task1")  # so the model is needed again
+    evaluate = module.evaluate_stage
 
-    def killed(*args, **kwargs):
-        raise KeyboardInterrupt
+    def killed(preset, folder, run, model, *args):
+        if model == "standard":
+            raise KeyboardInterrupt
+        return evaluate(preset, folder, run, model, *args)
 
-    monkeypatch.setattr(module, "evaluate_stage", killed)  # killed at the first evaluation
+    monkeypatch.setattr(module, "evaluate_stage", killed)  # killed at Standard's evaluation
     with pytest.raises(KeyboardInterrupt):
         reproduce(SMOKE, out, device="cpu")
     times = json.loads((out / "timings.json").read_text())
-    assert "train standard on blocks" in times and "collect door" in times
+    assert "train standard on blocks" in times and "collect blocks" in times
     assert (out / "runs" / "blocks-standard" / "checkpoint.pt").is_file()
-    assert not any(name.startswith("experiment 2") for name in times)
+    assert "experiment 2: standard on task 1" not in times
 
 
 def test_a_stage_cut_off_keeps_its_time_and_its_resumed_run_adds_to_it(
@@ -334,6 +339,7 @@ def test_a_stage_cut_off_keeps_its_time_and_its_resumed_run_adds_to_it(
     out = tmp_path / "cut"
     shutil.copytree(source, out)
     shutil.rmtree(out / "runs" / "blocks-standard")
+    shutil.rmtree(out / "eval" / "standard" / "task1")  # so the model is needed again
     monkeypatch.setattr(stage_clock, "HEARTBEAT_SECONDS", 0.05)
     train = module.train_stage
 
@@ -735,8 +741,8 @@ def planned_preset(monkeypatch):
 
     planned = {}
 
-    def record(preset, out, device, video, ray):
-        planned["preset"] = preset
+    def record(preset, out, device, video, ray, tables):
+        planned["preset"], planned["tables"] = preset, tables
         return out / "report.md"
 
     monkeypatch.setattr(module, "reproduce", record)
@@ -764,6 +770,14 @@ def test_reproduce_seeds_flag_sets_the_seed_count(tmp_path, planned_preset, caps
     for bad in ("0", "two"):
         code, err = run_main(capsys, "reproduce", *args, "--seeds", bad)
         assert code == 2 and f"--seeds {bad!r}: give a whole number" in err
+
+
+def test_reproduce_tables_flag_names_a_folder_beside_out(tmp_path, planned_preset, capsys):
+    args = ["--preset", "smoke", "--no-video", "--out", str(tmp_path / "out")]
+    code, _ = run_main(capsys, "reproduce", *args, "--tables", str(tmp_path / "tables"))
+    assert code == 0 and planned_preset["tables"] == tmp_path / "tables"
+    code, err = run_main(capsys, "reproduce", *args, "--tables", str(tmp_path / "out"))
+    assert code == 2 and "--tables must be another folder than --out" in err
 
 
 def test_reproduce_refuses_an_unknown_model(tmp_path):
@@ -870,3 +884,36 @@ def test_an_output_is_out_of_date_once_a_latent_or_rig_run_it_used_trained_furth
         assert trained_since(output, [run])
         os.utime(model_file, ns=(1_000, 1_000))
     assert not trained_since(tmp_path / "missing.json", [latent, rig])
+
+
+def test_a_latent_run_trained_again_from_the_start_leaves_its_outputs_standing(tmp_path):
+    import os
+    from datetime import UTC, datetime
+
+    from gap.reproduction.folder import trained_since
+
+    run, output = tmp_path / "run", tmp_path / "summary.json"
+    run.mkdir()
+    output.write_text("{}")
+    os.utime(output, (1_000, 1_000))
+    (run / "checkpoint.pt").write_text("newer than the output in every case")
+
+    def starts(*entries: tuple[int, int, int]) -> None:
+        history = [
+            {
+                "started": datetime.fromtimestamp(at, UTC).isoformat(timespec="seconds"),
+                "from_iteration": start,
+                "iterations": budget,
+            }
+            for at, start, budget in entries
+        ]
+        (run / "config.json").write_text(json.dumps({"history": history}))
+
+    starts((500, 0, 10), (2_000, 0, 10))  # the same training again, on another machine
+    assert not trained_since(output, [run])
+    starts((500, 0, 10), (2_000, 10, 10))  # a start that found the training done
+    assert not trained_since(output, [run])
+    starts((500, 0, 10), (900, 10, 20))  # trained further before the output was written
+    assert not trained_since(output, [run])
+    starts((500, 0, 10), (2_000, 4, 10), (2_100, 10, 20))  # resumed, then trained further
+    assert trained_since(output, [run])

@@ -28,6 +28,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, help="folder for data, runs and the report")
     parser.add_argument(
+        "--tables",
+        metavar="DIR",
+        help="keep each finished stage's small outputs (tables, summaries, configs, figures;"
+        " no data or model) in DIR too, and start from those DIR holds: commit DIR, and the"
+        " reproduction goes on on another machine, training again only the models a stage"
+        " still to run needs",
+    )
+    parser.add_argument(
         "--models",
         type=_model_list,
         help="comma-separated models instead of the preset's (e.g. gap,standard,inverse), or"
@@ -130,6 +138,9 @@ def run(args: argparse.Namespace) -> int:
             raise GapError(f"video data {video.path} does not exist")
     elif not args.no_video:
         video = VideoData(folder.data("blocks", preset.collection(0)), "gap")
-    report = reproduce(preset, out, args.device, video, args.ray)
+    tables = None if args.tables is None else Path(args.tables)
+    if tables is not None and tables.resolve() == out.resolve():
+        raise GapError("--tables must be another folder than --out")
+    report = reproduce(preset, out, args.device, video, args.ray, tables)
     print(f"\nreport: {report}")
     return 0

@@ -4,12 +4,14 @@ since, the same protocol)."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 
 from gap.rig.checkpoint import LATEST, POLICY
-from gap.runs import CHECKPOINT
+from gap.runs import CHECKPOINT, CONFIG
 
 
 def run_name(scene: str, model: str, seed: int) -> str:
@@ -81,14 +83,59 @@ def staleness(
 
 
 def trained_since(output: Path, runs: Iterable[Path | None]) -> bool:
-    """Whether a run's checkpoint was written after ``output``: its model trained further
-    (a preset with a larger budget resumes the training), so ``output`` is out of date.
-    A missing ``output`` is not out of date: there is nothing to redo."""
+    """Whether a run's model trained further after ``output`` was written (a preset with a
+    larger budget resumes the training), so ``output`` is out of date. A missing ``output``
+    is not out of date: there is nothing to redo."""
     if not output.is_file():
         return False
     written = output.stat().st_mtime_ns
-    checkpoints = [_checkpoint_file(Path(run)) for run in runs if run is not None]
-    return any(c.is_file() and c.stat().st_mtime_ns > written for c in checkpoints)
+    return any(_continued_after(Path(run), written) for run in runs if run is not None)
+
+
+def _continued_after(run: Path, written_ns: int) -> bool:
+    """Whether ``run`` trained on after ``written_ns``. A latent model's starts in its
+    config.json tell: a start that took up a finished training (from the budget of a start
+    before it) to a larger budget continued it, while one from iteration 0 trained the
+    same configuration again (on another machine, say, after `gap reproduce --tables`
+    brought its outputs) and one from below that budget resumed a cut-off training. Runs
+    without those records (RIG, older folders) compare the time of their checkpoint."""
+    starts = _starts(run)
+    if starts is None:
+        checkpoint = _checkpoint_file(run)
+        return checkpoint.is_file() and checkpoint.stat().st_mtime_ns > written_ns
+    written = written_ns // 1_000_000_000  # the starts are recorded to the second
+    budget = 0
+    for started, from_iteration, iterations in starts:
+        if started >= written and 0 < budget <= from_iteration < iterations:
+            return True
+        budget = max(budget, iterations)
+    return False
+
+
+def recorded_budget(run: Path) -> int | None:
+    """The iterations a latent model's run was last started to train to (its config.json,
+    which `gap reproduce --tables` carries without the checkpoint); None: no such record."""
+    try:
+        return int(json.loads((run / CONFIG).read_text())["config"]["iterations"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _starts(run: Path) -> list[tuple[int, int, int]] | None:
+    """(start in Unix seconds, iteration it started from, its budget) of each start of a
+    latent model's run, from its config.json; None where the run records none."""
+    try:
+        history = json.loads((run / CONFIG).read_text())["history"]
+        return [
+            (
+                int(datetime.fromisoformat(entry["started"]).timestamp()),
+                int(entry["from_iteration"]),
+                int(entry["iterations"]),
+            )
+            for entry in history
+        ]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _checkpoint_file(run: Path) -> Path:

@@ -1,10 +1,13 @@
 """`gap reproduce`: the paper's pipeline in one resumable command, ending in a report.
 
-The stages (`gap.reproduction.stages`: the data, the trainings, the Theorem 1 study,
-Experiments 1-3, the diagnosis, the figures, then ``report.md``) are each skipped where
-their outputs stand (`gap.reproduction.folder.staleness`), so a rerun resumes where it
-stopped. With ``--ray ADDRESS`` the collections, every training, the theorem study,
-Experiment 1 and every evaluation run on the cluster (`gap.scaleout.ray_cluster`); the
+The stages (`gap.reproduction.stages`: the Theorem 1 study, then scene by scene the data,
+the trainings and Experiment 2 of the first seeds, Experiment 1 and the diagnosis, the other
+seeds and the rivals' seeds; then Experiment 3, the figures and ``report.md``) are each
+skipped where their outputs stand (`gap.reproduction.folder.staleness`), so a rerun resumes
+where it stopped. A training runs only where a stage still to run needs its model, so a
+reproduction that `gap.reproduction.tables` carried to another machine trains again only
+what it must. With ``--ray ADDRESS`` the collections, the trainings, the theorem study,
+Experiment 1 and the evaluations run on the cluster (`gap.scaleout.ray_cluster`); the
 diagnosis, Experiment 3 and the report run here.
 """
 
@@ -19,22 +22,28 @@ import numpy as np
 
 from gap.files import write_text
 from gap.models.registry import MODELS
-from gap.reproduction.folder import ReproductionFolder
-from gap.reproduction.presets import SCENE_TASKS, ReproducePreset
+from gap.reproduction.folder import ReproductionFolder, recorded_budget
+from gap.reproduction.presets import SCENE_TASKS, ReproducePreset, train_config
 from gap.reproduction.report import write_report
 from gap.reproduction.stage_clock import StageClock
 from gap.reproduction.stages import (
     VideoData,
     collect_stage,
     diagnose_stage,
+    diagnosis_stands,
     evaluate_stage,
+    evaluation_stands,
     figures_stage,
     model_error_stage,
+    model_error_stands,
     theorem_stage,
     train_stage,
     video_stage,
 )
+from gap.reproduction.tables import bring, keep
 from gap.scaleout.ray_cluster import Job, cluster, fan_out
+
+Cell = tuple[str, str, int]  # (scene, model, training seed)
 
 # A rival whose first seed's rate lies this close to GAP's gets GAP's seeds: one training
 # seed moved GAP's Task 1 by up to 33 points (docs/history.md), so one seed could flip it.
@@ -54,34 +63,53 @@ def reproduce(
     device: str = "auto",
     video: VideoData | None = None,
     ray: str | None = None,
+    tables: Path | None = None,
 ) -> Path:
     """Run (or resume) every stage into ``out``; returns the report's path. ``video``: run
-    Experiment 3 on that data as well; ``ray``: fan the stages out on that Ray cluster."""
+    Experiment 3 on that data as well; ``ray``: fan the stages out on that Ray cluster;
+    ``tables``: keep each finished stage's small outputs there too, and start from those
+    (`gap.reproduction.tables`)."""
     if ray is None:
-        return _reproduce(preset, out, device, video, None)
+        return _reproduce(preset, out, device, video, None, tables)
     with cluster(ray):
-        return _reproduce(preset, out, device, video, ray)
+        return _reproduce(preset, out, device, video, ray, tables)
 
 
 def _reproduce(
-    preset: ReproducePreset, out: Path, device: str, video: VideoData | None, ray: str | None
+    preset: ReproducePreset,
+    out: Path,
+    device: str,
+    video: VideoData | None,
+    ray: str | None,
+    tables: Path | None,
 ) -> Path:
     folder = ReproductionFolder(out)
     out.mkdir(parents=True, exist_ok=True)
+    if tables is not None and (brought := bring(tables, out, preset.name)):
+        print(f"{brought} finished outputs brought from {tables}")
     write_text(folder.preset, json.dumps(asdict(preset), indent=2))
     clock = StageClock(folder.timings, folder.timings_running)
 
-    def timed(name, fn):
-        _stage(name)
-        return clock.timed(name, fn)
+    def keep_tables(*parts: Path) -> None:
+        if tables is not None:
+            keep(out, tables, folder.preset, folder.timings, *parts)
 
-    def run_jobs(jobs: list[Job], desc: str) -> dict:
-        """Each job here, one after another, or all of them side by side on the cluster."""
+    def timed(name, fn, *outputs: Path):
+        _stage(name)
+        result = clock.timed(name, fn)
+        keep_tables(*outputs)
+        return result
+
+    def run_jobs(jobs: list[tuple[Job, Path]], desc: str) -> dict:
+        """Each (job, its outputs) here, one after another, or side by side on the cluster."""
         if ray is None:
-            return {job.name: timed(job.name, lambda j=job: j.fn(*j.args)) for job in jobs}
+            return {job.name: timed(job.name, lambda j=job: j.fn(*j.args), o) for job, o in jobs}
+        if not jobs:
+            return {}
         _stage(f"{len(jobs)} {desc} on the Ray cluster")
-        done = fan_out(ray, jobs, desc)
+        done = fan_out(ray, [job for job, _ in jobs], desc)
         clock.record({name: seconds for name, (_, seconds) in done.items()})
+        keep_tables(*(outputs for _, outputs in jobs))
         return {name: result for name, (result, _) in done.items()}
 
     collected: dict[tuple[str, int | None], Path] = {}
@@ -94,77 +122,118 @@ def _reproduce(
             collected[key] = timed(name, lambda: collect_stage(preset, out, key[0], ray, key[1]))
         return collected[key]
 
-    scenes = [s for s in SCENE_TASKS if any(t in preset.tasks for t in SCENE_TASKS[s])]
-    cells = [
-        (scene, model, seed)
-        for scene in scenes
-        for model in preset.models
-        for seed in preset.seeds_of(model)
-    ]
-    runs = _train_cells(preset, out, dataset, device, ray, cells, run_jobs)
-    first = {(s, m): run for (s, m, seed), run in runs.items() if seed == 0}
-    studies = [Job("theorem study", theorem_stage, (preset, out))]
-    if "blocks" in scenes:
-        error_args = (preset, out, first, device)
-        studies.append(Job("experiment 1: model error", model_error_stage, error_args))
-    evaluations = [
-        (m, t, seed) for t in preset.tasks for s, m, seed in cells if t in SCENE_TASKS[s]
-    ]
-    results = _evaluate_cells(preset, out, runs, device, evaluations, run_jobs, studies)
-    # GAP's closest rivals get GAP's seeds too, again while the seeds change who they are
-    while preset.rival_seeds and (extra := _rival_cells(preset, results)):
-        cells = [cell for cell, _ in extra]
-        runs.update(_train_cells(preset, out, dataset, device, ray, cells, run_jobs))
-        more = [(model, task, seed) for (_, model, seed), task in extra]
-        results = _evaluate_cells(preset, out, runs, device, more, run_jobs, [], results)
-    diagnosed = [m for m in preset.models if m in MODELS and MODELS[m].has_dynamics]
-    diagnoses = {}
-    for task in preset.diagnose_tasks if diagnosed else ():  # only RIG: none to diagnose
-        scene_runs = [first[preset.scene_of_task(task), m] for m in diagnosed]
-        diagnoses[task] = timed(
-            f"diagnose task {task}",
-            lambda t=task, r=scene_runs: diagnose_stage(preset, out, r, t, device),
+    def train(cells: list[Cell]) -> None:
+        """Train each (scene, model, seed) of ``cells`` to its budget, on its own data."""
+        jobs = []
+        for scene, model, seed in dict.fromkeys(cells):
+            args = (preset, out, scene, model, dataset(scene, seed), device, ray is None, seed)
+            job = Job(_cell_name("train", model, scene, seed), train_stage, args, gpu=True)
+            jobs.append((job, folder.run(scene, model, seed)))
+        run_jobs(jobs, "trainings")
+
+    results: dict[tuple[str, int], dict[int, dict]] = {}  # (model, task) -> seed -> summary
+
+    def evaluate(evaluations: list[tuple[str, int, int, Path | None]]) -> None:
+        """Experiment 2 of each (planner, task, seed, run) into ``results``."""
+        jobs = {}
+        for model, task, seed, run in evaluations:
+            name = (
+                f"oracle on task {task}"
+                if run is None
+                else _cell_name("experiment 2:", model, f"task {task}", seed)
+            )
+            args = (preset, out, run, model, task, device, seed)
+            jobs[name] = (model, task, seed, Job(name, evaluate_stage, args))
+        done = run_jobs(
+            [(job, folder.evaluation(m, t, s)) for m, t, s, job in jobs.values()], "evaluations"
         )
+        for name, (model, task, seed, _) in jobs.items():
+            results.setdefault((model, task), {})[seed] = done[name]
+
+    def play(evaluations: list[tuple[Cell, int]]) -> None:
+        """Experiment 2 of each (cell, task), its cell trained first only where one of its
+        evaluations still needs the model: cell by cell here, so that each training's tables
+        are written before the next one starts; in two batches on the cluster."""
+        by_cell: dict[Cell, list[int]] = {}
+        for cell, task in evaluations:
+            by_cell.setdefault(cell, []).append(task)
+        for group in [[cell] for cell in by_cell] if ray is None else [list(by_cell)]:
+            train([cell for cell in group if _needs_training(preset, out, cell, by_cell[cell])])
+            evaluate(
+                [
+                    (m, t, seed, folder.run(s, m, seed))
+                    for s, m, seed in group
+                    for t in by_cell[s, m, seed]
+                ]
+            )
+
+    diagnoses = {}
+
+    def studies(scene: str, tasks: list[int]) -> None:
+        """Experiment 1 (on the blocks), the oracle's rows and `gap diagnose`, with the first
+        seed's models, trained again only where one of these still needs them."""
+        first = {(scene, m): folder.run(scene, m) for m in preset.models}
+        diagnosed = [
+            first[scene, m] for m in preset.models if m in MODELS and MODELS[m].has_dynamics
+        ]
+        diagnose_tasks = [t for t in preset.diagnose_tasks if t in tasks] if diagnosed else []
+        measured = scene == "blocks"
+        pending = (measured and not model_error_stands(preset, out, first)) or any(
+            not diagnosis_stands(preset, out, diagnosed, t) for t in diagnose_tasks
+        )
+        if pending:
+            train([(scene, m, 0) for m in preset.models if m in MODELS])
+        if measured:
+            job = Job("experiment 1: model error", model_error_stage, (preset, out, first, device))
+            run_jobs([(job, folder.model_error)], "studies")
+        if preset.oracle_trials:
+            evaluate([("oracle", t, 0, None) for t in tasks])
+        for task in diagnose_tasks:
+            diagnoses[task] = timed(
+                f"diagnose task {task}",
+                lambda t=task: diagnose_stage(preset, out, diagnosed, t, device),
+                folder.diagnosis(task),
+            )
+
+    theorem = Job("theorem study", theorem_stage, (preset, out))
+    run_jobs([(theorem, folder.theorem)], "studies")
+    for scene in [s for s in SCENE_TASKS if any(t in preset.tasks for t in SCENE_TASKS[s])]:
+        tasks = [t for t in preset.tasks if t in SCENE_TASKS[scene]]
+        play([((scene, m, 0), t) for m in preset.models for t in tasks])
+        studies(scene, tasks)
+        more = [(scene, m, seed) for m in preset.models for seed in preset.seeds_of(m)[1:]]
+        play([(cell, t) for cell in more for t in tasks])
+        # GAP's closest rivals get GAP's seeds too, again while the seeds change who they are
+        while preset.rival_seeds and (extra := _rival_cells(preset, _by_seed(results), tasks)):
+            play(extra)
     if video is not None:
-        timed("experiment 3: video models", lambda: video_stage(preset, out, video, device))
+        timed(
+            "experiment 3: video models",
+            lambda: video_stage(preset, out, video, device),
+            folder.root / "video",
+        )
     _stage("figures and report")
-    figures = figures_stage(out, results, list(preset.tasks))
-    return write_report(out, preset, results, clock.finished, diagnoses, figures)
+    by_seed = _by_seed(results)
+    figures = figures_stage(out, by_seed, list(preset.tasks))
+    report = write_report(out, preset, by_seed, clock.finished, diagnoses, figures)
+    keep_tables(report, *(folder.figure(name) for name in figures))
+    return report
 
 
-def _train_cells(preset, out: Path, dataset, device: str, ray, cells, run_jobs) -> dict:
-    """Train every (scene, model, seed) of ``cells`` on ``dataset(scene, seed)``; their run
-    folders by cell."""
-    jobs = {_cell_name("train", m, s, seed): (s, m, seed) for s, m, seed in dict.fromkeys(cells)}
-    args = {
-        n: (preset, out, s, m, dataset(s, seed), device, ray is None, seed)
-        for n, (s, m, seed) in jobs.items()
-    }
-    done = run_jobs([Job(n, train_stage, a, gpu=True) for n, a in args.items()], "trainings")
-    return {jobs[name]: run for name, run in done.items()}
+def _needs_training(preset: ReproducePreset, out: Path, cell: Cell, tasks: list[int]) -> bool:
+    """Whether ``cell`` must train (on) before its evaluations on ``tasks``: one of them does
+    not stand, or its run records a smaller budget than the preset's (which resumes it)."""
+    scene, model, seed = cell
+    run = ReproductionFolder(out).run(scene, model, seed)
+    budget = recorded_budget(run) if model in MODELS else None
+    if budget is not None and budget < train_config(preset, scene, model, seed=seed).iterations:
+        return True
+    return not all(evaluation_stands(preset, out, run, model, task, seed) for task in tasks)
 
 
-def _evaluate_cells(preset, out, runs, device, cells, run_jobs, studies, results=None) -> dict:
-    """Experiment 2 on every (model, task, seed) of ``cells`` (and ``studies`` in the same
-    batch of jobs), added to ``results``: each (model, task)'s summaries in order of seed.
-    The oracle rows (`oracle_trials`) go with the first batch, where ``results`` is None."""
-    jobs = {}
-    for model, task, seed in cells:
-        run = runs[preset.scene_of_task(task), model, seed]
-        args = (preset, out, run, model, task, device, seed)
-        jobs[_cell_name("experiment 2:", model, f"task {task}", seed)] = (model, task, seed, args)
-    if preset.oracle_trials and results is None:
-        for task in preset.tasks:
-            args = (preset, out, None, "oracle", task, device)
-            jobs[f"oracle on task {task}"] = ("oracle", task, 0, args)
-    done = run_jobs(
-        [*studies, *(Job(name, evaluate_stage, job[3]) for name, job in jobs.items())],
-        "studies and evaluations",
-    )
-    by_seed = {key: dict(enumerate(summaries)) for key, summaries in (results or {}).items()}
-    for name, (model, task, seed, _) in jobs.items():
-        by_seed.setdefault((model, task), {})[seed] = done[name]
-    return {key: [seeds[s] for s in sorted(seeds)] for key, seeds in by_seed.items()}
+def _by_seed(results: dict) -> dict[tuple[str, int], list[dict]]:
+    """Each (model, task)'s summaries in order of seed."""
+    return {key: [seeds[s] for s in sorted(seeds)] for key, seeds in results.items()}
 
 
 def _cell_name(verb: str, model: str, where: str, seed: int) -> str:
@@ -172,12 +241,12 @@ def _cell_name(verb: str, model: str, where: str, seed: int) -> str:
     return f"{verb} {model} on {where}" + (f", seed {seed}" if seed else "")
 
 
-def _rival_cells(preset, results: dict) -> list[tuple[tuple[str, str, int], int]]:
-    """The ((scene, model, seed), task) cells GAP's rivals still need: on each task the best
-    rival by its mean rate, and each rival within CLOSE_POINTS of GAP (where one seed could
-    flip the verdict) unless both are below FAILING_RATE, get as many seeds as GAP has."""
+def _rival_cells(preset, results: dict, tasks: list[int]) -> list[tuple[Cell, int]]:
+    """The ((scene, model, seed), task) cells GAP's rivals still need: on each of ``tasks``
+    the best rival by its mean rate, and each rival within CLOSE_POINTS of GAP (where one
+    seed could flip the verdict) unless both are below FAILING_RATE, get GAP's seeds."""
     extra = []
-    for task in preset.tasks:
+    for task in tasks:
         rates = {
             model: float(np.mean([summary["rate"] for summary in results[model, task]]))
             for model in preset.models

@@ -150,20 +150,33 @@ def theorem_stage(preset: ReproducePreset, out: Path) -> None:
     plot_study(rows, target / "theorem.png")
 
 
-def model_error_stage(preset: ReproducePreset, out: Path, runs: dict, device: str) -> None:
-    """Experiment 1 on Task 1 with the blocks models of ``runs`` (by (scene, model))."""
+def _model_error(preset: ReproducePreset, out: Path, runs: dict) -> tuple[dict, str | None]:
+    """Experiment 1's blocks models of ``runs`` (by (scene, model)) and why it must run
+    (None: its table stands, or no model of them predicts images)."""
     target = ReproductionFolder(out).model_error
     blocks_runs = {
         m: runs["blocks", m] for m in preset.models if ("blocks", m) in runs and m in MODELS
     }
     labels = {model_label(m, run) for m, run in blocks_runs.items() if MODELS[m].has_decoder}
     if not labels:  # no model that predicts images (the inverse model, RIG)
-        return
+        return blocks_runs, None
     table = target / "model_error.csv"
     rows = stored_table(table)  # a damaged table is said in one line and made again
     held = set() if rows is None else {row["model"] for row in rows}  # an extra model reruns it
     differs = None if held >= labels else "other models"
-    if _stands(target, staleness([table], blocks_runs.values(), differs)):
+    return blocks_runs, staleness([table], blocks_runs.values(), differs)
+
+
+def model_error_stands(preset: ReproducePreset, out: Path, runs: dict) -> bool:
+    """Whether Experiment 1 with these runs has nothing to do."""
+    return _model_error(preset, out, runs)[1] is None
+
+
+def model_error_stage(preset: ReproducePreset, out: Path, runs: dict, device: str) -> None:
+    """Experiment 1 on Task 1 with the blocks models of ``runs`` (by (scene, model))."""
+    target = ReproductionFolder(out).model_error
+    blocks_runs, reason = _model_error(preset, out, runs)
+    if _stands(target, reason):
         return
     config = ModelErrorConfig(
         task=1,
@@ -177,8 +190,9 @@ def model_error_stage(preset: ReproducePreset, out: Path, runs: dict, device: st
     )
 
 
-def diagnose_stage(preset, out: Path, runs: list[Path], task: int, device: str) -> list[str]:
-    """`gap diagnose` of the scene's models on ``task``; reuses the verdict when done."""
+def _diagnosis(preset, out: Path, runs: list[Path], task: int):
+    """Where `gap diagnose` of ``runs`` on ``task`` writes, its config, its stored summary
+    and why it must run (None: it stands)."""
     target = ReproductionFolder(out).diagnosis(task)
     summary = target / "summary.json"
     config = replace(preset.diagnose, task=task, cost=preset.cost, env_id=preset.task_env(task))
@@ -189,15 +203,26 @@ def diagnose_stage(preset, out: Path, runs: list[Path], task: int, device: str) 
         stored_config = {**asdict(DiagnoseConfig()), **stored_values}
         names = sorted(run.name for run in runs)
         same = sorted(stored["probes"]) == names and stored_config == asdict(config)
-    if _stands(target, staleness([summary], runs, None if same else "other models or settings")):
+    differs = None if same else "other models or settings"
+    return target, config, stored, staleness([summary], runs, differs)
+
+
+def diagnosis_stands(preset, out: Path, runs: list[Path], task: int) -> bool:
+    """Whether the diagnosis of ``runs`` on ``task`` has nothing to do."""
+    return _diagnosis(preset, out, runs, task)[3] is None
+
+
+def diagnose_stage(preset, out: Path, runs: list[Path], task: int, device: str) -> list[str]:
+    """`gap diagnose` of the scene's models on ``task``; reuses the verdict when done."""
+    target, config, stored, reason = _diagnosis(preset, out, runs, task)
+    if _stands(target, reason):
         return stored["verdict"]
     return diagnose([str(r) for r in runs], config, target, device)
 
 
-def evaluate_stage(
-    preset, out: Path, run_dir, name: str, task: int, device: str, seed: int = 0
-) -> dict:
-    """Experiment 2: one planner (a run, or the oracle) on one task; its summary."""
+def _evaluation(preset, out: Path, run_dir, name: str, task: int, seed: int):
+    """Where Experiment 2 of one planner on ``task`` writes, its config, its stored summary
+    and why it must run (None: its outputs stand)."""
     target = ReproductionFolder(out).evaluation(name, task, seed)
     summary_file = target / "summary.json"
     config = EvalConfig(
@@ -219,12 +244,26 @@ def evaluate_stage(
         differs = f"trials.csv holds {len(table)} of its {config.trials} trials"
     elif same and table is None and (target / "trials.csv").is_file():
         differs = "trials.csv is damaged"
-    if _stands(target, staleness([summary_file, target / "trials.csv"], [run_dir], differs)):
+    reason = staleness([summary_file, target / "trials.csv"], [run_dir], differs)
+    return target, config, stored, reason
+
+
+def evaluation_stands(preset, out: Path, run_dir, name: str, task: int, seed: int = 0) -> bool:
+    """Whether Experiment 2 of ``name`` on ``task`` has nothing to do (its model may be gone)."""
+    return _evaluation(preset, out, run_dir, name, task, seed)[3] is None
+
+
+def evaluate_stage(
+    preset, out: Path, run_dir, name: str, task: int, device: str, seed: int = 0
+) -> dict:
+    """Experiment 2: one planner (a run, or the oracle) on one task; its summary."""
+    target, config, stored, reason = _evaluation(preset, out, run_dir, name, task, seed)
+    if _stands(target, reason):
         return stored
     model = None if run_dir is None else str(run_dir)
     planner, _ = build_planner(model, name == "oracle", device, preset.cem, cost=preset.cost)
     evaluate(planner, name, config, target)
-    return read_json(summary_file)
+    return read_json(target / "summary.json")
 
 
 def same_protocol(stored: dict, config) -> bool:
