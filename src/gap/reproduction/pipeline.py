@@ -1,8 +1,8 @@
 """`gap reproduce`: the paper's pipeline in one resumable command, ending in a report.
 
 The stages (`gap.reproduction.stages`: the Theorem 1 study, then scene by scene the data,
-the trainings and Experiment 2 of the first seeds, Experiment 1 and the diagnosis, the other
-seeds and the rivals' seeds; then Experiment 3, the figures and ``report.md``) are each
+the latent models' first seeds with their Experiment 2, Experiment 1 and the diagnosis, RIG,
+the other seeds and the rivals' seeds; then Experiment 3, the figures and ``report.md``) are each
 skipped where their outputs stand (`gap.reproduction.folder.staleness`), so a rerun resumes
 where it stopped. A training runs only where a stage still to run needs its model, so a
 reproduction that `gap.reproduction.tables` carried to another machine trains again only
@@ -199,8 +199,11 @@ def _reproduce(
     run_jobs([(theorem, folder.theorem)], "studies")
     for scene in [s for s in SCENE_TASKS if any(t in preset.tasks for t in SCENE_TASKS[s])]:
         tasks = [t for t in preset.tasks if t in SCENE_TASKS[scene]]
-        play([((scene, m, 0), t) for m in preset.models for t in tasks])
+        # the models the studies use first, so that the studies run while those are at hand
+        latent = [m for m in preset.models if m in MODELS]
+        play([((scene, m, 0), t) for m in latent for t in tasks])
         studies(scene, tasks)
+        play([((scene, m, 0), t) for m in preset.models if m not in latent for t in tasks])
         more = [(scene, m, seed) for m in preset.models for seed in preset.seeds_of(m)[1:]]
         play([(cell, t) for cell in more for t in tasks])
         # GAP's closest rivals get GAP's seeds too, again while the seeds change who they are
