@@ -40,7 +40,9 @@ def test_the_tables_keep_the_small_outputs_and_no_data_or_model(first_run):
 def test_a_new_folder_goes_on_from_the_tables_training_nothing_no_stage_needs(first_run):
     root, tables, report = first_run
     second = root / "second"
+    (tables / "README.md").write_text("what this tables folder is, for its readers")
     again = reproduce(PRESET, second, device="cpu", tables=tables)
+    assert not (second / "README.md").exists()  # the folder's own page, not an output
     assert _results(again) == _results(report)
     assert not (second / "data").exists()
     assert not list(second.rglob("checkpoint.pt"))

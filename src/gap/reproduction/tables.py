@@ -19,9 +19,9 @@ from gap.reproduction.folder import ReproductionFolder
 from gap.runs import read_json
 
 KEPT_SUFFIXES = (".json", ".jsonl", ".csv", ".md", ".png")
-# model files (RIG's policy, weight snapshots), the datasets, and the seconds of a stage
-# cut off, whose work is lost with its machine
-LEFT_OUT = ("policy", "snapshots", "data", "timings-running.json")
+# model files (RIG's policy, weight snapshots), the datasets, the seconds of a stage cut off
+# (whose work is lost with its machine), and the tables folder's own README
+LEFT_OUT = ("policy", "snapshots", "data", "timings-running.json", "README.md")
 
 
 def small_files(root: Path, part: Path) -> Iterator[Path]:
