@@ -24,6 +24,10 @@ def eval_name(model: str, seed: int) -> str:
     return model + (f"-seed{seed}" if seed else "")
 
 
+DATA = "data"  # the datasets' folder
+TIMINGS_RUNNING = "timings-running.json"  # the seconds so far of the stages in progress
+
+
 def _below(*parts: str) -> property:
     """A `ReproductionFolder` path: ``root`` joined with ``parts``."""
     return property(lambda self: self.root.joinpath(*parts))
@@ -36,7 +40,7 @@ class ReproductionFolder:
     root: Path
     preset = _below("preset.json")
     timings = _below("timings.json")
-    timings_running = _below("timings-running.json")
+    timings_running = _below(TIMINGS_RUNNING)
     report = _below("report.md")
     runs = _below("runs")
     theorem = _below("theorem")
@@ -45,7 +49,7 @@ class ReproductionFolder:
 
     def data(self, scene: str, collection: int | None = None) -> Path:
         """A scene's dataset; ``collection``: one of the per-seed collections, ``scene-cN``."""
-        return self.root / "data" / (scene if collection is None else f"{scene}-c{collection}")
+        return self.root / DATA / (scene if collection is None else f"{scene}-c{collection}")
 
     def run(self, scene: str, model: str, seed: int = 0) -> Path:
         return self.runs / run_name(scene, model, seed)

@@ -15,13 +15,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from gap.errors import GapError
-from gap.reproduction.folder import ReproductionFolder
-from gap.runs import read_json
+from gap.reproduction.folder import DATA, TIMINGS_RUNNING, ReproductionFolder
+from gap.rig.checkpoint import POLICY
+from gap.runs import SNAPSHOTS, read_json
 
 KEPT_SUFFIXES = (".json", ".jsonl", ".csv", ".md", ".png")
 # model files (RIG's policy, weight snapshots), the datasets, the seconds of a stage cut off
 # (whose work is lost with its machine), and the tables folder's own README
-LEFT_OUT = ("policy", "snapshots", "data", "timings-running.json", "README.md")
+LEFT_OUT = (POLICY, SNAPSHOTS, DATA, TIMINGS_RUNNING, "README.md")
 
 
 def small_files(root: Path, part: Path) -> Iterator[Path]:
