@@ -302,17 +302,22 @@ def test_rerun_resumes_without_redoing_work(smoke_reproduction):
     assert "| 0.0 |" not in table
 
 
+def _without_blocks_standard(source: Path, out: Path) -> Path:
+    """A copy of the reproduction ``source`` without Standard's block run and its Task 1
+    evaluation, so that the model is needed again."""
+    shutil.copytree(source, out)
+    shutil.rmtree(out / "runs" / "blocks-standard")
+    shutil.rmtree(out / "eval" / "standard" / "task1")
+    return out
+
+
 def test_a_killed_reproduction_keeps_the_times_of_the_stages_it_finished(
     smoke_reproduction, tmp_path, monkeypatch
 ):
     from gap.reproduction import pipeline as module
 
-    source, _ = smoke_reproduction
-    out = tmp_path / "killed"
-    shutil.copytree(source, out)
+    out = _without_blocks_standard(smoke_reproduction[0], tmp_path / "killed")
     (out / "timings.json").unlink()
-    shutil.rmtree(out / "runs" / "blocks-standard")
-    shutil.rmtree(out / "eval" / "standard" / "task1")  # so the model is needed again
     evaluate = module.evaluate_stage
 
     def killed(preset, folder, run, model, *args):
@@ -335,11 +340,7 @@ def test_a_stage_cut_off_keeps_its_time_and_its_resumed_run_adds_to_it(
     from gap.reproduction import pipeline as module
     from gap.reproduction import stage_clock
 
-    source, _ = smoke_reproduction
-    out = tmp_path / "cut"
-    shutil.copytree(source, out)
-    shutil.rmtree(out / "runs" / "blocks-standard")
-    shutil.rmtree(out / "eval" / "standard" / "task1")  # so the model is needed again
+    out = _without_blocks_standard(smoke_reproduction[0], tmp_path / "cut")
     monkeypatch.setattr(stage_clock, "HEARTBEAT_SECONDS", 0.05)
     train = module.train_stage
 

@@ -70,70 +70,110 @@ def reproduce(
     ``tables``: keep each finished stage's small outputs there too, and start from those
     (`gap.reproduction.tables`)."""
     if ray is None:
-        return _reproduce(preset, out, device, video, None, tables)
+        return _Reproduction(preset, out, device, None, tables).run(video)
     with cluster(ray):
-        return _reproduce(preset, out, device, video, ray, tables)
+        return _Reproduction(preset, out, device, ray, tables).run(video)
 
 
-def _reproduce(
-    preset: ReproducePreset,
-    out: Path,
-    device: str,
-    video: VideoData | None,
-    ray: str | None,
-    tables: Path | None,
-) -> Path:
-    folder = ReproductionFolder(out)
-    out.mkdir(parents=True, exist_ok=True)
-    if tables is not None and (brought := bring(tables, out, preset.name)):
-        print(f"{brought} finished outputs brought from {tables}")
-    write_text(folder.preset, json.dumps(asdict(preset), indent=2))
-    clock = StageClock(folder.timings, folder.timings_running)
+class _Reproduction:
+    """One run of the pipeline into ``out``: its stage clock, its tables folder, and the
+    summaries of Experiment 2 and the diagnoses gathered for the report."""
 
-    def keep_tables(*parts: Path) -> None:
-        if tables is not None:
-            keep(out, tables, folder.preset, folder.timings, *parts)
+    def __init__(
+        self, preset: ReproducePreset, out: Path, device: str, ray: str | None, tables
+    ) -> None:
+        self.preset, self.out, self.device, self.ray, self.tables = preset, out, device, ray, tables
+        self.folder = ReproductionFolder(out)
+        out.mkdir(parents=True, exist_ok=True)
+        if tables is not None and (brought := bring(tables, out, preset.name)):
+            print(f"{brought} finished outputs brought from {tables}")
+        write_text(self.folder.preset, json.dumps(asdict(preset), indent=2))
+        self.clock = StageClock(self.folder.timings, self.folder.timings_running)
+        self.collected: dict[tuple[str, int | None], Path] = {}
+        self.results: dict[tuple[str, int], dict[int, dict]] = {}  # (model, task): by seed
+        self.diagnoses: dict[int, list[str]] = {}
 
-    def timed(name, fn, *outputs: Path):
+    def run(self, video: VideoData | None) -> Path:
+        """Every stage, scene by scene, then Experiment 3 and the report; its path."""
+        preset, folder = self.preset, self.folder
+        self.run_jobs([(Job("theorem study", theorem_stage, (preset, self.out)), folder.theorem)])
+        for scene in [s for s in SCENE_TASKS if any(t in preset.tasks for t in SCENE_TASKS[s])]:
+            self.scene(scene, [t for t in preset.tasks if t in SCENE_TASKS[scene]])
+        if video is not None:
+            self.timed(
+                "experiment 3: video models",
+                lambda: video_stage(preset, self.out, video, self.device),
+                folder.root / "video",
+            )
+        _stage("figures and report")
+        by_seed = _by_seed(self.results)
+        figures = figures_stage(self.out, by_seed, list(preset.tasks))
+        report = write_report(
+            self.out, preset, by_seed, self.clock.finished, self.diagnoses, figures
+        )
+        self.keep_tables(report, *(folder.figure(name) for name in figures))
+        return report
+
+    def scene(self, scene: str, tasks: list[int]) -> None:
+        """A scene's cells: the first seeds the studies use, the studies, RIG, the other
+        seeds, then GAP's closest rivals' seeds, again while the seeds change who they are."""
+        preset = self.preset
+        latent = [m for m in preset.models if m in MODELS]
+        self.play([((scene, m, 0), t) for m in latent for t in tasks])
+        self.studies(scene, tasks)
+        self.play([((scene, m, 0), t) for m in preset.models if m not in latent for t in tasks])
+        more = [(scene, m, seed) for m in preset.models for seed in preset.seeds_of(m)[1:]]
+        self.play([(cell, t) for cell in more for t in tasks])
+        while preset.rival_seeds and (extra := _rival_cells(preset, _by_seed(self.results), tasks)):
+            self.play(extra)
+
+    def keep_tables(self, *parts: Path) -> None:
+        if self.tables is not None:
+            keep(self.out, self.tables, self.folder.preset, self.folder.timings, *parts)
+
+    def timed(self, name: str, fn, *outputs: Path):
+        """``fn()`` as the stage ``name``, timed; its ``outputs`` kept in the tables."""
         _stage(name)
-        result = clock.timed(name, fn)
-        keep_tables(*outputs)
+        result = self.clock.timed(name, fn)
+        self.keep_tables(*outputs)
         return result
 
-    def run_jobs(jobs: list[tuple[Job, Path]], desc: str) -> dict:
+    def run_jobs(self, jobs: list[tuple[Job, Path]], desc: str = "studies") -> dict:
         """Each (job, its outputs) here, one after another, or side by side on the cluster."""
-        if ray is None:
-            return {job.name: timed(job.name, lambda j=job: j.fn(*j.args), o) for job, o in jobs}
+        if self.ray is None:
+            return {
+                job.name: self.timed(job.name, lambda j=job: j.fn(*j.args), outputs)
+                for job, outputs in jobs
+            }
         if not jobs:
             return {}
         _stage(f"{len(jobs)} {desc} on the Ray cluster")
-        done = fan_out(ray, [job for job, _ in jobs], desc)
-        clock.record({name: seconds for name, (_, seconds) in done.items()})
-        keep_tables(*(outputs for _, outputs in jobs))
+        done = fan_out(self.ray, [job for job, _ in jobs], desc)
+        self.clock.record({name: seconds for name, (_, seconds) in done.items()})
+        self.keep_tables(*(outputs for _, outputs in jobs))
         return {name: result for name, (result, _) in done.items()}
 
-    collected: dict[tuple[str, int | None], Path] = {}
-
-    def dataset(scene: str, seed: int) -> Path:
+    def dataset(self, scene: str, seed: int) -> Path:
         """The data training ``seed`` of ``scene`` trains on, collected on first use."""
-        key = (scene, preset.collection(seed))
-        if key not in collected:
+        key = (scene, self.preset.collection(seed))
+        if key not in self.collected:
             name = f"collect {scene}" + ("" if key[1] is None else f", collection {key[1]}")
-            collected[key] = timed(name, lambda: collect_stage(preset, out, key[0], ray, key[1]))
-        return collected[key]
+            self.collected[key] = self.timed(
+                name, lambda: collect_stage(self.preset, self.out, key[0], self.ray, key[1])
+            )
+        return self.collected[key]
 
-    def train(cells: list[Cell]) -> None:
+    def train(self, cells: list[Cell]) -> None:
         """Train each (scene, model, seed) of ``cells`` to its budget, on its own data."""
         jobs = []
         for scene, model, seed in dict.fromkeys(cells):
-            args = (preset, out, scene, model, dataset(scene, seed), device, ray is None, seed)
+            data = self.dataset(scene, seed)
+            args = (self.preset, self.out, scene, model, data, self.device, self.ray is None, seed)
             job = Job(_cell_name("train", model, scene, seed), train_stage, args, gpu=True)
-            jobs.append((job, folder.run(scene, model, seed)))
-        run_jobs(jobs, "trainings")
+            jobs.append((job, self.folder.run(scene, model, seed)))
+        self.run_jobs(jobs, "trainings")
 
-    results: dict[tuple[str, int], dict[int, dict]] = {}  # (model, task) -> seed -> summary
-
-    def evaluate(evaluations: list[tuple[str, int, int, Path | None]]) -> None:
+    def evaluate(self, evaluations: list[tuple[str, int, int, Path | None]]) -> None:
         """Experiment 2 of each (planner, task, seed, run) into ``results``."""
         jobs = {}
         for model, task, seed, run in evaluations:
@@ -142,37 +182,37 @@ def _reproduce(
                 if run is None
                 else _cell_name("experiment 2:", model, f"task {task}", seed)
             )
-            args = (preset, out, run, model, task, device, seed)
+            args = (self.preset, self.out, run, model, task, self.device, seed)
             jobs[name] = (model, task, seed, Job(name, evaluate_stage, args))
-        done = run_jobs(
-            [(job, folder.evaluation(m, t, s)) for m, t, s, job in jobs.values()], "evaluations"
+        done = self.run_jobs(
+            [(job, self.folder.evaluation(m, t, s)) for m, t, s, job in jobs.values()],
+            "evaluations",
         )
         for name, (model, task, seed, _) in jobs.items():
-            results.setdefault((model, task), {})[seed] = done[name]
+            self.results.setdefault((model, task), {})[seed] = done[name]
 
-    def play(evaluations: list[tuple[Cell, int]]) -> None:
+    def play(self, evaluations: list[tuple[Cell, int]]) -> None:
         """Experiment 2 of each (cell, task), its cell trained first only where one of its
         evaluations still needs the model: cell by cell here, so that each training's tables
         are written before the next one starts; in two batches on the cluster."""
         by_cell: dict[Cell, list[int]] = {}
         for cell, task in evaluations:
             by_cell.setdefault(cell, []).append(task)
-        for group in [[cell] for cell in by_cell] if ray is None else [list(by_cell)]:
-            train([cell for cell in group if _needs_training(preset, out, cell, by_cell[cell])])
-            evaluate(
+        for group in [[cell] for cell in by_cell] if self.ray is None else [list(by_cell)]:
+            self.train([c for c in group if _needs_training(self.preset, self.out, c, by_cell[c])])
+            self.evaluate(
                 [
-                    (m, t, seed, folder.run(s, m, seed))
+                    (m, t, seed, self.folder.run(s, m, seed))
                     for s, m, seed in group
                     for t in by_cell[s, m, seed]
                 ]
             )
 
-    diagnoses = {}
-
-    def studies(scene: str, tasks: list[int]) -> None:
+    def studies(self, scene: str, tasks: list[int]) -> None:
         """Experiment 1 (on the blocks), the oracle's rows and `gap diagnose`, with the first
         seed's models, trained again only where one of these still needs them."""
-        first = {(scene, m): folder.run(scene, m) for m in preset.models}
+        preset, out = self.preset, self.out
+        first = {(scene, m): self.folder.run(scene, m) for m in preset.models}
         diagnosed = [
             first[scene, m] for m in preset.models if m in MODELS and MODELS[m].has_dynamics
         ]
@@ -182,45 +222,19 @@ def _reproduce(
             not diagnosis_stands(preset, out, diagnosed, t) for t in diagnose_tasks
         )
         if pending:
-            train([(scene, m, 0) for m in preset.models if m in MODELS])
+            self.train([(scene, m, 0) for m in preset.models if m in MODELS])
         if measured:
-            job = Job("experiment 1: model error", model_error_stage, (preset, out, first, device))
-            run_jobs([(job, folder.model_error)], "studies")
+            args = (preset, out, first, self.device)
+            job = Job("experiment 1: model error", model_error_stage, args)
+            self.run_jobs([(job, self.folder.model_error)])
         if preset.oracle_trials:
-            evaluate([("oracle", t, 0, None) for t in tasks])
+            self.evaluate([("oracle", t, 0, None) for t in tasks])
         for task in diagnose_tasks:
-            diagnoses[task] = timed(
+            self.diagnoses[task] = self.timed(
                 f"diagnose task {task}",
-                lambda t=task: diagnose_stage(preset, out, diagnosed, t, device),
-                folder.diagnosis(task),
+                lambda t=task: diagnose_stage(preset, out, diagnosed, t, self.device),
+                self.folder.diagnosis(task),
             )
-
-    theorem = Job("theorem study", theorem_stage, (preset, out))
-    run_jobs([(theorem, folder.theorem)], "studies")
-    for scene in [s for s in SCENE_TASKS if any(t in preset.tasks for t in SCENE_TASKS[s])]:
-        tasks = [t for t in preset.tasks if t in SCENE_TASKS[scene]]
-        # the models the studies use first, so that the studies run while those are at hand
-        latent = [m for m in preset.models if m in MODELS]
-        play([((scene, m, 0), t) for m in latent for t in tasks])
-        studies(scene, tasks)
-        play([((scene, m, 0), t) for m in preset.models if m not in latent for t in tasks])
-        more = [(scene, m, seed) for m in preset.models for seed in preset.seeds_of(m)[1:]]
-        play([(cell, t) for cell in more for t in tasks])
-        # GAP's closest rivals get GAP's seeds too, again while the seeds change who they are
-        while preset.rival_seeds and (extra := _rival_cells(preset, _by_seed(results), tasks)):
-            play(extra)
-    if video is not None:
-        timed(
-            "experiment 3: video models",
-            lambda: video_stage(preset, out, video, device),
-            folder.root / "video",
-        )
-    _stage("figures and report")
-    by_seed = _by_seed(results)
-    figures = figures_stage(out, by_seed, list(preset.tasks))
-    report = write_report(out, preset, by_seed, clock.finished, diagnoses, figures)
-    keep_tables(report, *(folder.figure(name) for name in figures))
-    return report
 
 
 def _needs_training(preset: ReproducePreset, out: Path, cell: Cell, tasks: list[int]) -> bool:
